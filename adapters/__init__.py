@@ -1,0 +1,1 @@
+"""PlugWatch adapters package (built by its own issue)."""

@@ -1,0 +1,1 @@
+"""Benchmarks of the PlugWatch model (not part of the shipped package; nothing imports it)."""

@@ -1,0 +1,1 @@
+"""PlugWatch migrations package (built by its own issue)."""

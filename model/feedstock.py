@@ -1,0 +1,203 @@
+"""Feedstock (bulk material) properties and the Mohr-circle stress ratios of the plug model.
+
+Friction angles are given in degrees at the interface and used in radians inside. All functions
+accept floats or numpy arrays (they broadcast), so batch evaluation uses the same code.
+
+Reference: thesis §5.2.1 (Eqs. 24-38, 51-58) and §6.2 (Eqs. 77-81); Nedderman, *Statics and
+Kinematics of Granular Materials* (1992) for the wall-rougher-than-material treatment.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from model.errors import ModelInputError
+
+FloatOrArray = float | npt.NDArray[np.float64]
+
+
+def effective_wall_friction_rad(phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray) -> FloatOrArray:
+    """Wall friction angle actually mobilised at the wall [rad].
+
+    When the wall is rougher than the material (sin φ_w > sin φ_i, so Eq. 28 has no solution),
+    the material shears inside itself next to the wall and the wall stress ratio is capped by the
+    internal yield locus: φ_w,eff = φ_i (Nedderman 1992). The cap applies to pressure *and*
+    torque, since both use the shear stress the wall can transmit.
+
+    >>> float(effective_wall_friction_rad(0.9, 0.8))
+    0.8
+    """
+    return np.minimum(phi_w_rad, phi_i_rad)
+
+
+def omega_rad(phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray) -> FloatOrArray:
+    """Angle ω of the Mohr-circle construction, Eq. 28: ω = asin(sin φ_w / sin φ_i) [rad].
+
+    Valid for 0 ≤ φ_w ≤ φ_i < 90°; callers pass the effective wall friction angle so the ratio
+    never exceeds 1 (it is clipped against rounding).
+
+    >>> round(float(omega_rad(0.291, 1.047)), 6)  # Table 7.1 inputs
+    0.337716
+    """
+    ratio = np.sin(phi_w_rad) / np.sin(phi_i_rad)
+    return np.arcsin(np.minimum(ratio, 1.0))
+
+
+def mohr_angles(phi_w_rad: FloatOrArray,
+                phi_i_rad: FloatOrArray) -> tuple[FloatOrArray, FloatOrArray]:
+    """sin φ_i and ω − φ_w, the two quantities Eqs. 33, 57 and 58 are built from [-, rad]."""
+    return np.sin(phi_i_rad), omega_rad(phi_w_rad, phi_i_rad) - phi_w_rad
+
+
+def psi_from_mohr(sin_phi_i: FloatOrArray, omega_minus_phi_w: FloatOrArray,
+                  phi_w_rad: FloatOrArray) -> FloatOrArray:
+    """Eq. 33 from :func:`mohr_angles`' output [-]."""
+    sc = sin_phi_i * np.cos(omega_minus_phi_w)
+    return np.tan(phi_w_rad) * (1.0 - sc) / (1.0 + sc)
+
+
+def taper_from_mohr(sin_phi_i: FloatOrArray, omega_minus_phi_w: FloatOrArray,
+                    alpha_rad: FloatOrArray) -> tuple[FloatOrArray, FloatOrArray]:
+    """Eqs. 57 and 58 from :func:`mohr_angles`' output [-]."""
+    denominator = 1.0 + sin_phi_i * np.cos(omega_minus_phi_w - 2.0 * alpha_rad)
+    return ((1.0 - sin_phi_i * np.cos(omega_minus_phi_w)) / denominator,
+            sin_phi_i * np.sin(omega_minus_phi_w) / denominator)
+
+
+def psi_w(phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray) -> FloatOrArray:
+    """Wall shear-to-axial stress ratio ψ_w, Eq. 33 [-].
+
+    ψ_w = tan φ_w (1 − sin φ_i cos(ω − φ_w)) / (1 + sin φ_i cos(ω − φ_w)).
+    Inputs in [rad]; φ_w is the effective wall friction angle.
+
+    >>> round(float(psi_w(0.291, 1.047)), 6)  # Table 7.1 inputs
+    0.021683
+    """
+    return psi_from_mohr(*mohr_angles(phi_w_rad, phi_i_rad), phi_w_rad)
+
+
+def taper_coefficients(
+    phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray, alpha_rad: FloatOrArray
+) -> tuple[FloatOrArray, FloatOrArray]:
+    """The inclined-wall stress ratios 𝒜 and ℬ of Eqs. 57 and 58 [-].
+
+    𝒜 = (1 − sin φ_i cos(ω − φ_w)) / (1 + sin φ_i cos(ω − φ_w − 2α)),
+    ℬ = sin φ_i sin(ω − φ_w) / (1 + sin φ_i cos(ω − φ_w − 2α)),
+    with α the case half-angle [rad], positive when the case radius grows upstream. At α = 0,
+    ℬ = ψ_w exactly (so Eq. 59 reduces to Eq. 42).
+
+    >>> a, b = taper_coefficients(0.291, 1.047, 0.0)
+    >>> bool(abs(b - psi_w(0.291, 1.047)) < 1e-15)
+    True
+    """
+    return taper_from_mohr(*mohr_angles(phi_w_rad, phi_i_rad), alpha_rad)
+
+
+# Ketterhagen et al. (2009), upper (non-rotating sphere) curve of thesis Fig. 6.5, as the thesis
+# reads it: μ_pp 0.5 → 50° (Table 7.3) and μ_pp 0.7 → 60° (Table 7.1; Table 7.2 reads 65° for the
+# same μ_pp). The figure itself is not in the text, so the table is the straight line through
+# those two anchors, limited to the thesis' DEM range μ_pp 0.25-0.75 (37.5°-62.5°).
+KETTERHAGEN_MU_PP = (0.25, 0.5, 0.7, 0.75)
+KETTERHAGEN_PHI_I_DEG = (37.5, 50.0, 60.0, 62.5)
+
+
+def internal_friction_from_dem_deg(mu_pp: float) -> float:
+    """Internal friction angle [deg] for a DEM particle-particle friction coefficient μ_pp [-].
+
+    Linear interpolation in the Ketterhagen table above (thesis Fig. 6.5), valid for
+    0.25 ≤ μ_pp ≤ 0.75.
+
+    >>> internal_friction_from_dem_deg(0.5)
+    50.0
+    """
+    low, high = KETTERHAGEN_MU_PP[0], KETTERHAGEN_MU_PP[-1]
+    if not (math.isfinite(mu_pp) and low <= mu_pp <= high):
+        raise ModelInputError("mu_pp", f"must be within {low}-{high} (table range), got {mu_pp}")
+    return float(np.interp(mu_pp, KETTERHAGEN_MU_PP, KETTERHAGEN_PHI_I_DEG))
+
+
+@dataclass(frozen=True, slots=True)
+class Feedstock:
+    """A bulk material as the plug model sees it.
+
+    Validity: 0 ≤ φ_w < 90°, 0 < φ_i < 90°, Walker factors > 0. φ_w > φ_i is accepted and
+    capped (see :func:`effective_wall_friction_rad`); the result then carries a
+    ``WALL_FRICTION_CAPPED`` warning.
+
+    >>> fs = Feedstock(wall_friction_angle_deg=21.8, internal_friction_angle_deg=50.0)
+    >>> round(fs.wall_friction_coefficient, 3)
+    0.4
+    """
+
+    wall_friction_angle_deg: float
+    """Wall friction angle φ_w, material on steel [deg]"""
+    internal_friction_angle_deg: float
+    """Effective internal friction angle φ_i [deg]"""
+    walker_case: float = 1.0
+    """Walker distribution factor at the case, D_c = σ_zz(R_c)/σ̄_zz, Eq. 22 [-]"""
+    walker_shaft: float = 1.0
+    """Walker distribution factor at the shaft, D_s = σ_zz(R_s)/σ̄_zz, Eq. 23 [-]"""
+    name: str = "feedstock"
+    """Human-readable name"""
+
+    def __post_init__(self) -> None:
+        _check_range("feedstock.wall_friction_angle_deg", self.wall_friction_angle_deg, 0.0, 90.0,
+                     low_inclusive=True)
+        _check_range("feedstock.internal_friction_angle_deg", self.internal_friction_angle_deg,
+                     0.0, 90.0, low_inclusive=False)
+        for field in ("walker_case", "walker_shaft"):
+            value = getattr(self, field)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ModelInputError(f"feedstock.{field}", f"must be finite and > 0, got {value}")
+
+    @classmethod
+    def from_dem(cls, mu_pb: float, mu_pp: float, name: str = "DEM material") -> Feedstock:
+        """Build a feedstock from DEM friction coefficients.
+
+        φ_w = atan μ_pb (Eq. 81); φ_i from μ_pp by the Ketterhagen table (Fig. 6.5).
+
+        >>> fs = Feedstock.from_dem(mu_pb=0.4, mu_pp=0.5)
+        >>> round(fs.wall_friction_angle_deg, 2), fs.internal_friction_angle_deg
+        (21.8, 50.0)
+        """
+        if not (math.isfinite(mu_pb) and mu_pb >= 0.0):
+            raise ModelInputError("mu_pb", f"must be finite and >= 0, got {mu_pb}")
+        return cls(math.degrees(math.atan(mu_pb)), internal_friction_from_dem_deg(mu_pp),
+                   name=name)
+
+    @property
+    def wall_friction_capped(self) -> bool:
+        """True when φ_w > φ_i and the wall friction is capped at φ_i."""
+        return self.wall_friction_angle_deg > self.internal_friction_angle_deg
+
+    @property
+    def effective_wall_friction_angle_rad(self) -> float:
+        """Mobilised wall friction angle min(φ_w, φ_i) [rad]"""
+        return math.radians(min(self.wall_friction_angle_deg, self.internal_friction_angle_deg))
+
+    @property
+    def internal_friction_angle_rad(self) -> float:
+        """Internal friction angle φ_i [rad]"""
+        return math.radians(self.internal_friction_angle_deg)
+
+    @property
+    def wall_friction_coefficient(self) -> float:
+        """Mobilised wall friction coefficient μ_w = tan φ_w,eff [-]"""
+        return math.tan(self.effective_wall_friction_angle_rad)
+
+    @property
+    def psi_w(self) -> float:
+        """Wall stress ratio ψ_w of Eq. 33 [-]"""
+        return float(psi_w(self.effective_wall_friction_angle_rad,
+                           self.internal_friction_angle_rad))
+
+
+def _check_range(field: str, value: float, low: float, high: float, *, low_inclusive: bool) -> None:
+    ok_low = value >= low if low_inclusive else value > low
+    if not (math.isfinite(value) and ok_low and value < high):
+        bracket = "[" if low_inclusive else "("
+        raise ModelInputError(field, f"must be in {bracket}{low}, {high}), got {value}")

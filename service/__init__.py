@@ -1,0 +1,1 @@
+"""PlugWatch service package (built by its own issue)."""

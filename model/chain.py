@@ -114,14 +114,14 @@ class CompiledGeometry:
     """Section at each grid point"""
     plug_points: npt.NDArray[np.bool_]
     screw_points: npt.NDArray[np.bool_]
+    plug_index: npt.NDArray[np.intp]
+    """Indices of the grid points in the plug"""
     screw_shape: Array
-    """Eq. 63 pressure shape ξ² on the grid [-]"""
-    leading_factor_m2: Array
-    """Leading-flight torque factor on the grid (0 outside the flights) [m²]"""
-    shaft_factor_m2: Array
-    """Shaft torque factor over the flights on the grid [m²]"""
-    plug_shaft_area_m2: Array
-    """2π R_s² on the grid (0 outside the plug) [m²]"""
+    """Eq. 63 pressure shape ξ² on the grid, 0 outside the flights [-]"""
+    torque_factor_m2: Array
+    """dT/dx per unit μ_w·P on the grid, thesis model (Eqs. 66 and 73) [m²]"""
+    modified_factor_m2: Array
+    """The same without the trailing flight (Fig. 7.12) [m²]"""
     plug_grid: PlugGrid
     """The grid's plug points located on their pieces"""
     warnings: tuple[ModelWarning, ...]
@@ -139,14 +139,15 @@ def compile_geometry(geometry: Geometry) -> CompiledGeometry:
                     for p, s in zip(in_plug, in_screw, strict=True))
     leading, shaft = flight_factors_m2(geometry, grid)
     _, rs, _ = geometry.radii_at(grid)
+    plug_area = np.where(in_plug, 2.0 * np.pi * rs * rs, 0.0)
     kernel = plug_kernel(geometry)
     return CompiledGeometry(
         geometry=geometry, plug=kernel, screw=screw_kernel(geometry), x_m=grid,
         section=section, plug_points=in_plug, screw_points=in_screw,
-        screw_shape=screw_pressure_shape(geometry, grid),
-        leading_factor_m2=np.where(in_screw, leading, 0.0),
-        shaft_factor_m2=np.where(in_screw, shaft, 0.0),
-        plug_shaft_area_m2=np.where(in_plug, 2.0 * np.pi * rs * rs, 0.0),
+        plug_index=np.flatnonzero(in_plug),
+        screw_shape=np.where(in_screw, screw_pressure_shape(geometry, grid), 0.0),
+        torque_factor_m2=np.where(in_screw, 2.0 * leading + shaft, plug_area),
+        modified_factor_m2=np.where(in_screw, leading + shaft, plug_area),
         plug_grid=plug_grid(kernel, grid[in_plug]),
         warnings=_geometry_warnings(geometry),
     )
@@ -276,11 +277,10 @@ def _assemble(scene: Scene, compiled: CompiledGeometry, terms: FeedstockTerms,
         screw_leading_flight_nm=mu * ratio_fe * screw.leading_m3,
         screw_trailing_flight_nm=k_t * mu * ratio_fe * screw.leading_m3,
     )
-    pressure_ratio = np.where(compiled.screw_points, ratio_fe * compiled.screw_shape, 0.0)
-    pressure_ratio[compiled.plug_points] = np.exp(ln_plug)
-    dt_dx_ratio = mu * pressure_ratio * (
-        (1.0 + k_t) * compiled.leading_factor_m2 + compiled.shaft_factor_m2
-        + compiled.plug_shaft_area_m2)
+    pressure_ratio = ratio_fe * compiled.screw_shape
+    pressure_ratio[compiled.plug_index] = np.exp(ln_plug)
+    factor = compiled.torque_factor_m2 if scene.trailing_flight else compiled.modified_factor_m2
+    dt_dx_ratio = mu * pressure_ratio * factor
     torque = per_unit_torque.scaled(sigma)
     x_peak = float(solution.x_peak_m[0]) if compiled.plug.count else geometry.flight_end_m
     ratio_peak = math.exp(ln_peak)
@@ -309,16 +309,17 @@ def _check_range(ln_peak: float, sigma: float) -> None:
 
 def _plug_pieces(kernel: PlugKernel, terms: FeedstockTerms,
                  solution: PlugSolution) -> tuple[PlugPiece, ...]:
-    a_c, a_s = terms.a_c[0][:, None], terms.a_s[0, 0]
-    growth = (a_c * kernel.case_ends_m + a_s * kernel.shaft_ends_m) / kernel.annulus_ends_m2
-    ratio = np.exp(np.diff(solution.ln_nodes[0]))
-    alpha = np.degrees(kernel.alpha_rad)
-    return tuple(
-        PlugPiece(x_up_m=float(kernel.x_down_m[p] - kernel.length_m[p]),
-                  x_down_m=float(kernel.x_down_m[p]), taper_half_angle_deg=float(alpha[p]),
-                  growth_down_per_m=float(growth[p, 0]), growth_up_per_m=float(growth[p, 1]),
-                  pressure_ratio=float(ratio[p]))
-        for p in range(kernel.count))
+    a_c, a_s = terms.a_c[0].tolist(), float(terms.a_s[0, 0])
+    ln = solution.ln_nodes[0].tolist()
+    pieces = []
+    for p, ((rc0, rc1), (rs0, rs1)) in enumerate(kernel.end_radii_m):
+        pieces.append(PlugPiece(
+            x_up_m=float(kernel.node_x_m[p + 1]), x_down_m=float(kernel.node_x_m[p]),
+            taper_half_angle_deg=kernel.alpha_deg[p],
+            growth_down_per_m=(a_c[p] * rc0 + a_s * rs0) / (rc0 * rc0 - rs0 * rs0),
+            growth_up_per_m=(a_c[p] * rc1 + a_s * rs1) / (rc1 * rc1 - rs1 * rs1),
+            pressure_ratio=math.exp(ln[p + 1] - ln[p])))
+    return tuple(pieces)
 
 
 def _scene_warnings(scene: Scene, compiled: CompiledGeometry,

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -105,6 +105,17 @@ class PlugKernel:
 
     node_x_m: Array
     """x of the outlet and of each piece's upstream end, shape (S+1,) [m]"""
+
+    @cached_property
+    def end_radii_m(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+        """((R_c down, R_c up), (R_s down, R_s up)) per piece, as floats [m]"""
+        return [((float(c[0]), float(c[1])), (float(s[0]), float(s[1])))
+                for c, s in zip(self.case_ends_m, self.shaft_ends_m, strict=True)]
+
+    @cached_property
+    def alpha_deg(self) -> list[float]:
+        """Case half-angle of each piece, as floats [deg]"""
+        return np.degrees(self.alpha_rad).tolist()
 
     @property
     def count(self) -> int:

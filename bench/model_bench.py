@@ -57,7 +57,6 @@ from model import (  # noqa: E402
     compile_geometry,
     demo_feedstock,
     demo_geometry,
-    demo_scene,
     evaluate,
     evaluate_batch,
 )
@@ -126,7 +125,6 @@ def families(quick: bool) -> tuple[Family, ...]:
     harsh = Feedstock(wall_friction_angle_deg=25.0, internal_friction_angle_deg=40.0,
                       name="harsh (φ_w 25°, φ_i 40°)")
     feeds = (mild,) if quick else (mild, harsh)
-    assert demo_scene().geometry == demo_geometry()
     return (
         Family("straight", "straight plug (demo feeder)", demo_geometry(), feeds),
         Family("converging", "converging plug (R_c 30 → 24.5 mm over 40 mm)",
@@ -283,7 +281,7 @@ def measure_batch(family: Family, refs: Sequence[ReferenceResult],
     sigma, wall, internal = batch_inputs(cfg.batch_size)
     seconds = seconds_per_call(
         functools.partial(evaluate_batch, family.geometry, sigma, wall, internal),
-        cfg.budget_s * 2, cfg.min_samples)
+        cfg.budget_s * 4, cfg.min_samples + 4)
     own = evaluate_batch(family.geometry, [BACKPRESSURE_PA] * len(refs),
                          [f.wall_friction_angle_deg for f in family.feedstocks],
                          [f.internal_friction_angle_deg for f in family.feedstocks])
@@ -303,6 +301,8 @@ class Results:
     """The default's median time on every scene [s]"""
     scene_notes: list[str]
     """One markdown table line per scene (its reference values and warnings)"""
+    off_end_peaks: list[str]
+    """Scenes whose pressure peaks away from the flight end"""
 
 
 def references(family: Family) -> list[ReferenceResult]:
@@ -315,18 +315,28 @@ def references(family: Family) -> list[ReferenceResult]:
     return refs
 
 
-def scene_note(family: Family, scene: Scene, ref: ReferenceResult) -> str:
+def scene_note(family: Family, scene: Scene, ref: ReferenceResult) -> tuple[str, str]:
+    """A markdown table line for the scene, and a note if its peak is not at the flight end."""
     result = evaluate(scene)
     codes = ", ".join(result.warning_codes) or "—"
-    return (f"| {family.key} | {feedstock_label(scene.feedstock)} | {ref.peak_pressure_pa:.6g} "
+    line = (f"| {family.key} | {feedstock_label(scene.feedstock)} | {ref.peak_pressure_pa:.6g} "
             f"| {result.peak_x_m:.3g} | {ref.flight_end_pressure_pa:.6g} "
             f"| {ref.total_torque_nm:.6g} | {codes} |")
+    if "PEAK_NOT_AT_FLIGHT_END" not in result.warning_codes:
+        return line, ""
+    where = ("a profile node" if any(math.isclose(result.peak_x_m, x, abs_tol=1e-12)
+                                     for x in family.geometry.breakpoints_m) else "inside a piece")
+    return line, (f"{family.key} / {feedstock_label(scene.feedstock)} (x = "
+                  f"{result.peak_x_m:.3g} m, {where})")
 
 
 def run_family(family: Family, all_cases: Sequence[Case], cfg: Config, results: Results) -> None:
     refs = references(family)
-    results.scene_notes += [scene_note(family, s, r) for s, r in zip(family.scenes, refs,
-                                                                    strict=True)]
+    for scene, ref in zip(family.scenes, refs, strict=True):
+        line, peak_note = scene_note(family, scene, ref)
+        results.scene_notes.append(line)
+        if peak_note:
+            results.off_end_peaks.append(peak_note)
     for case in all_cases:
         per_scene = [measure(case, s, r, cfg) for s, r in zip(family.scenes, refs, strict=True)]
         if case.method == "closed_form" and case.setting == "cached geometry":
@@ -338,7 +348,7 @@ def run_family(family: Family, all_cases: Sequence[Case], cfg: Config, results: 
 
 
 def run(cfg: Config) -> Results:
-    results = Results([], [], [], [])
+    results = Results([], [], [], [], [])
     all_cases = cases(cfg.quick)
     for family in families(cfg.quick):
         print(f"family {family.key} ...", file=sys.stderr)
@@ -385,6 +395,11 @@ def plot_value(err: float) -> float:
     return ERROR_PLOT_VALUE if err < ERROR_FLOOR else err
 
 
+def series_name(row: Row) -> str:
+    """Plot series: one per method, the default's cold-cache setting apart."""
+    return "closed_form (cold cache)" if row.setting == "cold cache" else row.method
+
+
 def plot(rows: Sequence[Row], family_list: Sequence[Family], path: Path) -> None:
     """Log–log time against torque error, one panel per family, one line per method."""
     import matplotlib
@@ -392,25 +407,26 @@ def plot(rows: Sequence[Row], family_list: Sequence[Family], path: Path) -> None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    methods = list(dict.fromkeys(r.method for r in rows))
+    names = list(dict.fromkeys(series_name(r) for r in rows))
     colours = plt.get_cmap("tab10")
-    markers = "*osD^v<>ph"
+    markers = "**osD^v<>ph"
     fig, axes = plt.subplots(1, len(family_list), figsize=(6.0 * len(family_list), 5.6),
                              sharey=True, squeeze=False)
     for ax, family in zip(axes[0], family_list, strict=True):
-        for i, method in enumerate(methods):
-            sel = [r for r in rows if r.family == family.key and r.method == method
+        for i, name in enumerate(names):
+            sel = [r for r in rows if r.family == family.key and series_name(r) == name
                    and not math.isnan(r.rel_err_torque)]
-            single = method in ("closed_form", "batch")
+            single = name.startswith("closed_form") or name == "batch"
             ax.plot([r.seconds_per_eval for r in sel], [plot_value(r.rel_err_torque) for r in sel],
                     ls="none" if single else "-", marker=markers[i % len(markers)],
-                    ms=13 if method == "closed_form" else 6, color=colours(i % 10), label=method)
+                    ms=13 if name.startswith("closed_form") else 6, color=colours(i % 10),
+                    mfc="none" if "cold" in name else colours(i % 10), label=name)
         _decorate(ax, family)
     axes[0][0].set_ylabel("relative error of total torque vs mpmath reference")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(methods), frameon=False)
-    fig.suptitle("PlugWatch model: speed vs accuracy (errors < 1e-16 drawn at 1e-17; "
-                 "dashed: 1e-9 target, dotted: 100 µs)")
+    fig.legend(handles, labels, loc="lower center", ncol=len(names), frameon=False)
+    fig.suptitle("PlugWatch model: speed vs accuracy (each line runs coarse → fine setting; "
+                 "errors < 1e-16 drawn at 1e-17; dashed: 1e-9 target, dotted: 100 µs)")
     fig.tight_layout(rect=(0.0, 0.06, 1.0, 0.95))
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -501,9 +517,9 @@ def headline(res: Results) -> Headline:
 def _speed_verdict(h: Headline) -> str:
     per_family = ", ".join(f"{k} {v * 1e6:.0f} µs" for k, v in h.family_s.items())
     slow = [k for k, v in h.family_s.items() if v > TARGET_SECONDS_PER_SCENE]
+    fast = [k for k in h.family_s if k not in slow]
     verdict = ("met on every family" if not slow else
-               f"NOT met on {', '.join(slow)}" + (" (met on the rest)"
-                                                  if len(slow) < len(h.family_s) else ""))
+               f"NOT met on {', '.join(slow)}" + (f", met on {', '.join(fast)}" if fast else ""))
     return (f"speed {verdict} (median per family: {per_family}; worst "
             f"{max(h.family_s.values()) / TARGET_SECONDS_PER_SCENE:.2f}× the budget)")
 
@@ -564,6 +580,16 @@ def failure_lines(res: Results, family_list: Sequence[Family]) -> list[str]:
     lines += [_finest_line(res.rows, m, family_list) for m in ("rectangle", "trapezoid")]
     lines += [_gauss_line(res.rows, family_list)]
     lines += [_ode_line(res.rows, m) for m in other_methods(res.rows) if m.startswith("ode_")]
+    if res.off_end_peaks:
+        lines.append(
+            f"- **The model itself** on {'; '.join(res.off_end_peaks)}: the area term of Eq. 59 "
+            "outweighs friction on the taper, so the pressure falls upstream there "
+            "(`PRESSURE_FALLS_UPSTREAM`, the thesis' known failure, §7.1) and the peak is not at "
+            "the end of the flights; the screw section starts from the lower flight-end "
+            "pressure. A peak on a profile node is sampled by every method here; one inside a "
+            "piece is found only by the closed form and the `ode` path (both solve g = 0), the "
+            "rules of `bench/methods.py` see it only at their grid points (piece ends for "
+            "Gauss–Legendre).")
     return [line for line in lines if line]
 
 
@@ -597,7 +623,7 @@ def _gauss_line(rows: Sequence[Row], family_list: Sequence[Family]) -> str:
              for r in select(rows, "gauss_legendre", f.key, low)]
     return (f"- **gauss_legendre** at its lowest order ({low}), worst error: {'; '.join(parts)}; "
             "the rule converges geometrically, so one or two doublings of the order fix it "
-            "(the model's own kernels use 16 nodes, panelled on tapers).")
+            "(the model uses 16 nodes per piece, panelled on plug tapers).")
 
 
 def _ode_line(rows: Sequence[Row], method: str) -> str:
@@ -652,6 +678,24 @@ def write_markdown(res: Results, cfg: Config, family_list: Sequence[Family], pat
     path.write_text("\n".join(lines), encoding="utf-8")
 
 
+README_START = "<!-- bench:model:start -->"
+README_END = "<!-- bench:model:end -->"
+
+
+def update_readme(res: Results, family_list: Sequence[Family], readme: Path) -> None:
+    """Replace the README's benchmark block with this run's summary tables."""
+    text = readme.read_text(encoding="utf-8")
+    if README_START not in text or README_END not in text:
+        return
+    h = headline(res)
+    block = [README_START, "", *target_lines(h), "", *summary_lines(res, h, family_list), "",
+             f"Details, the chart and where each method fails: "
+             f"[`docs/benchmarks/{MD_NAME}`](docs/benchmarks/{MD_NAME}).", "", README_END]
+    head, rest = text.split(README_START, 1)
+    tail = rest.split(README_END, 1)[1]
+    readme.write_text(head + "\n".join(block) + tail, encoding="utf-8")
+
+
 # ------------------------------------------------------------------------------------ main
 
 
@@ -677,6 +721,8 @@ def main(argv: list[str] | None = None) -> int:
     write_csv(res.rows, cfg.out_dir / CSV_NAME)
     plot(res.rows, family_list, cfg.out_dir / PNG_NAME)
     write_markdown(res, cfg, family_list, cfg.out_dir / MD_NAME)
+    if not cfg.quick and cfg.out_dir.resolve() == DEFAULT_OUT.resolve():
+        update_readme(res, family_list, DEFAULT_OUT.parents[1] / "README.md")
     print(f"\nwrote {CSV_NAME}, {PNG_NAME}, {MD_NAME} to {cfg.out_dir} "
           f"in {time.perf_counter() - start:.0f} s")
     return 0

@@ -2,7 +2,8 @@
 
 Backpressure and feedstock properties are arrays (broadcast against each other); the geometry is
 compiled once. The plug's closed form needs only products of the geometry's Λ integrals with the
-feedstock coefficients, so the cost per scene is a few dozen flops (see ``docs/benchmarks.md``).
+feedstock coefficients, so the cost per scene is a few dozen flops
+(see ``docs/benchmarks/model_bench.md``).
 
 >>> import numpy as np
 >>> from model.demo import demo_geometry

@@ -11,6 +11,7 @@ pressure changes costs only the feedstock-dependent part.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -195,11 +196,14 @@ class FeedstockTerms:
     """Eq. 59 shaft coefficient, shape (N, 1) [-]"""
 
 
+_RAD_PER_DEG = math.pi / 180.0
+
+
 def feedstock_terms(kernel: PlugKernel, wall_deg: Array, internal_deg: Array,
                     walker_case: Array, walker_shaft: Array) -> FeedstockTerms:
     """Coefficients of Eqs. 33, 57-59 for arrays of feedstock properties (column vectors)."""
-    phi_i = np.radians(internal_deg)
-    phi_w = np.minimum(np.radians(wall_deg), phi_i)
+    phi_i = internal_deg * _RAD_PER_DEG
+    phi_w = np.minimum(wall_deg * _RAD_PER_DEG, phi_i)
     sin_phi_i, omega_minus_phi_w = mohr_angles(phi_w, phi_i)
     psi = np.asarray(psi_from_mohr(sin_phi_i, omega_minus_phi_w, phi_w))
     script_a, script_b = taper_from_mohr(sin_phi_i, omega_minus_phi_w, kernel.alpha_rad[None, :])
@@ -231,8 +235,7 @@ def evaluate(scene: Scene, method: str = "closed_form",
         fs.walker_shaft)))
     if method == "closed_form":
         solution = solve_plug_closed_form(compiled.plug, terms.a_c, terms.a_s)
-        ln_plug = ln_pressure_at(compiled.plug_grid, solution, terms.a_c + terms.a_s,
-                                 terms.a_c - terms.a_s)[0]
+        ln_plug = ln_pressure_at(compiled.plug_grid, solution, terms.a_c, terms.a_s)[0]
         return _assemble(scene, compiled, terms, solution, ln_plug, compiled.screw, method)
     options = ode or OdeOptions()
     exact = evaluate(scene)  # raises ModelRangeError before the solver can overflow
@@ -277,10 +280,6 @@ def _assemble(scene: Scene, compiled: CompiledGeometry, terms: FeedstockTerms,
         screw_leading_flight_nm=mu * ratio_fe * screw.leading_m3,
         screw_trailing_flight_nm=k_t * mu * ratio_fe * screw.leading_m3,
     )
-    pressure_ratio = ratio_fe * compiled.screw_shape
-    pressure_ratio[compiled.plug_index] = np.exp(ln_plug)
-    factor = compiled.torque_factor_m2 if scene.trailing_flight else compiled.modified_factor_m2
-    dt_dx_ratio = mu * pressure_ratio * factor
     torque = per_unit_torque.scaled(sigma)
     x_peak = float(solution.x_peak_m[0]) if compiled.plug.count else geometry.flight_end_m
     ratio_peak = math.exp(ln_peak)
@@ -293,10 +292,19 @@ def _assemble(scene: Scene, compiled: CompiledGeometry, terms: FeedstockTerms,
         effective_wall_friction_angle_deg=math.degrees(float(terms.phi_w_rad[0, 0])),
         psi_w=float(terms.psi[0, 0]),
         plug_pieces=_plug_pieces(compiled.plug, terms, solution),
-        profile=Profile(compiled.x_m, sigma * pressure_ratio, sigma * dt_dx_ratio,
-                        compiled.section),
+        profile_builder=functools.partial(_profile, compiled, ln_plug, ratio_fe, mu, sigma,
+                                          scene.trailing_flight),
         warnings=compiled.warnings + _scene_warnings(scene, compiled, solution),
     )
+
+
+def _profile(compiled: CompiledGeometry, ln_plug: Array, ratio_fe: float, mu: float,
+             sigma: float, trailing_flight: bool) -> Profile:
+    pressure_ratio = ratio_fe * compiled.screw_shape
+    pressure_ratio[compiled.plug_index] = np.exp(ln_plug)
+    factor = compiled.torque_factor_m2 if trailing_flight else compiled.modified_factor_m2
+    return Profile(compiled.x_m, sigma * pressure_ratio, sigma * mu * pressure_ratio * factor,
+                   compiled.section)
 
 
 def _check_range(ln_peak: float, sigma: float) -> None:

@@ -89,11 +89,10 @@ class PlugKernel:
     """tan α: case-radius growth upstream [-]"""
     shaft_slope: Array
     """Shaft-radius growth upstream [-]"""
-    lambda_u: Array
-    """Λ_u over the whole piece, ∫ dz/(R_c − R_s) [-]"""
-    lambda_v: Array
-    """Λ_v over the whole piece, ∫ dz/(R_c + R_s) [-]"""
-
+    lambda_c: Array
+    """½(Λ_u + Λ_v) = ∫ R_c/(R_c² − R_s²) dz over the whole piece: ∫g = a_c λ_c + a_s λ_s [-]"""
+    lambda_s: Array
+    """½(Λ_u − Λ_v) = ∫ R_s/(R_c² − R_s²) dz over the whole piece [-]"""
     case_ends_m: Array
     """Case radius at the (downstream, upstream) ends, shape (S, 2) [m]"""
     shaft_ends_m: Array
@@ -105,6 +104,34 @@ class PlugKernel:
 
     node_x_m: Array
     """x of the outlet and of each piece's upstream end, shape (S+1,) [m]"""
+
+    @cached_property
+    def min_annulus_m2(self) -> Array:
+        """Smallest R_c² − R_s² on each piece (at an end: it has no interior minimum) [m²]"""
+        return self.annulus_ends_m2.min(axis=1)
+
+    @cached_property
+    def straight_weight_m3(self) -> Array:
+        """R_s² × length of each straight piece [m³]"""
+        straight = self.straight_pieces
+        return self.shaft0_m[straight] ** 2 * self.length_m[straight]
+
+    @cached_property
+    def taper_reach(self) -> Array:
+        """Length / (min(R_c² − R_s²) · PANEL_GROWTH) per taper: × max|numerator| = panels [-]"""
+        tapers = self.taper_pieces
+        return self.length_m[tapers] / (self.min_annulus_m2[tapers] * PANEL_GROWTH)
+
+    def taper_quadrature(self, panels: bytes) -> TaperQuadrature:
+        """Quadrature nodes for the tapers, ``panels`` the int64 panel counts as bytes
+        (cached per geometry)."""
+        cache: dict[bytes, TaperQuadrature] = self.__dict__.setdefault("_panels", {})
+        if panels not in cache:
+            if len(cache) > 64:
+                cache.clear()
+            counts = np.frombuffer(panels, dtype=np.int64).tolist()
+            cache[panels] = _taper_quadrature(self, counts)
+        return cache[panels]
 
     @cached_property
     def end_radii_m(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:
@@ -126,17 +153,19 @@ class PlugKernel:
         """R_c² − R_s² at both ends of every piece, shape (S, 2) [m²]"""
         return self.case_ends_m**2 - self.shaft_ends_m**2
 
-    @property
+    @cached_property
     def alpha_rad(self) -> Array:
         """Case half-angle α of each piece [rad]"""
         return np.arctan(self.case_slope)
 
     def local_lambdas(self, z: Array, piece: npt.NDArray[np.intp]) -> tuple[Array, Array]:
-        """Λ_u(z), Λ_v(z) at local upstream distances z on the given pieces [-]."""
+        """λ_c(z), λ_s(z) from the downstream end to local upstream distances z on the given
+        pieces, so that ∫₀ᶻ g = a_c λ_c + a_s λ_s [-]."""
         u0 = self.case0_m[piece] - self.shaft0_m[piece]
         v0 = self.case0_m[piece] + self.shaft0_m[piece]
         cs, ss = self.case_slope[piece], self.shaft_slope[piece]
-        return log_integral(u0, cs - ss, z), log_integral(v0, cs + ss, z)
+        lu, lv = log_integral(u0, cs - ss, z), log_integral(v0, cs + ss, z)
+        return 0.5 * (lu + lv), 0.5 * (lu - lv)
 
 
 def plug_kernel(geometry: Geometry) -> PlugKernel:
@@ -155,11 +184,11 @@ def _kernel_from(pieces: list[Section]) -> PlugKernel:
     cs = col([s.case_slope for s in pieces])
     ss = col([s.shaft_slope for s in pieces])
     straight = (cs == 0.0) & (ss == 0.0)
+    lu = log_integral(case0 - shaft0, cs - ss, length)
+    lv = log_integral(case0 + shaft0, cs + ss, length)
     return PlugKernel(
         x_down_m=col([s.x1_m for s in pieces]), length_m=length, case0_m=case0, shaft0_m=shaft0,
-        case_slope=cs, shaft_slope=ss,
-        lambda_u=log_integral(case0 - shaft0, cs - ss, length),
-        lambda_v=log_integral(case0 + shaft0, cs + ss, length),
+        case_slope=cs, shaft_slope=ss, lambda_c=0.5 * (lu + lv), lambda_s=0.5 * (lu - lv),
         case_ends_m=np.array([[s.case1_m, s.case0_m] for s in pieces]).reshape(-1, 2),
         shaft_ends_m=np.array([[s.shaft1_m, s.shaft0_m] for s in pieces]).reshape(-1, 2),
         straight_pieces=np.flatnonzero(straight), taper_pieces=np.flatnonzero(~straight),
@@ -212,15 +241,15 @@ def solve_plug_closed_form(kernel: PlugKernel, a_c: Array, a_s: Array) -> PlugSo
         zeros = np.zeros(n)
         return PlugSolution(np.zeros((n, 1)), zeros, np.full(n, np.nan), zeros,
                             np.zeros((n, 0), dtype=bool))
-    plus, minus = a_c + a_s, a_c - a_s
-    ln_piece = 0.5 * (plus * kernel.lambda_u + minus * kernel.lambda_v)
-    ln_nodes = np.concatenate([np.zeros((n, 1)), np.cumsum(ln_piece, axis=1)], axis=1)
+    ln_piece = a_c * kernel.lambda_c + a_s * kernel.lambda_s
+    ln_nodes = np.zeros((n, kernel.count + 1))
+    np.cumsum(ln_piece, axis=1, out=ln_nodes[:, 1:])
     num_down = a_c * kernel.case0_m + a_s * kernel.shaft0_m
     num_slope = a_c * kernel.case_slope + a_s * kernel.shaft_slope
     num_up = num_down + num_slope * kernel.length_m
-    ln_peak, x_peak = _peak(kernel, ln_nodes, plus, minus, num_down, num_slope)
+    ln_peak, x_peak = _peak(kernel, ln_nodes, a_c, a_s, num_down, num_slope)
     _check_range(ln_peak)
-    integral = _shaft_integral(kernel, ln_nodes, ln_piece, plus, minus, num_down, num_up)
+    integral = _shaft_integral(kernel, ln_nodes, ln_piece, a_c, a_s, num_down, num_up)
     return PlugSolution(ln_nodes, ln_peak, x_peak, integral, (num_down < 0) | (num_up < 0))
 
 
@@ -235,7 +264,7 @@ def _check_range(ln_peak: Array) -> None:
                               "the model's range)")
 
 
-def _peak(kernel: PlugKernel, ln_nodes: Array, plus: Array, minus: Array,
+def _peak(kernel: PlugKernel, ln_nodes: Array, a_c: Array, a_s: Array,
           num_down: Array, num_slope: Array) -> tuple[Array, Array]:
     """Maximum of ln σ̄ over the plug: at a node, or where g's linear numerator crosses 0."""
     n = ln_nodes.shape[0]
@@ -248,8 +277,8 @@ def _peak(kernel: PlugKernel, ln_nodes: Array, plus: Array, minus: Array,
         return ln_peak, x_peak
     z_star = np.where(inside, z_star, 0.0)
     pieces = np.broadcast_to(np.arange(kernel.count), z_star.shape)
-    lu, lv = kernel.local_lambdas(z_star, pieces)
-    ln_star = np.where(inside, ln_nodes[:, :-1] + 0.5 * (plus * lu + minus * lv), -np.inf)
+    lc, ls = kernel.local_lambdas(z_star, pieces)
+    ln_star = np.where(inside, ln_nodes[:, :-1] + a_c * lc + a_s * ls, -np.inf)
     star = np.argmax(ln_star, axis=1)
     ln_best_star = ln_star[rows, star]
     better = ln_best_star > ln_peak
@@ -257,8 +286,8 @@ def _peak(kernel: PlugKernel, ln_nodes: Array, plus: Array, minus: Array,
             np.where(better, kernel.x_down_m[star] - z_star[rows, star], x_peak))
 
 
-def _shaft_integral(kernel: PlugKernel, ln_nodes: Array, ln_piece: Array, plus: Array,
-                    minus: Array, num_down: Array, num_up: Array) -> Array:
+def _shaft_integral(kernel: PlugKernel, ln_nodes: Array, ln_piece: Array, a_c: Array,
+                    a_s: Array, num_down: Array, num_up: Array) -> Array:
     """∫ R_s² exp(ln σ̄) dz over every piece, summed: exact on straight pieces, GL on tapers."""
     total = np.zeros(ln_nodes.shape[0])
     straight = kernel.straight_pieces
@@ -266,34 +295,46 @@ def _shaft_integral(kernel: PlugKernel, ln_nodes: Array, ln_piece: Array, plus: 
         growth = ln_piece[:, straight]
         factor = np.ones_like(growth)
         np.divide(np.expm1(growth), growth, out=factor, where=growth != 0.0)
-        weight = kernel.shaft0_m[straight] ** 2 * kernel.length_m[straight]
-        total += (np.exp(ln_nodes[:, straight]) * factor) @ weight
+        total += (np.exp(ln_nodes[:, straight]) * factor) @ kernel.straight_weight_m3
     tapers = kernel.taper_pieces
     if tapers.size:
-        z, weight, piece = _taper_nodes(kernel, tapers, num_down, num_up)
-        lu, lv = kernel.local_lambdas(z, piece)
-        ln_q = ln_nodes[:, piece] + 0.5 * (plus[:, piece] * lu + minus[:, piece] * lv)
-        rs = kernel.shaft0_m[piece] + kernel.shaft_slope[piece] * z
-        total += np.exp(ln_q) @ (weight * rs * rs)
+        # |g| ≤ max|numerator| / min(u·v): the numerator is linear and u·v has no interior minimum
+        numerator = np.abs(np.concatenate([num_down[:, tapers], num_up[:, tapers]]))
+        panels = np.ceil(numerator.max(axis=0) * kernel.taper_reach).astype(np.int64)
+        nodes = kernel.taper_quadrature(np.maximum(panels, 1).tobytes())
+        p = nodes.piece
+        ln_q = ln_nodes[:, p] + a_c[:, p] * nodes.lambda_c + a_s * nodes.lambda_s
+        total += np.exp(ln_q) @ nodes.weight_m3
     return total
 
 
-def _taper_nodes(kernel: PlugKernel, tapers: npt.NDArray[np.intp], num_down: Array,
-                 num_up: Array) -> tuple[Array, Array, npt.NDArray[np.intp]]:
-    """Gauss–Legendre nodes over the tapered pieces, panelled so ln σ̄ moves ≤ PANEL_GROWTH."""
+@dataclass(frozen=True)
+class TaperQuadrature:
+    """Gauss–Legendre nodes over the tapered plug pieces for one choice of panel counts."""
+
+    piece: npt.NDArray[np.intp]
+    """Piece of each node"""
+    lambda_c: Array
+    """λ_c from the piece's downstream end to each node [-]"""
+    lambda_s: Array
+    """λ_s from the piece's downstream end to each node [-]"""
+    weight_m3: Array
+    """Quadrature weight × R_s² at each node [m³]"""
+
+
+def _taper_quadrature(kernel: PlugKernel, panels: list[int]) -> TaperQuadrature:
     t, w = gauss_legendre(GAUSS_ORDER)
     zs, ws, ps = [], [], []
-    for p in tapers:
-        length = kernel.length_m[p]
-        # |g| ≤ max|numerator| / min(u·v): the numerator is linear and u·v has no interior minimum
-        bound = np.max(np.abs([num_down[:, p], num_up[:, p]])) / kernel.annulus_ends_m2[p].min()
-        panels = max(1, math.ceil(bound * length / PANEL_GROWTH))
-        edges = np.linspace(0.0, length, panels + 1)
+    for p, count in zip(kernel.taper_pieces, panels, strict=True):
+        edges = np.linspace(0.0, kernel.length_m[p], count + 1)
         width = np.diff(edges)
         zs.append((edges[:-1, None] + width[:, None] * t).ravel())
         ws.append((width[:, None] * w).ravel())
-        ps.append(np.full(panels * t.size, p))
-    return np.concatenate(zs), np.concatenate(ws), np.concatenate(ps)
+        ps.append(np.full(count * t.size, p))
+    z, weight, piece = np.concatenate(zs), np.concatenate(ws), np.concatenate(ps)
+    lc, ls = kernel.local_lambdas(z, piece)
+    rs = kernel.shaft0_m[piece] + kernel.shaft_slope[piece] * z
+    return TaperQuadrature(piece, lc, ls, weight * rs * rs)
 
 
 @dataclass(frozen=True)
@@ -302,10 +343,10 @@ class PlugGrid:
 
     piece: npt.NDArray[np.intp]
     """Plug piece holding each position"""
-    lambda_u: Array
-    """Λ_u from the piece's downstream end to each position [-]"""
-    lambda_v: Array
-    """Λ_v from the piece's downstream end to each position [-]"""
+    lambda_c: Array
+    """λ_c from the piece's downstream end to each position [-]"""
+    lambda_s: Array
+    """λ_s from the piece's downstream end to each position [-]"""
 
 
 def plug_grid(kernel: PlugKernel, x_m: Array) -> PlugGrid:
@@ -317,15 +358,13 @@ def plug_grid(kernel: PlugKernel, x_m: Array) -> PlugGrid:
     # pieces run outlet-first, so x_up falls with the index: the first piece with x_up ≤ x holds x
     piece = np.clip(np.searchsorted(-x_up, -x_m, side="left"), 0, kernel.count - 1)
     z = np.clip(kernel.x_down_m[piece] - x_m, 0.0, kernel.length_m[piece])
-    lu, lv = kernel.local_lambdas(z, piece)
-    return PlugGrid(piece, lu, lv)
+    return PlugGrid(piece, *kernel.local_lambdas(z, piece))
 
 
-def ln_pressure_at(grid: PlugGrid, solution: PlugSolution, plus: Array, minus: Array) -> Array:
+def ln_pressure_at(grid: PlugGrid, solution: PlugSolution, a_c: Array, a_s: Array) -> Array:
     """ln(σ̄/σ_out) at the grid's positions for every scene, shape (N, len(grid))."""
     p = grid.piece
-    return solution.ln_nodes[:, p] + 0.5 * (plus[:, p] * grid.lambda_u
-                                            + minus[:, p] * grid.lambda_v)
+    return solution.ln_nodes[:, p] + a_c[:, p] * grid.lambda_c + a_s * grid.lambda_s
 
 
 # ---------------------------------------------------------------------------- ODE cross-check
@@ -340,7 +379,8 @@ class OdeOptions:
     rtol: float = 1e-10
     """Relative tolerance [-]"""
     atol: float = 1e-14
-    """Absolute tolerance on ln σ̄ and on the scaled integrals [-]"""
+    """Absolute tolerance on ln σ̄ [-] and on the torque integrals ∫R_s² σ̄/σ_out dx [m³]
+    (typically 1e-5 to 1e-3 m³, so 1e-14 is far below rtol)"""
     max_evaluations: int = 200_000
     """Right-hand-side evaluations allowed before the integrator is declared failed"""
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -123,10 +125,15 @@ class ModelResult:
     """Wall stress ratio ψ_w, Eq. 33 [-]"""
     plug_pieces: tuple[PlugPiece, ...]
     """Growth of the pressure on each plug piece, outlet first"""
-    profile: Profile
-    """Pressure and torque per length along x"""
+    profile_builder: Callable[[], Profile] = field(repr=False, compare=False)
+    """Builds :attr:`profile` on first use (monitoring needs the totals far more often)"""
     warnings: tuple[ModelWarning, ...] = field(default=())
     """Conditions that limit trust in the numbers, each with a stable code"""
+
+    @cached_property
+    def profile(self) -> Profile:
+        """Pressure and torque per length along x, on a grid holding every node"""
+        return self.profile_builder()
 
     @property
     def warning_codes(self) -> tuple[str, ...]:

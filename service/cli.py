@@ -60,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = commands.add_parser("bench", help="run a benchmark")
     bench.add_argument("target", choices=("model",))
     bench.add_argument("--quick", action="store_true", help="fewer repeats and settings")
+    bench.add_argument("--out", type=Path, help="output directory (default: docs/benchmarks)")
     return parser
 
 
@@ -169,7 +170,8 @@ def run_bench(args: argparse.Namespace) -> int:
         raise CliError(f"{script}: benchmark script not found (run from a source checkout)")
     namespace = runpy.run_path(str(script))
     main = namespace["main"]
-    return int(main(["--quick"] if args.quick else []))
+    argv = (["--quick"] if args.quick else []) + (["--out", str(args.out)] if args.out else [])
+    return int(main(argv))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -101,3 +101,16 @@ def test_console_script_runs_as_a_process() -> None:
                           check=False, timeout=60)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["peak_pressure_pa"] > 273000
+
+
+def test_bench_model_quick_writes_its_figures(tmp_path: Path) -> None:
+    """`plugwatch bench model --quick` runs the benchmark and writes CSV, PNG and markdown."""
+    exe = Path(sys.executable).with_name("plugwatch")
+    done = subprocess.run([str(exe), "bench", "model", "--quick", "--out", str(tmp_path)],
+                          capture_output=True, text=True, check=False, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = (tmp_path / "model_speed_accuracy.csv").read_text().splitlines()
+    assert rows[0].startswith("family,method,setting,seconds_per_eval")
+    assert any(",closed_form," in r for r in rows)
+    assert (tmp_path / "model_speed_accuracy.png").read_bytes()[:4] == b"\x89PNG"
+    assert "Targets" in (tmp_path / "model_bench.md").read_text()

@@ -1,4 +1,4 @@
-# PlugWatch: `make run` runs the demo, `make test` runs every check. Both set themselves up.
+# PlugWatch: `make run` serves the demo, `make test` runs every check. Both set themselves up.
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
@@ -14,8 +14,11 @@ $(STAMP): pyproject.toml
 
 run: $(STAMP)
 	$(BIN)/plugwatch predict --demo --format table
+	$(BIN)/plugwatch db upgrade
+	$(BIN)/plugwatch serve --demo
 
 test: $(STAMP)
+	scripts/ensure-postgres.sh
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 	$(BIN)/pytest

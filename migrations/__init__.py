@@ -1,1 +1,1 @@
-"""PlugWatch migrations package (built by its own issue)."""
+"""Alembic migrations: the only way PlugWatch's tables come to exist (``plugwatch db upgrade``)."""

@@ -25,8 +25,13 @@ from model import (
     scene_from_dict,
     thesis_sweep,
 )
+from service.auth import SCOPES
 
 EXIT_USAGE = 2
+
+
+class ServiceCliError(Exception):
+    """A service command that cannot run as asked (bad settings, schema behind head)."""
 
 
 class CliError(Exception):
@@ -56,6 +61,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     sweep = commands.add_parser("sweep", help="the thesis' 27-case sensitivity sweep")
     sweep.add_argument("--format", choices=("table", "json", "csv"), default="table")
+
+    serve = commands.add_parser("serve", help="run the REST service (uvicorn)")
+    serve.add_argument("--host", help="bind address (default PLUGWATCH_HOST or 127.0.0.1)")
+    serve.add_argument("--port", type=int, help="port (default PLUGWATCH_PORT or 8000)")
+    serve.add_argument("--demo", action="store_true",
+                       help="seed the demo feeder and feedstock and print a fresh admin key")
+
+    db = commands.add_parser("db", help="database schema (Alembic)")
+    db.add_argument("action", choices=("upgrade", "downgrade", "current"))
+    db.add_argument("revision", nargs="?", help="target revision (head / base by default)")
+
+    keys = commands.add_parser("keys", help="API keys")
+    keys.add_argument("action", choices=("create",))
+    keys.add_argument("--scope", action="append", required=True, choices=SCOPES,
+                      help="read, ingest or admin; repeat for several")
+    keys.add_argument("--name", default="cli", help="who or what the key is for")
 
     bench = commands.add_parser("bench", help="run a benchmark")
     bench.add_argument("target", choices=("model",))
@@ -188,6 +209,10 @@ def run(args: argparse.Namespace) -> int:
         print(format_sweep(args.format))
     elif args.command == "bench":
         return run_bench(args)
+    else:
+        from service import commands
+
+        return commands.run(args)
     return 0
 
 
@@ -195,7 +220,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return run(args)
-    except (CliError, ModelError) as error:
+    except (CliError, ModelError, ServiceCliError) as error:
         print(f"plugwatch: error: {error}", file=sys.stderr)
         return EXIT_USAGE
 

@@ -80,3 +80,141 @@ feedstocks = st.builds(
     walker_shaft=st.floats(0.6, 1.4),
 )
 backpressures = st.floats(1e3, 2e6)
+
+
+# ------------------------------------------------------------------ storage and service
+
+import uuid  # noqa: E402
+from collections.abc import Iterator  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import psycopg  # noqa: E402
+import pytest  # noqa: E402
+from fastapi.testclient import TestClient  # noqa: E402
+from sqlalchemy import text  # noqa: E402
+
+PG_ADMIN_DSN = "host=127.0.0.1 port=5432 user=postgres dbname=test"
+
+
+def _pg_admin() -> psycopg.Connection:
+    try:
+        return psycopg.connect(PG_ADMIN_DSN, autocommit=True, connect_timeout=5)
+    except psycopg.OperationalError as error:
+        pytest.fail(f"PostgreSQL is unreachable at 127.0.0.1:5432 ({error}); "
+                    "run scripts/ensure-postgres.sh — storage tests never skip", pytrace=False)
+
+
+@pytest.fixture(scope="session")
+def postgresql_url() -> Iterator[str]:
+    """A fresh PostgreSQL database for this test session, dropped afterwards."""
+    name = f"plugwatch_test_{uuid.uuid4().hex[:12]}"
+    with _pg_admin() as admin:
+        admin.execute(f'CREATE DATABASE "{name}"')
+    yield f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}"
+    with _pg_admin() as admin:
+        admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@pytest.fixture(scope="session")
+def sqlite_url(tmp_path_factory: pytest.TempPathFactory) -> str:
+    return f"sqlite:///{tmp_path_factory.mktemp('sqlite') / 'plugwatch.db'}"
+
+
+@pytest.fixture(scope="session", params=["sqlite", "postgresql"])
+def migrated_url(request: pytest.FixtureRequest) -> str:
+    """A database URL on each engine, migrated to head once per session."""
+    from service.db import upgrade
+
+    url: str = request.getfixturevalue(f"{request.param}_url")
+    upgrade(url)
+    return url
+
+
+TABLES = ("readings", "feedstock_assignments", "feeders", "feedstocks", "api_keys")
+
+
+@pytest.fixture
+def db_url(migrated_url: str) -> Iterator[str]:
+    """The migrated database, emptied after each test."""
+    yield migrated_url
+    from service.db import make_engine
+
+    engine = make_engine(migrated_url)
+    with engine.begin() as conn:
+        if engine.dialect.name == "postgresql":
+            conn.execute(text(f"TRUNCATE {', '.join(TABLES)} RESTART IDENTITY CASCADE"))
+        else:
+            for table in TABLES:
+                conn.execute(text(f"DELETE FROM {table}"))
+    engine.dispose()
+
+
+@pytest.fixture
+def settings(db_url: str, tmp_path: Path) -> object:
+    from service.settings import Settings
+
+    return Settings(database_url=db_url, data_dir=tmp_path, max_body_bytes=4 * 1024 * 1024)
+
+
+@pytest.fixture
+def client(settings: object) -> Iterator[TestClient]:
+    from service.api.app import create_app
+
+    app = create_app(settings)  # type: ignore[arg-type]
+    with TestClient(app) as test_client:
+        yield test_client
+    app.state.plugwatch.engine.dispose()
+
+
+def make_key(settings: object, *scopes: str) -> dict[str, str]:
+    """Authorization headers for a fresh key with ``scopes``."""
+    from service.auth import create_key
+    from service.db import make_engine, session_factory
+
+    engine = make_engine(settings.resolved_database_url)  # type: ignore[attr-defined]
+    with session_factory(engine)() as session:
+        key = create_key(session, "test", scopes, settings.secret_key)  # type: ignore[attr-defined]
+        session.commit()
+    engine.dispose()
+    return {"Authorization": f"Bearer {key}"}
+
+
+@pytest.fixture
+def admin(settings: object) -> dict[str, str]:
+    return make_key(settings, "admin")
+
+
+@pytest.fixture
+def reader(settings: object) -> dict[str, str]:
+    return make_key(settings, "read")
+
+
+@pytest.fixture
+def ingester(settings: object) -> dict[str, str]:
+    return make_key(settings, "ingest")
+
+
+DEMO_GEOMETRY_JSON = {
+    "nodes": [{"x_m": 0.0, "case_radius_m": 0.0381, "shaft_radius_m": 0.0159},
+              {"x_m": 0.25, "case_radius_m": 0.0381, "shaft_radius_m": 0.0159},
+              {"x_m": 0.33, "case_radius_m": 0.0245, "shaft_radius_m": 0.0159},
+              {"x_m": 0.5, "case_radius_m": 0.0245, "shaft_radius_m": 0.0159}],
+    "hopper_end_m": 0.15, "flight_end_m": 0.33, "pitch_m": 0.0508, "flight_thickness_m": 0.0064,
+}
+DRIVE_JSON = {"motor_rated_torque_nm": 95.0, "gear_ratio": 25.0, "drive_efficiency": 0.92,
+              "rated_screw_speed_rad_s": 6.0}
+FEEDSTOCK_JSON = {"name": "corn stover", "wall_friction_angle_deg": 21.8,
+                  "internal_friction_angle_deg": 50.0, "source": "DEM"}
+
+
+@pytest.fixture
+def feeder(client: TestClient, admin: dict[str, str]) -> dict[str, object]:
+    """A feeder with a feedstock, created through the API."""
+    fs = client.post("/v1/feedstocks", json=FEEDSTOCK_JSON, headers=admin)
+    assert fs.status_code == 201, fs.text
+    body = {"name": "feeder A", "geometry": DEMO_GEOMETRY_JSON, "drive": DRIVE_JSON,
+            "feedstock_id": fs.json()["id"], "max_plug_pressure_pa": 5e6}
+    made = client.post("/v1/feeders", json=body, headers=admin)
+    assert made.status_code == 201, made.text
+    result: dict[str, object] = made.json()
+    return result

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import converging_plug_geometry, geometries, variable_pitch_geometry
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import converging_plug_geometry, geometries, variable_pitch_geometry
 from model import (
     Feedstock,
     Geometry,

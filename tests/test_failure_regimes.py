@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from conftest import converging_plug_geometry, scene, straight_geometry
 
+from conftest import converging_plug_geometry, scene, straight_geometry
 from model import (
     Feedstock,
     Geometry,

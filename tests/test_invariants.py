@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 import pytest
-from conftest import backpressures, feedstocks, geometries
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import backpressures, feedstocks, geometries
 from model import (
     Feedstock,
     Geometry,

@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 import pytest
-from conftest import converging_plug_geometry, straight_geometry
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import converging_plug_geometry, straight_geometry
 from model import Feedstock, Scene, WarningCode, evaluate, psi_w
 from model.feedstock import taper_coefficients
 

@@ -4,9 +4,9 @@ the model code was not tuned on: the issue asks for 1e-6; the closed form reache
 from __future__ import annotations
 
 import pytest
-from conftest import converging_plug_geometry, feedstocks, geometries, variable_pitch_geometry
 from hypothesis import given, settings
 
+from conftest import converging_plug_geometry, feedstocks, geometries, variable_pitch_geometry
 from model import Feedstock, Geometry, ModelRangeError, Scene, demo_scene, evaluate
 from model.reference import reference_evaluate
 

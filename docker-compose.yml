@@ -1,0 +1,42 @@
+# PlugWatch with PostgreSQL.
+#   PLUGWATCH_SECRET_KEY=$(python3 -c 'import secrets; print(secrets.token_hex(32))') \
+#     docker compose up -d
+# PLUGWATCH_SECRET_KEY is required (no default secret ships); POSTGRES_PASSWORD defaults to
+# "plugwatch" and should be set for anything beyond a local trial. Migrations are applied on
+# every start, before the service listens on port 8000.
+services:
+  db:
+    image: postgres:15-alpine
+    environment:
+      POSTGRES_USER: plugwatch
+      POSTGRES_PASSWORD: "${POSTGRES_PASSWORD:-plugwatch}"
+      POSTGRES_DB: plugwatch
+    volumes:
+      - pgdata:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD", "pg_isready", "-U", "plugwatch", "-d", "plugwatch"]
+      interval: 5s
+      timeout: 5s
+      retries: 10
+    restart: unless-stopped
+
+  plugwatch:
+    build: .
+    depends_on:
+      db:
+        condition: service_healthy
+    environment:
+      PLUGWATCH_DATABASE_URL: "postgresql+psycopg://plugwatch:${POSTGRES_PASSWORD:-plugwatch}@db:5432/plugwatch"
+      PLUGWATCH_MODE: production
+      PLUGWATCH_SECRET_KEY: "${PLUGWATCH_SECRET_KEY:?set PLUGWATCH_SECRET_KEY}"
+      PLUGWATCH_DATA_DIR: /data
+    command: ["sh", "-c", "plugwatch db upgrade && plugwatch serve --host 0.0.0.0 --port 8000"]
+    ports:
+      - "8000:8000"
+    volumes:
+      - plugwatch-data:/data
+    restart: unless-stopped
+
+volumes:
+  pgdata: {}
+  plugwatch-data: {}

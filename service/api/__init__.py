@@ -1,0 +1,1 @@
+"""The control-room REST API (FastAPI), versioned under /v1."""

@@ -1,0 +1,70 @@
+"""FastAPI dependencies as ``Annotated`` aliases: the database session and API-key scopes."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.auth import allows, verify_key
+from service.ingest import IngestPipeline
+from service.settings import Settings
+
+
+@dataclass
+class AppState:
+    """What the app holds for its lifetime."""
+
+    settings: Settings
+    engine: Engine
+    sessions: sessionmaker[Session]
+    pipeline: IngestPipeline
+
+
+def app_state(request: Request) -> AppState:
+    state: AppState = request.app.state.plugwatch
+    return state
+
+
+def db_session(state: Annotated[AppState, Depends(app_state)]) -> Iterator[Session]:
+    with state.sessions() as session:
+        yield session
+
+
+State = Annotated[AppState, Depends(app_state)]
+SessionDep = Annotated[Session, Depends(db_session)]
+
+
+def _presented_key(request: Request) -> str | None:
+    header = request.headers.get("authorization", "")
+    if header.lower().startswith("bearer "):
+        return header[7:].strip()
+    return request.headers.get("x-api-key")
+
+
+def require(scope: str) -> Callable[..., None]:
+    """A dependency that admits only keys granting ``scope`` (401 without one, 403 if short)."""
+
+    def check(request: Request, state: State) -> None:
+        presented = _presented_key(request)
+        if not presented:
+            raise HTTPException(401, "API key required (Authorization: Bearer <key>)",
+                                headers={"WWW-Authenticate": "Bearer"})
+        with state.sessions() as session:
+            row = verify_key(session, presented, state.settings.secret_key)
+        if row is None:
+            raise HTTPException(401, "invalid or revoked API key",
+                                headers={"WWW-Authenticate": "Bearer"})
+        if not allows(row, scope):
+            raise HTTPException(403, f"this key lacks the {scope!r} scope")
+
+    return check
+
+
+ReadScope = Depends(require("read"))
+IngestScope = Depends(require("ingest"))
+AdminScope = Depends(require("admin"))

@@ -1,0 +1,281 @@
+"""The /v1 routes: feedstocks, feeders, readings, predictions, the stateless model, status."""
+
+from __future__ import annotations
+
+import re
+from datetime import UTC, datetime, timedelta
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query, Response
+from pydantic import AwareDatetime
+
+from model import ModelError, scene_from_dict
+from model.scene_io import SceneIn
+from service.api.deps import AdminScope, IngestScope, ReadScope, SessionDep, State
+from service.api.schemas import (
+    AssignmentCreate,
+    AssignmentPublic,
+    Bucket,
+    FeederCreate,
+    FeederPublic,
+    FeederUpdate,
+    FeedstockCreate,
+    FeedstockPublic,
+    FeedstockUpdate,
+    IngestPublic,
+    Point,
+    ReadingsBatch,
+    ReadingsPublic,
+)
+from service.channels import BY_CODE, BY_NAME, SOURCES, from_us, now_us, to_us
+from service.errors import FieldProblem, InvalidInputError, MissingInputError
+from service.feeders import (
+    assign_feedstock,
+    assignment_public,
+    assignments,
+    create_feeder,
+    create_feedstock,
+    delete_feeder,
+    delete_feedstock,
+    feeder_public,
+    feedstock_public,
+    get_feeder,
+    get_feedstock,
+    list_feeders,
+    list_feedstocks,
+    update_feeder,
+    update_feedstock,
+)
+from service.predictions import REACTOR, predict, unit_for
+from service.readings import bucketed, latest_per_channel, raw_points
+
+router = APIRouter(prefix="/v1")
+
+Start = Annotated[AwareDatetime | None, Query(description="From (inclusive); end − 1 h if absent")]
+End = Annotated[AwareDatetime | None, Query(description="To (exclusive); now if absent")]
+At = Annotated[AwareDatetime | None, Query(description="When; now if absent")]
+
+# --------------------------------------------------------------------------- feedstocks
+
+
+@router.get("/feedstocks", dependencies=[ReadScope], tags=["feedstocks"])
+def feedstocks_list(session: SessionDep) -> list[FeedstockPublic]:
+    return [feedstock_public(r) for r in list_feedstocks(session)]
+
+
+@router.post("/feedstocks", status_code=201, dependencies=[AdminScope], tags=["feedstocks"])
+def feedstocks_create(body: FeedstockCreate, session: SessionDep) -> FeedstockPublic:
+    row = create_feedstock(session, body)
+    session.commit()
+    return feedstock_public(row)
+
+
+@router.get("/feedstocks/{feedstock_id}", dependencies=[ReadScope], tags=["feedstocks"])
+def feedstocks_get(feedstock_id: int, session: SessionDep) -> FeedstockPublic:
+    return feedstock_public(get_feedstock(session, feedstock_id))
+
+
+@router.patch("/feedstocks/{feedstock_id}", dependencies=[AdminScope], tags=["feedstocks"])
+def feedstocks_update(feedstock_id: int, body: FeedstockUpdate,
+                      session: SessionDep) -> FeedstockPublic:
+    row = update_feedstock(session, feedstock_id, body)
+    session.commit()
+    return feedstock_public(row)
+
+
+@router.delete("/feedstocks/{feedstock_id}", status_code=204, dependencies=[AdminScope],
+               tags=["feedstocks"])
+def feedstocks_delete(feedstock_id: int, session: SessionDep) -> Response:
+    delete_feedstock(session, feedstock_id)
+    session.commit()
+    return Response(status_code=204)
+
+
+# ------------------------------------------------------------------------------ feeders
+
+
+@router.get("/feeders", dependencies=[ReadScope], tags=["feeders"])
+def feeders_list(session: SessionDep) -> list[FeederPublic]:
+    return [feeder_public(session, r) for r in list_feeders(session)]
+
+
+@router.post("/feeders", status_code=201, dependencies=[AdminScope], tags=["feeders"])
+def feeders_create(body: FeederCreate, session: SessionDep) -> FeederPublic:
+    row = create_feeder(session, body)
+    session.commit()
+    return feeder_public(session, row)
+
+
+@router.get("/feeders/{feeder_id}", dependencies=[ReadScope], tags=["feeders"])
+def feeders_get(feeder_id: int, session: SessionDep) -> FeederPublic:
+    return feeder_public(session, get_feeder(session, feeder_id))
+
+
+@router.patch("/feeders/{feeder_id}", dependencies=[AdminScope], tags=["feeders"])
+def feeders_update(feeder_id: int, body: FeederUpdate, session: SessionDep) -> FeederPublic:
+    row = update_feeder(session, feeder_id, body)
+    session.commit()
+    return feeder_public(session, row)
+
+
+@router.delete("/feeders/{feeder_id}", status_code=204, dependencies=[AdminScope],
+               tags=["feeders"])
+def feeders_delete(feeder_id: int, session: SessionDep) -> Response:
+    delete_feeder(session, feeder_id)
+    session.commit()
+    return Response(status_code=204)
+
+
+@router.post("/feeders/{feeder_id}/feedstock", status_code=201, dependencies=[AdminScope],
+             tags=["feeders"])
+def feeders_assign(feeder_id: int, body: AssignmentCreate,
+                   session: SessionDep) -> AssignmentPublic:
+    start = to_us(body.at) if body.at else now_us()
+    row = assign_feedstock(session, feeder_id, body.feedstock_id, start, body.note)
+    session.commit()
+    return assignment_public(row)
+
+
+@router.get("/feeders/{feeder_id}/feedstock/history", dependencies=[ReadScope],
+            tags=["feeders"])
+def feeders_feedstock_history(feeder_id: int, session: SessionDep) -> list[AssignmentPublic]:
+    get_feeder(session, feeder_id)
+    return [assignment_public(r) for r in assignments(session, feeder_id)]
+
+
+# ----------------------------------------------------------------------------- readings
+
+
+@router.post("/readings", dependencies=[IngestScope], tags=["readings"])
+def readings_ingest(body: ReadingsBatch, state: State) -> IngestPublic:
+    """Store a batch of up to 10,000 readings atomically; re-sent readings are duplicates."""
+    result = state.pipeline.ingest(body.readings)
+    return IngestPublic(received=result.received, stored=result.stored,
+                        duplicates=result.duplicates, derived=result.derived)
+
+
+_DURATION = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ms|s|m|h|d)?\s*$")
+_UNIT_S = {"ms": 1e-3, "s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0, None: 1.0}
+
+
+def parse_bucket_s(text: str) -> float:
+    """A bucket width: seconds, or a number with ms, s, m, h or d (``10s``, ``5m``)."""
+    match = _DURATION.match(text)
+    if not match or float(match.group(1)) <= 0:
+        raise InvalidInputError([FieldProblem("query.bucket", f"{text!r} is not a positive "
+                                              "duration like 500ms, 10s, 5m, 1h")])
+    return float(match.group(1)) * _UNIT_S[match.group(2)]
+
+
+def _window(start: datetime | None, end: datetime | None) -> tuple[int, int]:
+    end = end or datetime.now(UTC)
+    start = start or end - timedelta(hours=1)
+    if start >= end:
+        raise InvalidInputError([FieldProblem("query.start", "must be before end")])
+    return to_us(start), to_us(end)
+
+
+def _channel(name: str) -> int:
+    channel = BY_NAME.get(name)
+    if channel is None:
+        raise InvalidInputError([FieldProblem("query.channel", f"unknown channel {name!r}; "
+                                              f"known: {', '.join(BY_NAME)}")])
+    return channel.code
+
+
+@router.get("/feeders/{feeder_id}/readings", dependencies=[ReadScope], tags=["readings"])
+def readings_query(
+    feeder_id: int, session: SessionDep,
+    channel: Annotated[str, Query(description="Channel name, e.g. screw_torque_nm")],
+    start: Start = None, end: End = None,
+    bucket: Annotated[str | None, Query(description="Downsample: 500ms, 10s, 5m, 1h")] = None,
+    limit: Annotated[int, Query(ge=1, le=100_000, description="Most raw points")] = 10_000,
+) -> ReadingsPublic:
+    get_feeder(session, feeder_id)
+    code = _channel(channel)
+    start_us, end_us = _window(start, end)
+    conn = session.connection()
+    if bucket is None:
+        points = [Point(time=from_us(p.ts_us), value=p.value, source=SOURCES[p.source])
+                  for p in raw_points(conn, feeder_id, code, start_us, end_us, limit)]
+        return ReadingsPublic(feeder_id=feeder_id, channel=channel, points=points)
+    bucket_s = parse_bucket_s(bucket)
+    rows = bucketed(conn, feeder_id, code, start_us, end_us, max(1, round(bucket_s * 1e6)))
+    buckets = [Bucket(start=from_us(b.start_us), min=b.min, max=b.max, mean=b.mean,
+                      count=b.count) for b in rows]
+    return ReadingsPublic(feeder_id=feeder_id, channel=channel, buckets=buckets,
+                          bucket_s=bucket_s)
+
+
+# -------------------------------------------------------------------------- predictions
+
+
+@router.get("/feeders/{feeder_id}/prediction", dependencies=[ReadScope], tags=["model"])
+def prediction_now(feeder_id: int, session: SessionDep, at: At = None) -> dict[str, Any]:
+    """The model for the feeder's feedstock and latest reactor pressure at ``at``."""
+    return predict(session, feeder_id, to_us(at) if at else now_us()).as_dict()
+
+
+@router.get("/feeders/{feeder_id}/prediction/history", dependencies=[ReadScope],
+            tags=["model"])
+def prediction_history(
+    feeder_id: int, session: SessionDep, start: Start = None, end: End = None,
+    bucket: Annotated[str, Query(description="Bucket width: 10s, 1m, 1h")] = "1m",
+) -> dict[str, Any]:
+    """Measured against predicted screw torque, bucket by bucket."""
+    get_feeder(session, feeder_id)
+    start_us, end_us = _window(start, end)
+    bucket_us = max(1, round(parse_bucket_s(bucket) * 1e6))
+    conn = session.connection()
+    torque = bucketed(conn, feeder_id, BY_NAME["screw_torque_nm"].code, start_us, end_us,
+                      bucket_us)
+    pressure = {b.start_us: b.mean for b in bucketed(conn, feeder_id, REACTOR.code, start_us,
+                                                     end_us, bucket_us)}
+    points = []
+    for b in torque:
+        point: dict[str, Any] = {"start": from_us(b.start_us).isoformat(),
+                                 "measured_torque_nm": b.mean, "count": b.count,
+                                 "reactor_pressure_pa": pressure.get(b.start_us),
+                                 "predicted_torque_nm": None, "ratio": None}
+        if point["reactor_pressure_pa"] is not None:
+            try:
+                unit, _, _ = unit_for(session, feeder_id, b.start_us)
+            except MissingInputError:
+                points.append(point)
+                continue
+            predicted = unit.torque.total_nm * max(point["reactor_pressure_pa"], 0.0)
+            point["predicted_torque_nm"] = predicted
+            point["ratio"] = b.mean / predicted if predicted > 0 else None
+        points.append(point)
+    return {"feeder_id": feeder_id, "bucket_s": bucket_us / 1e6, "points": points}
+
+
+@router.post("/model/evaluate", dependencies=[ReadScope], tags=["model"])
+def model_evaluate(body: SceneIn) -> dict[str, Any]:
+    """Evaluate any scene (stateless); same JSON as ``plugwatch predict``."""
+    from model import evaluate
+
+    try:
+        return evaluate(scene_from_dict(body.model_dump())).as_dict()
+    except ModelError as error:
+        field = getattr(error, "field", "body")
+        raise InvalidInputError([FieldProblem(f"body.{field}", getattr(error, "reason",
+                                                                       str(error)))]) from None
+
+
+@router.get("/feeders/{feeder_id}/status", dependencies=[ReadScope], tags=["feeders"])
+def feeder_status(feeder_id: int, session: SessionDep) -> dict[str, Any]:
+    """Latest value and age of every channel, and the current prediction, in one call."""
+    feeder = get_feeder(session, feeder_id)
+    now = now_us()
+    latest = latest_per_channel(session.connection(), feeder_id, now)
+    channels = {BY_CODE[c].name: {"value": p.value, "time": from_us(p.ts_us).isoformat(),
+                                  "age_s": (now - p.ts_us) / 1e6, "source": SOURCES[p.source]}
+                for c, p in latest.items()}
+    try:
+        prediction: dict[str, Any] | None = predict(session, feeder_id, now).as_dict()
+        reason = None
+    except MissingInputError as error:
+        prediction, reason = None, str(error)
+    return {"feeder_id": feeder_id, "name": feeder.name, "time": from_us(now).isoformat(),
+            "channels": channels, "prediction": prediction, "prediction_unavailable": reason}

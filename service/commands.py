@@ -1,0 +1,105 @@
+"""The service's CLI commands: serve, db, keys (kept apart from the model CLI's imports)."""
+
+from __future__ import annotations
+
+import argparse
+
+from pydantic import ValidationError
+from sqlalchemy import select
+
+from model import demo_feedstock, demo_geometry
+from model.scene_io import GeometryIn
+from service.api.schemas import Drive, FeederCreate, FeedstockCreate
+from service.auth import create_key
+from service.cli import ServiceCliError
+from service.db import (
+    SchemaNotAtHeadError,
+    current_revision,
+    downgrade,
+    make_engine,
+    session_factory,
+    upgrade,
+)
+from service.feeders import create_feeder, create_feedstock
+from service.settings import Settings, get_settings
+from service.tables import FeederRow
+
+DEMO_FEEDER = "demo feeder"
+DEMO_DRIVE = Drive(motor_rated_torque_nm=95.0, gear_ratio=25.0, drive_efficiency=0.92,
+                   rated_screw_speed_rad_s=6.0)
+"""A 15 kW, 1500 rpm motor through a 25:1 gearbox: 2185 N·m rated at the screw [N·m]"""
+
+
+def load_settings() -> Settings:
+    try:
+        return get_settings()
+    except ValidationError as error:
+        detail = error.errors()[0]
+        field = ".".join(str(p) for p in detail["loc"]) or "settings"
+        raise ServiceCliError(f"settings: {field}: {detail['msg']}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    settings = load_settings()
+    url = settings.resolved_database_url
+    if args.command == "db":
+        if args.action == "upgrade":
+            upgrade(url, args.revision or "head")
+        elif args.action == "downgrade":
+            downgrade(url, args.revision or "base")
+        print(f"database schema at {current_revision(make_engine(url)) or 'base'} ({_safe(url)})")
+        return 0
+    if args.command == "keys":
+        with session_factory(make_engine(url))() as session:
+            key = create_key(session, args.name, args.scope, settings.secret_key)
+            session.commit()
+        print(key)
+        return 0
+    return serve(settings, args)
+
+
+def _safe(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+
+
+def seed_demo(settings: Settings) -> str:
+    """Create the demo feedstock and feeder if absent; return a fresh admin key."""
+    with session_factory(make_engine(settings.resolved_database_url))() as session:
+        if session.scalars(select(FeederRow).where(FeederRow.name == DEMO_FEEDER)).first() is None:
+            fs = demo_feedstock()
+            feedstock = create_feedstock(session, FeedstockCreate(
+                name=fs.name, wall_friction_angle_deg=fs.wall_friction_angle_deg,
+                internal_friction_angle_deg=fs.internal_friction_angle_deg,
+                source="thesis DEM: μ_pb 0.4 (Eq. 81), μ_pp 0.5 (Fig. 6.5)"))
+            g = demo_geometry()
+            geometry = GeometryIn(nodes=[{"x_m": n.x_m, "case_radius_m": n.case_radius_m,
+                                          "shaft_radius_m": n.shaft_radius_m} for n in g.nodes],
+                                  hopper_end_m=g.hopper_end_m, flight_end_m=g.flight_end_m,
+                                  pitch_m=g.pitch_m, flight_thickness_m=g.flight_thickness_m)
+            create_feeder(session, FeederCreate(name=DEMO_FEEDER, geometry=geometry,
+                                                drive=DEMO_DRIVE, feedstock_id=feedstock.id,
+                                                max_plug_pressure_pa=5e6))
+        key = create_key(session, "demo", ["admin"], settings.secret_key)
+        session.commit()
+    return key
+
+
+def serve(settings: Settings, args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from service.api.app import create_app
+
+    host, port = args.host or settings.host, args.port or settings.port
+    try:
+        app = create_app(settings)
+    except SchemaNotAtHeadError as error:
+        raise ServiceCliError(str(error)) from None
+    if args.demo:
+        key = seed_demo(settings)
+        print(f"PlugWatch on http://{host}:{port}  (API docs: http://{host}:{port}/docs)")
+        print(f"admin API key (shown once): {key}")
+        print(f"try: curl -H 'Authorization: Bearer {key}' http://{host}:{port}/v1/feeders")
+    uvicorn.run(app, host=host, port=port, log_level="info")
+    return 0

@@ -1,0 +1,205 @@
+"""Feeders, feedstocks and the history of which feedstock a feeder ran from."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from model import Feedstock, Geometry, ModelInputError
+from model.scene_io import GeometryIn
+from service.api.schemas import (
+    AssignmentPublic,
+    Drive,
+    FeederCreate,
+    FeederPublic,
+    FeederUpdate,
+    FeedstockCreate,
+    FeedstockPublic,
+    FeedstockUpdate,
+)
+from service.channels import from_us, now_us
+from service.errors import ConflictError, FieldProblem, InvalidInputError, NotFoundError
+from service.tables import FeederRow, FeedstockAssignmentRow, FeedstockRow
+
+FEEDSTOCK_FIELDS = ("wall_friction_angle_deg", "internal_friction_angle_deg", "walker_case",
+                    "walker_shaft")
+
+
+def model_feedstock(row: FeedstockRow) -> Feedstock:
+    return Feedstock(row.wall_friction_angle_deg, row.internal_friction_angle_deg,
+                     row.walker_case, row.walker_shaft, row.name)
+
+
+def model_geometry(row: FeederRow) -> Geometry:
+    return GeometryIn.model_validate(row.geometry).to_model()
+
+
+def _check_feedstock(values: dict[str, Any]) -> None:
+    try:
+        Feedstock(*(values[f] for f in FEEDSTOCK_FIELDS))
+    except ModelInputError as error:
+        raise InvalidInputError([FieldProblem(error.field.removeprefix("feedstock."),
+                                              error.reason)]) from None
+
+
+def _check_geometry(geometry: GeometryIn) -> None:
+    try:
+        geometry.to_model()
+    except ModelInputError as error:
+        raise InvalidInputError([FieldProblem(error.field, error.reason)]) from None
+
+
+def _flush_unique(session: Session, what: str) -> None:
+    try:
+        session.flush()
+    except IntegrityError:
+        session.rollback()
+        raise ConflictError(f"{what} already exists") from None
+
+
+# ------------------------------------------------------------------------------ feedstocks
+
+
+def feedstock_public(row: FeedstockRow) -> FeedstockPublic:
+    return FeedstockPublic(id=row.id, name=row.name, source=row.source,
+                           created_at=from_us(row.created_us),
+                           **{f: getattr(row, f) for f in FEEDSTOCK_FIELDS})
+
+
+def get_feedstock(session: Session, feedstock_id: int) -> FeedstockRow:
+    row = session.get(FeedstockRow, feedstock_id)
+    if row is None:
+        raise NotFoundError("feedstock", feedstock_id)
+    return row
+
+
+def list_feedstocks(session: Session) -> list[FeedstockRow]:
+    return list(session.scalars(select(FeedstockRow).order_by(FeedstockRow.id)))
+
+
+def create_feedstock(session: Session, data: FeedstockCreate) -> FeedstockRow:
+    values = data.model_dump()
+    _check_feedstock(values)
+    row = FeedstockRow(created_us=now_us(), **values)
+    session.add(row)
+    _flush_unique(session, f"feedstock named {data.name!r}")
+    return row
+
+
+def update_feedstock(session: Session, feedstock_id: int, data: FeedstockUpdate) -> FeedstockRow:
+    row = get_feedstock(session, feedstock_id)
+    changes = data.model_dump(exclude_unset=True, exclude_none=True)
+    merged = {f: changes.get(f, getattr(row, f)) for f in FEEDSTOCK_FIELDS}
+    _check_feedstock(merged)
+    for key, value in changes.items():
+        setattr(row, key, value)
+    _flush_unique(session, f"feedstock named {changes.get('name')!r}")
+    return row
+
+
+def delete_feedstock(session: Session, feedstock_id: int) -> None:
+    row = get_feedstock(session, feedstock_id)
+    used = session.scalars(select(FeedstockAssignmentRow.id).where(
+        FeedstockAssignmentRow.feedstock_id == feedstock_id).limit(1)).first()
+    if used is not None:
+        raise ConflictError(f"feedstock {feedstock_id} is in a feeder's history; keep it")
+    session.delete(row)
+
+
+# --------------------------------------------------------------------------------- feeders
+
+
+def get_feeder(session: Session, feeder_id: int) -> FeederRow:
+    row = session.get(FeederRow, feeder_id)
+    if row is None:
+        raise NotFoundError("feeder", feeder_id)
+    return row
+
+
+def list_feeders(session: Session) -> list[FeederRow]:
+    return list(session.scalars(select(FeederRow).order_by(FeederRow.id)))
+
+
+def feeder_public(session: Session, row: FeederRow) -> FeederPublic:
+    drive = Drive(motor_rated_torque_nm=row.motor_rated_torque_nm, gear_ratio=row.gear_ratio,
+                  drive_efficiency=row.drive_efficiency,
+                  rated_screw_speed_rad_s=row.rated_screw_speed_rad_s)
+    current = assignment_at(session, row.id, now_us())
+    return FeederPublic(id=row.id, name=row.name, geometry=row.geometry, drive=drive,
+                        rated_screw_torque_nm=drive.rated_screw_torque_nm,
+                        trailing_flight=row.trailing_flight,
+                        max_plug_pressure_pa=row.max_plug_pressure_pa, bands=row.bands,
+                        feedstock_id=current.feedstock_id if current else None,
+                        created_at=from_us(row.created_us))
+
+
+def create_feeder(session: Session, data: FeederCreate) -> FeederRow:
+    _check_geometry(data.geometry)
+    row = FeederRow(name=data.name, geometry=data.geometry.model_dump(mode="json"),
+                    trailing_flight=data.trailing_flight,
+                    max_plug_pressure_pa=data.max_plug_pressure_pa, bands=data.bands,
+                    created_us=now_us(), **data.drive.model_dump())
+    session.add(row)
+    _flush_unique(session, f"feeder named {data.name!r}")
+    if data.feedstock_id is not None:
+        # the feedstock a feeder is configured with also covers data older than the config
+        assign_feedstock(session, row.id, data.feedstock_id, 0, "initial")
+    return row
+
+
+def update_feeder(session: Session, feeder_id: int, data: FeederUpdate) -> FeederRow:
+    row = get_feeder(session, feeder_id)
+    if data.geometry is not None:
+        _check_geometry(data.geometry)
+        row.geometry = data.geometry.model_dump(mode="json")
+    if data.drive is not None:
+        for key, value in data.drive.model_dump().items():
+            setattr(row, key, value)
+    for key in ("name", "trailing_flight", "max_plug_pressure_pa", "bands"):
+        if key in data.model_fields_set:
+            setattr(row, key, getattr(data, key))
+    _flush_unique(session, f"feeder named {data.name!r}")
+    return row
+
+
+def delete_feeder(session: Session, feeder_id: int) -> None:
+    session.delete(get_feeder(session, feeder_id))
+
+
+# ------------------------------------------------------------------------------- history
+
+
+def assign_feedstock(session: Session, feeder_id: int, feedstock_id: int, start_us: int,
+                     note: str = "") -> FeedstockAssignmentRow:
+    """Record that ``feeder_id`` runs ``feedstock_id`` from ``start_us`` on."""
+    get_feeder(session, feeder_id)
+    get_feedstock(session, feedstock_id)
+    row = FeedstockAssignmentRow(feeder_id=feeder_id, feedstock_id=feedstock_id,
+                                 start_us=start_us, note=note)
+    session.add(row)
+    session.flush()
+    return row
+
+
+def assignment_at(session: Session, feeder_id: int, ts_us: int) -> FeedstockAssignmentRow | None:
+    """The feedstock assignment holding at ``ts_us`` (the latest that started at or before)."""
+    return session.scalars(
+        select(FeedstockAssignmentRow)
+        .where(FeedstockAssignmentRow.feeder_id == feeder_id,
+               FeedstockAssignmentRow.start_us <= ts_us)
+        .order_by(FeedstockAssignmentRow.start_us.desc(), FeedstockAssignmentRow.id.desc())
+        .limit(1)).first()
+
+
+def assignments(session: Session, feeder_id: int) -> list[FeedstockAssignmentRow]:
+    return list(session.scalars(
+        select(FeedstockAssignmentRow).where(FeedstockAssignmentRow.feeder_id == feeder_id)
+        .order_by(FeedstockAssignmentRow.start_us, FeedstockAssignmentRow.id)))
+
+
+def assignment_public(row: FeedstockAssignmentRow) -> AssignmentPublic:
+    return AssignmentPublic(feeder_id=row.feeder_id, feedstock_id=row.feedstock_id,
+                            start=from_us(row.start_us), note=row.note)

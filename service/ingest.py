@@ -1,0 +1,170 @@
+"""The one ingest pipeline every reading takes (HTTP, CAN, replay, simulator).
+
+validate → drive conversion → bulk store → hooks (the alarm engine) — one transaction per batch:
+either every reading of a batch is stored, or none is. A re-sent reading (same feeder, channel
+and time) is a no-op, counted as a duplicate.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any, Protocol
+
+from sqlalchemy import Connection, Engine, select
+
+from service.channels import BY_NAME, EARLIEST, SOURCE_CODE, SOURCES, now_us, to_us
+from service.errors import FieldProblem, InvalidInputError
+from service.tables import FeederRow
+
+SCREW_TORQUE = BY_NAME["screw_torque_nm"]
+MOTOR_TORQUE = BY_NAME["motor_torque_pct"]
+DRIVE_SOURCE = SOURCE_CODE["drive"]
+EARLIEST_US = to_us(EARLIEST)
+
+
+class RawReading(Protocol):
+    """What an adapter hands the pipeline (``ReadingIn`` from HTTP is one)."""
+
+    feeder_id: int
+    time: datetime
+    channel: str
+    value: float
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
+class Reading:
+    """A validated reading as stored."""
+
+    feeder_id: int
+    channel: int
+    ts_us: int
+    value: float
+    source: int
+
+
+@dataclass(frozen=True, slots=True)
+class IngestResult:
+    received: int
+    stored: int
+    duplicates: int
+    derived: int
+    readings: tuple[Reading, ...]
+
+
+Hook = Callable[[Connection, Sequence[Reading]], None]
+"""Runs inside the batch's transaction after the readings are stored (the alarm engine)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Drive:
+    screw_torque_per_pct_nm: float
+
+
+class IngestPipeline:
+    """Validates, converts and stores batches of readings on one engine."""
+
+    def __init__(self, engine: Engine, *, max_batch: int = 10_000,
+                 future_tolerance_s: float = 300.0) -> None:
+        self.engine = engine
+        self.max_batch = max_batch
+        self.future_tolerance_us = int(future_tolerance_s * 1e6)
+        self.hooks: list[Hook] = []
+        self._postgres = engine.dialect.name == "postgresql"
+
+    def ingest(self, items: Sequence[RawReading], field: str = "readings") -> IngestResult:
+        """Store a batch atomically; raise :class:`InvalidInputError` listing every bad item."""
+        if len(items) > self.max_batch:
+            raise InvalidInputError([FieldProblem(field, f"at most {self.max_batch} readings "
+                                                  f"per batch, got {len(items)}")])
+        with self.engine.begin() as conn:
+            drives = self._drives(conn, {item.feeder_id for item in items})
+            readings = self._validate(items, drives, field)
+            derived = [Reading(r.feeder_id, SCREW_TORQUE.code, r.ts_us,
+                               r.value * drives[r.feeder_id].screw_torque_per_pct_nm,
+                               DRIVE_SOURCE)
+                       for r in readings if r.channel == MOTOR_TORQUE.code]
+            stored = self._store(conn, readings)
+            stored_derived = self._store(conn, derived) if derived else 0
+            for hook in self.hooks:
+                hook(conn, readings + derived)
+        return IngestResult(len(items), stored, len(items) - stored, stored_derived,
+                            tuple(readings))
+
+    def _drives(self, conn: Connection, feeder_ids: set[int]) -> dict[int, Drive]:
+        rows = conn.execute(select(FeederRow.id, FeederRow.motor_rated_torque_nm,
+                                   FeederRow.gear_ratio, FeederRow.drive_efficiency)
+                            .where(FeederRow.id.in_(feeder_ids)))
+        return {r.id: Drive(r.motor_rated_torque_nm * r.gear_ratio * r.drive_efficiency / 100.0)
+                for r in rows}
+
+    def _validate(self, items: Sequence[RawReading], drives: dict[int, Drive],
+                  field: str) -> list[Reading]:
+        latest = now_us() + self.future_tolerance_us
+        problems: list[FieldProblem] = []
+        readings: list[Reading] = []
+        for i, item in enumerate(items):
+            path = f"{field}[{i}]"
+            channel = BY_NAME.get(item.channel)
+            source = SOURCE_CODE.get(item.source)
+            try:
+                ts = to_us(item.time)
+            except (TypeError, AttributeError):
+                ts = None
+            value = item.value
+            if item.feeder_id not in drives:
+                problems.append(FieldProblem(f"{path}.feeder_id",
+                                             f"unknown feeder {item.feeder_id}", i))
+            if channel is None:
+                problems.append(FieldProblem(f"{path}.channel", f"unknown channel "
+                                             f"{item.channel!r}; known: {', '.join(BY_NAME)}", i))
+            elif not (isinstance(value, int | float) and math.isfinite(value)
+                      and channel.low <= value <= channel.high):
+                problems.append(FieldProblem(f"{path}.value", f"{value!r} is outside "
+                                             f"{channel.name}'s range {channel.low:g} to "
+                                             f"{channel.high:g}", i))
+            if source is None or source == DRIVE_SOURCE:
+                problems.append(FieldProblem(f"{path}.source", f"unknown source "
+                                             f"{item.source!r}; known: "
+                                             f"{', '.join(SOURCES[:-1])}", i))
+            if ts is None or ts < EARLIEST_US or ts > latest:
+                problems.append(FieldProblem(f"{path}.time", "must be timezone-aware, after "
+                                             "2000-01-01 and at most "
+                                             f"{self.future_tolerance_us / 1e6:g} s ahead of "
+                                             "the server clock", i))
+            if not problems and channel is not None and source is not None and ts is not None:
+                readings.append(Reading(item.feeder_id, channel.code, ts, float(value), source))
+        if problems:
+            raise InvalidInputError(problems)
+        return readings
+
+    def _store(self, conn: Connection, readings: Sequence[Reading]) -> int:
+        """Bulk insert, ignoring rows already stored; returns how many were new."""
+        raw: Any = conn.connection.dbapi_connection
+        rows = [(r.feeder_id, r.channel, r.ts_us, r.value, r.source) for r in readings]
+        if self._postgres:
+            return _store_postgres(raw, rows)
+        before = raw.total_changes
+        raw.executemany("INSERT INTO readings (feeder_id, channel, ts_us, value, source) "
+                        "VALUES (?, ?, ?, ?, ?) ON CONFLICT DO NOTHING", rows)
+        return int(raw.total_changes - before)
+
+
+def _store_postgres(raw: Any, rows: list[tuple[int, int, int, float, int]]) -> int:
+    """COPY into a session-temporary staging table, then one INSERT ... ON CONFLICT DO NOTHING."""
+    with raw.cursor() as cur:
+        cur.execute("CREATE TEMP TABLE IF NOT EXISTS readings_stage (feeder_id integer, "
+                    "channel smallint, ts_us bigint, value double precision, source smallint) "
+                    "ON COMMIT DELETE ROWS")
+        with cur.copy("COPY readings_stage (feeder_id, channel, ts_us, value, source) "
+                      "FROM STDIN") as copy:
+            for row in rows:
+                copy.write_row(row)
+        cur.execute("INSERT INTO readings SELECT feeder_id, channel, ts_us, value, source "
+                    "FROM readings_stage ON CONFLICT DO NOTHING")
+        stored = cur.rowcount
+        cur.execute("TRUNCATE readings_stage")
+        return int(stored)

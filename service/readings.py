@@ -1,0 +1,65 @@
+"""Reading queries: raw, downsampled in the database, latest per channel."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sqlalchemy import Connection, text
+
+from service.channels import BY_CODE
+
+
+@dataclass(frozen=True, slots=True)
+class StoredPoint:
+    ts_us: int
+    value: float
+    source: int
+
+
+@dataclass(frozen=True, slots=True)
+class BucketRow:
+    start_us: int
+    min: float
+    max: float
+    mean: float
+    count: int
+
+
+def raw_points(conn: Connection, feeder_id: int, channel: int, start_us: int, end_us: int,
+               limit: int) -> list[StoredPoint]:
+    rows = conn.execute(text(
+        "SELECT ts_us, value, source FROM readings WHERE feeder_id = :f AND channel = :c "
+        "AND ts_us >= :s AND ts_us < :e ORDER BY ts_us LIMIT :n"),
+        {"f": feeder_id, "c": channel, "s": start_us, "e": end_us, "n": limit})
+    return [StoredPoint(r.ts_us, r.value, r.source) for r in rows]
+
+
+def bucketed(conn: Connection, feeder_id: int, channel: int, start_us: int, end_us: int,
+             bucket_us: int) -> list[BucketRow]:
+    """min, max, mean and count per bucket of ``bucket_us`` from ``start_us``, in SQL."""
+    rows = conn.execute(text(
+        "SELECT (ts_us - :s) / :b AS k, MIN(value) AS lo, MAX(value) AS hi, AVG(value) AS mean, "
+        "COUNT(*) AS n FROM readings WHERE feeder_id = :f AND channel = :c AND ts_us >= :s "
+        "AND ts_us < :e GROUP BY k ORDER BY k"),
+        {"f": feeder_id, "c": channel, "s": start_us, "e": end_us, "b": bucket_us})
+    return [BucketRow(start_us + int(r.k) * bucket_us, float(r.lo), float(r.hi), float(r.mean),
+                      int(r.n)) for r in rows]
+
+
+def latest_at(conn: Connection, feeder_id: int, channel: int, at_us: int) -> StoredPoint | None:
+    """The last reading of a channel at or before ``at_us``."""
+    row = conn.execute(text(
+        "SELECT ts_us, value, source FROM readings WHERE feeder_id = :f AND channel = :c "
+        "AND ts_us <= :t ORDER BY ts_us DESC LIMIT 1"),
+        {"f": feeder_id, "c": channel, "t": at_us}).first()
+    return StoredPoint(row.ts_us, row.value, row.source) if row else None
+
+
+def latest_per_channel(conn: Connection, feeder_id: int, at_us: int) -> dict[int, StoredPoint]:
+    """The last reading of every channel at or before ``at_us`` (one index probe each)."""
+    found = {}
+    for code in BY_CODE:
+        point = latest_at(conn, feeder_id, code, at_us)
+        if point is not None:
+            found[code] = point
+    return found

@@ -1,0 +1,57 @@
+"""Service settings, from ``PLUGWATCH_*`` environment variables (pydantic-settings).
+
+Read once through the cached :func:`get_settings`; tests build :class:`Settings` directly.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEV_SECRET = "plugwatch-development-secret-do-not-use-in-production"
+
+
+class Settings(BaseSettings):
+    """Every setting the service reads; see the README's settings table."""
+
+    model_config = SettingsConfigDict(env_prefix="PLUGWATCH_", extra="ignore")
+
+    mode: Literal["development", "production"] = Field(
+        "development", description="production refuses default secrets")
+    data_dir: Path = Field(Path("data"), description="Where the embedded SQLite file lives")
+    database_url: str | None = Field(
+        None, description="SQLAlchemy URL; default sqlite:///<data_dir>/plugwatch.db. "
+        "PostgreSQL: postgresql+psycopg://user:password@host:5432/db")
+    secret_key: str = Field(DEV_SECRET, description="Server secret that peppers API-key hashes")
+    host: str = Field("127.0.0.1", description="Address plugwatch serve binds")
+    port: int = Field(8000, ge=1, le=65535, description="Port plugwatch serve binds")
+    max_body_bytes: int = Field(16 * 1024 * 1024, gt=0, description="Largest request body [B]")
+    max_batch_readings: int = Field(10_000, gt=0, description="Largest readings batch")
+    future_tolerance_s: float = Field(300.0, ge=0, description="How far ahead of the server "
+                                      "clock a reading's time may be [s]")
+    sqlite_busy_timeout_s: float = Field(10.0, gt=0, description="SQLite busy timeout [s]")
+
+    @model_validator(mode="after")
+    def _refuse_default_secret(self) -> Settings:
+        if self.mode == "production" and (self.secret_key == DEV_SECRET
+                                          or len(self.secret_key) < 32):
+            raise ValueError("PLUGWATCH_SECRET_KEY must be set to a private value of at least "
+                             "32 characters in production mode")
+        return self
+
+    @property
+    def resolved_database_url(self) -> str:
+        """The database URL, with the embedded SQLite default filled in."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'plugwatch.db').resolve()}"
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process's settings (cached)."""
+    return Settings()

@@ -1,0 +1,152 @@
+"""Readings: atomic batches, idempotent re-sends, downsampling in the database, bad input."""
+
+from __future__ import annotations
+
+import json
+import statistics
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+T0 = datetime(2026, 12, 1, 8, 0, tzinfo=UTC)
+
+
+def reading(feeder_id: int, seconds: float, channel: str, value: float,
+            source: str = "http") -> dict[str, Any]:
+    return {"feeder_id": feeder_id, "time": (T0 + timedelta(seconds=seconds)).isoformat(),
+            "channel": channel, "value": value, "source": source}
+
+
+def post(client: TestClient, headers: dict[str, str], items: list[dict[str, Any]]) -> Any:
+    return client.post("/v1/readings", json={"readings": items}, headers=headers)
+
+
+def raw(client: TestClient, headers: dict[str, str], fid: int, channel: str,
+        **params: Any) -> list[dict[str, Any]]:
+    query = {"channel": channel, "start": T0.isoformat(),
+             "end": (T0 + timedelta(hours=2)).isoformat(), **params}
+    r = client.get(f"/v1/feeders/{fid}/readings", params=query, headers=headers)
+    assert r.status_code == 200, r.text
+    body: dict[str, Any] = r.json()
+    return body["points"] if body["points"] is not None else body["buckets"]
+
+
+def test_batch_is_stored_and_resends_are_duplicates(client: TestClient, ingester: dict[str, str],
+                                                    reader: dict[str, str],
+                                                    feeder: dict[str, Any]) -> None:
+    fid = feeder["id"]
+    items = [reading(fid, i * 0.001, "reactor_pressure_pa", 2e5 + i) for i in range(500)]
+    first = post(client, ingester, items)
+    assert first.status_code == 200
+    assert first.json() == {"received": 500, "stored": 500, "duplicates": 0, "derived": 0}
+    again = post(client, ingester, [*items[:100], reading(fid, 10.0, "reactor_pressure_pa", 1.0)])
+    assert again.json() == {"received": 101, "stored": 1, "duplicates": 100, "derived": 0}
+    points = raw(client, reader, fid, "reactor_pressure_pa")
+    assert len(points) == 501 and points[0]["value"] == 2e5
+    assert datetime.fromisoformat(points[1]["time"]) == T0 + timedelta(milliseconds=1)
+
+
+def test_one_bad_item_stores_nothing_and_every_bad_item_is_listed(
+        client: TestClient, ingester: dict[str, str], reader: dict[str, str],
+        feeder: dict[str, Any]) -> None:
+    fid = feeder["id"]
+    future = (datetime.now(UTC) + timedelta(minutes=10)).isoformat()
+    items = [reading(fid, 1, "reactor_pressure_pa", 2e5),
+             reading(fid, 2, "screw_torque_nm", 5e7),           # out of range
+             reading(999, 3, "screw_torque_nm", 10.0),          # unknown feeder
+             reading(fid, 4, "torque_lbft", 10.0),              # unknown channel
+             {**reading(fid, 5, "screw_speed_rad_s", 5.0), "time": future},
+             reading(fid, 6, "screw_speed_rad_s", 5.0, source="telepathy")]
+    bad = post(client, ingester, items)
+    assert bad.status_code == 422
+    listed = {(p["index"], p["field"]) for p in bad.json()["detail"]}
+    assert listed == {(1, "readings[1].value"), (2, "readings[2].feeder_id"),
+                      (3, "readings[3].channel"), (4, "readings[4].time"),
+                      (5, "readings[5].source")}
+    assert raw(client, reader, fid, "reactor_pressure_pa") == []
+
+
+def test_schema_errors_carry_index_and_path(client: TestClient, ingester: dict[str, str],
+                                            feeder: dict[str, Any]) -> None:
+    fid = feeder["id"]
+    naive = {**reading(fid, 1, "screw_torque_nm", 1.0), "time": "2026-12-01T08:00:00",
+             "value": "NAN_MARK"}
+    body = json.dumps({"readings": [reading(fid, 0, "screw_torque_nm", 1.0), naive]})
+    body = body.replace('"NAN_MARK"', "NaN")
+    r = client.post("/v1/readings", content=body, headers={**ingester,
+                                                           "content-type": "application/json"})
+    assert r.status_code == 422
+    fields = {(p.get("index"), p["field"]) for p in r.json()["detail"]}
+    assert (1, "body.readings[1].time") in fields and (1, "body.readings[1].value") in fields
+
+
+def test_malformed_json_oversized_and_too_many(client: TestClient, ingester: dict[str, str],
+                                               feeder: dict[str, Any]) -> None:
+    broken = client.post("/v1/readings", content=b'{"readings": [', headers={
+        **ingester, "content-type": "application/json"})
+    assert broken.status_code == 422 and broken.json()["detail"][0]["field"].startswith("body")
+    huge = client.post("/v1/readings", content=b" " * (5 * 1024 * 1024), headers={
+        **ingester, "content-type": "application/json"})
+    assert huge.status_code == 413
+    many = [reading(feeder["id"], i * 1e-3, "screw_torque_nm", 1.0) for i in range(10_001)]
+    r = post(client, ingester, many)
+    assert r.status_code == 422 and "at most 10000" in r.json()["detail"][0]["reason"]
+
+
+def test_motor_torque_is_converted_through_the_drive(client: TestClient,
+                                                     ingester: dict[str, str],
+                                                     reader: dict[str, str],
+                                                     feeder: dict[str, Any]) -> None:
+    r = post(client, ingester, [reading(feeder["id"], 1, "motor_torque_pct", 40.0)])
+    assert r.json()["derived"] == 1
+    (screw,) = raw(client, reader, feeder["id"], "screw_torque_nm")
+    assert screw["value"] == pytest.approx(0.40 * feeder["rated_screw_torque_nm"], rel=1e-12)
+    assert screw["source"] == "drive"
+    (motor,) = raw(client, reader, feeder["id"], "motor_torque_pct")
+    assert motor["value"] == 40.0 and motor["source"] == "http"
+
+
+def test_downsampling_matches_a_direct_computation(client: TestClient, ingester: dict[str, str],
+                                                   reader: dict[str, str],
+                                                   feeder: dict[str, Any]) -> None:
+    fid = feeder["id"]
+    values = [((i * 37) % 101) * 1.5 for i in range(600)]
+    post(client, ingester, [reading(fid, i * 0.5, "screw_torque_nm", v)
+                            for i, v in enumerate(values)])
+    buckets = raw(client, reader, fid, "screw_torque_nm", bucket="1m")
+    assert len(buckets) == 5
+    for k, b in enumerate(buckets):
+        chunk = values[k * 120:(k + 1) * 120]
+        assert datetime.fromisoformat(b["start"]) == T0 + timedelta(minutes=k)
+        assert (b["min"], b["max"], b["count"]) == (min(chunk), max(chunk), 120)
+        assert b["mean"] == pytest.approx(statistics.fmean(chunk), rel=1e-12)
+    bad = client.get(f"/v1/feeders/{fid}/readings", params={"channel": "screw_torque_nm",
+                                                             "bucket": "fast"}, headers=reader)
+    assert bad.status_code == 422 and bad.json()["detail"][0]["field"] == "query.bucket"
+
+
+junk = st.one_of(st.none(), st.booleans(), st.text(max_size=5), st.floats(allow_nan=True),
+                 st.integers(-10**20, 10**20), st.lists(st.integers(), max_size=2))
+
+
+@settings(max_examples=60, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(field=st.sampled_from(["feeder_id", "time", "channel", "value", "source", "extra"]),
+       value=junk)
+def test_every_invalid_item_is_rejected_cleanly(client: TestClient, ingester: dict[str, str],
+                                                reader: dict[str, str], feeder: dict[str, Any],
+                                                field: str, value: object) -> None:
+    """Any junk in one field of one item: a 4xx naming readings[1], nothing stored; or, if the
+    junk happens to be valid, a 200."""
+    before = raw(client, reader, feeder["id"], "plug_pressure_pa")
+    good = reading(feeder["id"], 1, "plug_pressure_pa", 1e5)
+    item = {**reading(feeder["id"], 2, "plug_pressure_pa", 2e5), field: value}
+    r = post(client, ingester, [good, item])
+    assert r.status_code in (200, 422), r.text
+    if r.status_code == 422:
+        assert all(p.get("index") == 1 or "readings[1]" in p["field"]
+                   for p in r.json()["detail"])
+        assert raw(client, reader, feeder["id"], "plug_pressure_pa") == before

@@ -34,6 +34,7 @@ class Settings(BaseSettings):
     future_tolerance_s: float = Field(300.0, ge=0, description="How far ahead of the server "
                                       "clock a reading's time may be [s]")
     sqlite_busy_timeout_s: float = Field(10.0, gt=0, description="SQLite busy timeout [s]")
+    alarms_enabled: bool = Field(True, description="Evaluate alarm rules as readings arrive")
 
     @model_validator(mode="after")
     def _refuse_default_secret(self) -> Settings:

@@ -144,7 +144,9 @@ def test_every_invalid_item_is_rejected_cleanly(client: TestClient, ingester: di
     before = raw(client, reader, feeder["id"], "plug_pressure_pa")
     good = reading(feeder["id"], 1, "plug_pressure_pa", 1e5)
     item = {**reading(feeder["id"], 2, "plug_pressure_pa", 2e5), field: value}
-    r = post(client, ingester, [good, item])
+    body = json.dumps({"readings": [good, item]})  # NaN / Infinity tokens included
+    r = client.post("/v1/readings", content=body,
+                    headers={**ingester, "content-type": "application/json"})
     assert r.status_code in (200, 422), r.text
     if r.status_code == 422:
         assert all(p.get("index") == 1 or "readings[1]" in p["field"]

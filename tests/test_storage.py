@@ -15,7 +15,9 @@ from service.db import (
     upgrade,
 )
 
-TABLES = {"feedstocks", "feeders", "feedstock_assignments", "readings", "api_keys"}
+TABLES = {"feedstocks", "feeders", "feedstock_assignments", "readings", "api_keys",
+          "calibrations", "alarms", "alarm_journal", "rule_state", "webhook_subscriptions",
+          "outbox", "delivery_attempts"}
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])

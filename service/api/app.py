@@ -14,6 +14,8 @@ from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from model import ModelError
+from service.alarms.engine import AlarmEngine
+from service.api.alarm_routes import router as alarm_router
 from service.api.deps import AppState, ReadScope, State
 from service.api.routes import router
 from service.db import SchemaNotAtHeadError, check_schema, make_engine, session_factory
@@ -93,9 +95,12 @@ def create_app(settings: Settings) -> FastAPI:
     app = FastAPI(title="PlugWatch", version="1.0", description=API_DESCRIPTION)
     pipeline = IngestPipeline(engine, max_batch=settings.max_batch_readings,
                               future_tolerance_s=settings.future_tolerance_s)
+    if settings.alarms_enabled:
+        pipeline.hooks.append(AlarmEngine())
     app.state.plugwatch = AppState(settings, engine, session_factory(engine), pipeline)
     app.state.metrics = CollectorRegistry()
     app.include_router(router)
+    app.include_router(alarm_router)
     _add_health(app)
     _add_handlers(app)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)

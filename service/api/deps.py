@@ -46,10 +46,11 @@ def _presented_key(request: Request) -> str | None:
     return request.headers.get("x-api-key")
 
 
-def require(scope: str) -> Callable[..., None]:
-    """A dependency that admits only keys granting ``scope`` (401 without one, 403 if short)."""
+def require(scope: str) -> Callable[..., str]:
+    """A dependency that admits only keys granting ``scope`` (401 without one, 403 if short);
+    its value is the key's name, for the journal."""
 
-    def check(request: Request, state: State) -> None:
+    def check(request: Request, state: State) -> str:
         presented = _presented_key(request)
         if not presented:
             raise HTTPException(401, "API key required (Authorization: Bearer <key>)",
@@ -61,10 +62,13 @@ def require(scope: str) -> Callable[..., None]:
                                 headers={"WWW-Authenticate": "Bearer"})
         if not allows(row, scope):
             raise HTTPException(403, f"this key lacks the {scope!r} scope")
+        return f"key:{row.name}#{row.id}"
 
     return check
 
 
+ReadActor = Annotated[str, Depends(require("read"))]
+AdminActor = Annotated[str, Depends(require("admin"))]
 ReadScope = Depends(require("read"))
 IngestScope = Depends(require("ingest"))
 AdminScope = Depends(require("admin"))

@@ -6,7 +6,7 @@ import re
 from datetime import UTC, datetime, timedelta
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Path, Query, Response
 from pydantic import AwareDatetime
 
 from model import ModelError, scene_from_dict
@@ -49,6 +49,8 @@ from service.feeders import (
 from service.predictions import REACTOR, predict, unit_for
 from service.readings import bucketed, latest_per_channel, raw_points
 
+PathId = Annotated[int, Path(ge=1, le=2**31 - 1, description="Row id")]
+
 router = APIRouter(prefix="/v1")
 
 Start = Annotated[AwareDatetime | None, Query(description="From (inclusive); end − 1 h if absent")]
@@ -71,12 +73,12 @@ def feedstocks_create(body: FeedstockCreate, session: SessionDep) -> FeedstockPu
 
 
 @router.get("/feedstocks/{feedstock_id}", dependencies=[ReadScope], tags=["feedstocks"])
-def feedstocks_get(feedstock_id: int, session: SessionDep) -> FeedstockPublic:
+def feedstocks_get(feedstock_id: PathId, session: SessionDep) -> FeedstockPublic:
     return feedstock_public(get_feedstock(session, feedstock_id))
 
 
 @router.patch("/feedstocks/{feedstock_id}", dependencies=[AdminScope], tags=["feedstocks"])
-def feedstocks_update(feedstock_id: int, body: FeedstockUpdate,
+def feedstocks_update(feedstock_id: PathId, body: FeedstockUpdate,
                       session: SessionDep) -> FeedstockPublic:
     row = update_feedstock(session, feedstock_id, body)
     session.commit()
@@ -85,7 +87,7 @@ def feedstocks_update(feedstock_id: int, body: FeedstockUpdate,
 
 @router.delete("/feedstocks/{feedstock_id}", status_code=204, dependencies=[AdminScope],
                tags=["feedstocks"])
-def feedstocks_delete(feedstock_id: int, session: SessionDep) -> Response:
+def feedstocks_delete(feedstock_id: PathId, session: SessionDep) -> Response:
     delete_feedstock(session, feedstock_id)
     session.commit()
     return Response(status_code=204)
@@ -107,12 +109,12 @@ def feeders_create(body: FeederCreate, session: SessionDep) -> FeederPublic:
 
 
 @router.get("/feeders/{feeder_id}", dependencies=[ReadScope], tags=["feeders"])
-def feeders_get(feeder_id: int, session: SessionDep) -> FeederPublic:
+def feeders_get(feeder_id: PathId, session: SessionDep) -> FeederPublic:
     return feeder_public(session, get_feeder(session, feeder_id))
 
 
 @router.patch("/feeders/{feeder_id}", dependencies=[AdminScope], tags=["feeders"])
-def feeders_update(feeder_id: int, body: FeederUpdate, session: SessionDep) -> FeederPublic:
+def feeders_update(feeder_id: PathId, body: FeederUpdate, session: SessionDep) -> FeederPublic:
     row = update_feeder(session, feeder_id, body)
     session.commit()
     return feeder_public(session, row)
@@ -120,7 +122,7 @@ def feeders_update(feeder_id: int, body: FeederUpdate, session: SessionDep) -> F
 
 @router.delete("/feeders/{feeder_id}", status_code=204, dependencies=[AdminScope],
                tags=["feeders"])
-def feeders_delete(feeder_id: int, session: SessionDep) -> Response:
+def feeders_delete(feeder_id: PathId, session: SessionDep) -> Response:
     delete_feeder(session, feeder_id)
     session.commit()
     return Response(status_code=204)
@@ -128,7 +130,7 @@ def feeders_delete(feeder_id: int, session: SessionDep) -> Response:
 
 @router.post("/feeders/{feeder_id}/feedstock", status_code=201, dependencies=[AdminScope],
              tags=["feeders"])
-def feeders_assign(feeder_id: int, body: AssignmentCreate,
+def feeders_assign(feeder_id: PathId, body: AssignmentCreate,
                    session: SessionDep) -> AssignmentPublic:
     start = to_us(body.at) if body.at else now_us()
     row = assign_feedstock(session, feeder_id, body.feedstock_id, start, body.note)
@@ -138,7 +140,7 @@ def feeders_assign(feeder_id: int, body: AssignmentCreate,
 
 @router.get("/feeders/{feeder_id}/feedstock/history", dependencies=[ReadScope],
             tags=["feeders"])
-def feeders_feedstock_history(feeder_id: int, session: SessionDep) -> list[AssignmentPublic]:
+def feeders_feedstock_history(feeder_id: PathId, session: SessionDep) -> list[AssignmentPublic]:
     get_feeder(session, feeder_id)
     return [assignment_public(r) for r in assignments(session, feeder_id)]
 
@@ -185,7 +187,7 @@ def _channel(name: str) -> int:
 
 @router.get("/feeders/{feeder_id}/readings", dependencies=[ReadScope], tags=["readings"])
 def readings_query(
-    feeder_id: int, session: SessionDep,
+    feeder_id: PathId, session: SessionDep,
     channel: Annotated[str, Query(description="Channel name, e.g. screw_torque_nm")],
     start: Start = None, end: End = None,
     bucket: Annotated[str | None, Query(description="Downsample: 500ms, 10s, 5m, 1h")] = None,
@@ -211,7 +213,7 @@ def readings_query(
 
 
 @router.get("/feeders/{feeder_id}/prediction", dependencies=[ReadScope], tags=["model"])
-def prediction_now(feeder_id: int, session: SessionDep, at: At = None) -> dict[str, Any]:
+def prediction_now(feeder_id: PathId, session: SessionDep, at: At = None) -> dict[str, Any]:
     """The model for the feeder's feedstock and latest reactor pressure at ``at``."""
     return predict(session, feeder_id, to_us(at) if at else now_us()).as_dict()
 
@@ -219,7 +221,7 @@ def prediction_now(feeder_id: int, session: SessionDep, at: At = None) -> dict[s
 @router.get("/feeders/{feeder_id}/prediction/history", dependencies=[ReadScope],
             tags=["model"])
 def prediction_history(
-    feeder_id: int, session: SessionDep, start: Start = None, end: End = None,
+    feeder_id: PathId, session: SessionDep, start: Start = None, end: End = None,
     bucket: Annotated[str, Query(description="Bucket width: 10s, 1m, 1h")] = "1m",
 ) -> dict[str, Any]:
     """Measured against predicted screw torque, bucket by bucket."""
@@ -264,7 +266,7 @@ def model_evaluate(body: SceneIn) -> dict[str, Any]:
 
 
 @router.get("/feeders/{feeder_id}/status", dependencies=[ReadScope], tags=["feeders"])
-def feeder_status(feeder_id: int, session: SessionDep) -> dict[str, Any]:
+def feeder_status(feeder_id: PathId, session: SessionDep) -> dict[str, Any]:
     """Latest value and age of every channel, and the current prediction, in one call."""
     feeder = get_feeder(session, feeder_id)
     now = now_us()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
 
@@ -12,6 +12,10 @@ from model.scene_io import GeometryIn
 
 class _In(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+MAX_ID = 2**31 - 1
+RowId = Annotated[int, Field(ge=1, le=MAX_ID, description="Row id")]
 
 
 class FeedstockProperties(_In):
@@ -63,7 +67,7 @@ class FeederCreate(_In):
     geometry: GeometryIn
     drive: Drive
     trailing_flight: bool = Field(True, description="Thesis model (True) or Fig. 7.12 (False)")
-    feedstock_id: int | None = Field(None, description="Feedstock loaded now")
+    feedstock_id: RowId | None = Field(None, description="Feedstock loaded now")
     max_plug_pressure_pa: float | None = Field(None, gt=0, description="Plug pressure limit [Pa]")
     bands: dict[str, Any] | None = Field(None, description="Alarm bands (alarm issue)")
 
@@ -91,7 +95,7 @@ class FeederPublic(BaseModel):
 
 
 class AssignmentCreate(_In):
-    feedstock_id: int
+    feedstock_id: RowId
     at: AwareDatetime | None = Field(None, description="When the change took effect; now if absent")
     note: str = Field("", max_length=2000)
 
@@ -104,7 +108,7 @@ class AssignmentPublic(BaseModel):
 
 
 class ReadingIn(_In):
-    feeder_id: int = Field(description="Feeder the reading belongs to")
+    feeder_id: int = Field(ge=1, le=MAX_ID, description="Feeder the reading belongs to")
     time: AwareDatetime = Field(description="Measurement time, timezone-aware (UTC stored)")
     channel: str = Field(description="Channel name, unit included, e.g. screw_torque_nm")
     value: float = Field(description="Value in the channel's unit")

@@ -1,0 +1,416 @@
+"""Alarm rules: pure functions of (rule config, rule state, readings in event time, the model).
+
+Each rule judges a condition from the latest value of every channel at the feeder's event clock
+(the newest reading time seen), with on-delay, off-delay and deadband applied in event time, so a
+replay at any speed raises exactly what live traffic would. A reading older than the last one of
+its channel is *late*: it is stored, but it moves no rule (rules never rewrite the past).
+Staleness alone is judged by the wall clock (:meth:`Evaluator.check_stale`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+TORQUE = "screw_torque_nm"
+PRESSURE = "reactor_pressure_pa"
+SPEED = "screw_speed_rad_s"
+PLUG = "plug_pressure_pa"
+
+
+@dataclass(frozen=True, slots=True)
+class RuleConfig:
+    """How one rule alarms (all times in event time)."""
+
+    title: str
+    category: str
+    """seizure, blowback or data_quality"""
+    priority: str
+    """critical, high, medium or low"""
+    on_delay_s: float
+    """The condition must hold this long before the alarm activates [s]"""
+    off_delay_s: float
+    """The condition must be gone this long before the alarm returns to normal [s]"""
+    deadband: float
+    """Fraction of the limit the value must come back by before the alarm can clear [-]"""
+    re_alarm_s: float
+    """An acknowledged alarm still active after this long annunciates again; 0 = never [s]"""
+    limit: float
+    """The rule's main parameter (its meaning is in :data:`DEFAULT_RULES`)"""
+
+
+DEFAULT_RULES: dict[str, RuleConfig] = {
+    # limit: fraction of the drive's rated screw torque
+    "seizure_torque_high": RuleConfig("Screw torque high", "seizure", "high", 2.0, 5.0, 0.05,
+                                      600.0, 0.80),
+    "seizure_torque_high_high": RuleConfig("Screw torque high-high", "seizure", "critical", 0.5,
+                                           5.0, 0.03, 300.0, 0.95),
+    # limit: fraction of the feeder's maximum plug pressure
+    "seizure_plug_pressure": RuleConfig("Plug pressure above maximum", "seizure", "high", 2.0,
+                                        5.0, 0.05, 600.0, 1.0),
+    # limit: band floor, the smallest half-width of the calibrated band (fraction of expected)
+    "seizure_torque_above_model": RuleConfig("Torque above calibrated model", "seizure",
+                                             "medium", 10.0, 10.0, 0.02, 1800.0, 0.15),
+    # limit: floor of torque-inferred plug pressure as a fraction of the predicted
+    "blowback_plug_loose": RuleConfig("Plug too loose", "blowback", "high", 5.0, 5.0, 0.05,
+                                      600.0, 0.5),
+    "blowback_torque_below_model": RuleConfig("Torque below calibrated model", "blowback",
+                                              "medium", 10.0, 10.0, 0.02, 1800.0, 0.15),
+    # limit: fraction the torque must dive by within the window (with reactor pressure falling)
+    "blowback_blown_plug": RuleConfig("Blown plug", "blowback", "critical", 0.0, 30.0, 0.0,
+                                      300.0, 0.5),
+    # limit: seconds a channel may read exactly the same value (flat line)
+    "dq_flatline_screw_torque_nm": RuleConfig("Screw torque flat-lined", "data_quality", "low",
+                                              0.0, 0.0, 0.0, 0.0, 30.0),
+    "dq_flatline_reactor_pressure_pa": RuleConfig("Reactor pressure flat-lined", "data_quality",
+                                                  "low", 0.0, 0.0, 0.0, 0.0, 30.0),
+    # limit: seconds without a new reading, by the wall clock
+    "dq_stale_screw_torque_nm": RuleConfig("Screw torque stale", "data_quality", "low", 0.0, 0.0,
+                                           0.0, 0.0, 30.0),
+    "dq_stale_reactor_pressure_pa": RuleConfig("Reactor pressure stale", "data_quality", "low",
+                                               0.0, 0.0, 0.0, 0.0, 30.0),
+}
+
+MODEL_RULES = ("seizure_plug_pressure", "seizure_torque_above_model", "blowback_plug_loose",
+               "blowback_torque_below_model")
+"""Rules that use the model; suppressed by design while a model input's data is bad"""
+BAND_Z = 3.0
+"""Half-width of the calibrated band in calibration spreads [-]"""
+PLUG_MIN_RATIO = 1.2
+"""Torque-inferred plug pressure must exceed this × reactor pressure to seal [-]"""
+RUNNING_FRACTION = 0.1
+"""The screw counts as running above this fraction of its rated speed [-]"""
+DIVE_WINDOW_S = 5.0
+"""Window for the blown-plug torque dive and reactor-pressure fall [s]"""
+PRESSURE_FALL = 0.1
+"""Fractional reactor-pressure fall that, with a torque dive, means a blown plug [-]"""
+
+
+def rule_configs(overrides: Mapping[str, Any] | None) -> dict[str, RuleConfig]:
+    """Defaults merged with a feeder's ``bands["rules"]`` overrides (field by field)."""
+    merged = dict(DEFAULT_RULES)
+    for name, changes in ((overrides or {}).get("rules") or {}).items():
+        if name in merged and isinstance(changes, Mapping):
+            known = {k: v for k, v in changes.items() if k in RuleConfig.__dataclass_fields__}
+            merged[name] = replace(merged[name], **known)
+    return merged
+
+
+@dataclass(frozen=True, slots=True)
+class FeederContext:
+    """What the rules need to know about a feeder besides its readings."""
+
+    rated_torque_nm: float
+    """Motor rated torque × gear ratio × efficiency [N·m]"""
+    rated_speed_rad_s: float
+    """Rated screw speed [rad/s]"""
+    max_plug_pressure_pa: float | None
+    """Plug pressure limit [Pa]"""
+    torque_per_pa: float | None
+    """Model torque per pascal of reactor pressure for the current feedstock [N·m/Pa]"""
+    peak_ratio: float | None
+    """Model peak plug pressure per pascal of reactor pressure [-]"""
+    k: float | None
+    """Calibration: measured / model torque [-]"""
+    spread: float | None
+    """Calibration spread, relative to k [-]"""
+    rules: dict[str, RuleConfig]
+
+
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    """A rule's debounced condition changed, or its suppression did."""
+
+    rule: str
+    kind: str
+    """``condition`` or ``suppression``"""
+    active: bool
+    at_us: int
+    value: float | None
+    limit: float | None
+    message: str
+
+
+@dataclass(slots=True)
+class Judgement:
+    """A rule's raw verdict at one instant: value against limit (None: cannot judge)."""
+
+    tripped: bool | None
+    cleared: bool | None
+    value: float | None = None
+    limit: float | None = None
+    message: str = ""
+
+
+@dataclass
+class Evaluator:
+    """Per-feeder rule state, JSON-serialisable through :meth:`dump` / :meth:`load`."""
+
+    clock_us: int = 0
+    last: dict[str, tuple[int, float]] = field(default_factory=dict)
+    """channel → (time [µs], value) of its newest reading"""
+    windows: dict[str, list[tuple[int, float]]] = field(default_factory=dict)
+    """channel → recent (time, value) pairs for the blown-plug window"""
+    flat_since: dict[str, int] = field(default_factory=dict)
+    """channel → since when its value has not changed [µs]"""
+    arrived_wall_us: dict[str, int] = field(default_factory=dict)
+    """channel → wall-clock time its newest reading arrived [µs]"""
+    active: dict[str, bool] = field(default_factory=dict)
+    """rule → debounced condition"""
+    pending_us: dict[str, int] = field(default_factory=dict)
+    """rule → since when the raw verdict has disagreed with the debounced condition [µs]"""
+    suppressed: dict[str, bool] = field(default_factory=dict)
+    late: int = 0
+    """Late readings seen (stored, not evaluated)"""
+
+    def dump(self) -> dict[str, Any]:
+        return {"clock_us": self.clock_us, "last": self.last, "windows": self.windows,
+                "flat_since": self.flat_since, "arrived_wall_us": self.arrived_wall_us,
+                "active": self.active, "pending_us": self.pending_us,
+                "suppressed": self.suppressed, "late": self.late}
+
+    @classmethod
+    def load(cls, data: Mapping[str, Any] | None) -> Evaluator:
+        if not data:
+            return cls()
+        return cls(clock_us=int(data["clock_us"]),
+                   last={k: (int(v[0]), float(v[1])) for k, v in data["last"].items()},
+                   windows={k: [(int(t), float(x)) for t, x in v]
+                            for k, v in data["windows"].items()},
+                   flat_since={k: int(v) for k, v in data["flat_since"].items()},
+                   arrived_wall_us={k: int(v) for k, v in data["arrived_wall_us"].items()},
+                   active=dict(data["active"]), pending_us=dict(data["pending_us"]),
+                   suppressed=dict(data["suppressed"]), late=int(data["late"]))
+
+    # ------------------------------------------------------------------------ readings
+
+    def step(self, ctx: FeederContext, channel: str, ts_us: int, value: float,
+             wall_us: int) -> list[Outcome]:
+        """Take one reading (in event time) and return what changed."""
+        previous = self.last.get(channel)
+        if previous is not None and ts_us < previous[0]:
+            self.late += 1
+            return []
+        self.arrived_wall_us[channel] = wall_us
+        if previous is None or previous[1] != value:
+            self.flat_since[channel] = ts_us
+        self.last[channel] = (ts_us, value)
+        if channel in (TORQUE, PRESSURE):
+            window = [p for p in self.windows.get(channel, [])
+                      if p[0] >= ts_us - int(DIVE_WINDOW_S * 1e6)]
+            window.append((ts_us, value))
+            self.windows[channel] = window
+        self.clock_us = max(self.clock_us, ts_us)
+        return self.evaluate(ctx)
+
+    def evaluate(self, ctx: FeederContext) -> list[Outcome]:
+        """Judge every rule at the event clock."""
+        outcomes = self._suppressions(ctx)
+        for rule, judge in JUDGES.items():
+            if rule in ctx.rules and not self.suppressed.get(rule, False):
+                outcome = self._debounce(rule, ctx.rules[rule], judge(self, ctx))
+                if outcome is not None:
+                    outcomes.append(outcome)
+        return outcomes
+
+    def check_stale(self, ctx: FeederContext, wall_us: int) -> list[Outcome]:
+        """Staleness, judged by the wall clock (no reading has to arrive for it)."""
+        outcomes = []
+        for channel in (TORQUE, PRESSURE):
+            rule = f"dq_stale_{channel}"
+            config = ctx.rules.get(rule)
+            arrived = self.arrived_wall_us.get(channel)
+            if config is None or arrived is None:
+                continue
+            age_s = (wall_us - arrived) / 1e6
+            stale = age_s > config.limit
+            if stale != self.active.get(rule, False):
+                self.active[rule] = stale
+                outcomes.append(Outcome(rule, "condition", stale, wall_us, age_s, config.limit,
+                                        f"no {channel} reading for {age_s:.0f} s (limit "
+                                        f"{config.limit:g} s)"))
+        return outcomes + self._suppressions(ctx)
+
+    # -------------------------------------------------------------------------- helpers
+
+    def _debounce(self, rule: str, config: RuleConfig, j: Judgement) -> Outcome | None:
+        active = self.active.get(rule, False)
+        verdict = j.tripped if not active else (not j.cleared if j.cleared is not None else None)
+        if verdict is None or verdict == active:
+            self.pending_us.pop(rule, None)
+            return None
+        since = self.pending_us.setdefault(rule, self.clock_us)
+        delay_s = config.on_delay_s if verdict else config.off_delay_s
+        if self.clock_us - since < delay_s * 1e6:
+            return None
+        self.pending_us.pop(rule, None)
+        self.active[rule] = verdict
+        return Outcome(rule, "condition", verdict, self.clock_us, j.value, j.limit, j.message)
+
+    def _suppressions(self, ctx: FeederContext) -> list[Outcome]:
+        bad = [r for r in ("dq_flatline_screw_torque_nm", "dq_flatline_reactor_pressure_pa",
+                           "dq_stale_screw_torque_nm", "dq_stale_reactor_pressure_pa")
+               if self.active.get(r, False)]
+        outcomes = []
+        for rule in MODEL_RULES:
+            if rule not in ctx.rules:
+                continue
+            now = bool(bad)
+            if now != self.suppressed.get(rule, False):
+                self.suppressed[rule] = now
+                self.pending_us.pop(rule, None)
+                reason = (f"suppressed by design: model input bad ({', '.join(bad)})" if now
+                          else "model inputs good again")
+                outcomes.append(Outcome(rule, "suppression", now, self.clock_us, None, None,
+                                        reason))
+        return outcomes
+
+    def value(self, channel: str) -> float | None:
+        point = self.last.get(channel)
+        return point[1] if point else None
+
+    def running(self, ctx: FeederContext) -> bool:
+        speed = self.value(SPEED)
+        return speed is None or abs(speed) > RUNNING_FRACTION * ctx.rated_speed_rad_s
+
+
+# ---------------------------------------------------------------------------- the rules
+
+
+def _above(value: float | None, limit: float | None, deadband: float, what: str,
+           unit: str) -> Judgement:
+    if value is None or limit is None or not math.isfinite(limit):
+        return Judgement(None, None)
+    return Judgement(value > limit, value < limit * (1.0 - deadband), value, limit,
+                     f"{what} {value:.4g} {unit} against limit {limit:.4g} {unit}")
+
+
+def _below(value: float | None, limit: float | None, deadband: float, what: str,
+           unit: str) -> Judgement:
+    if value is None or limit is None or not math.isfinite(limit):
+        return Judgement(None, None)
+    return Judgement(value < limit, value > limit * (1.0 + deadband), value, limit,
+                     f"{what} {value:.4g} {unit} against floor {limit:.4g} {unit}")
+
+
+def torque_high(rule: str) -> Any:
+    def judge(s: Evaluator, ctx: FeederContext) -> Judgement:
+        config = ctx.rules[rule]
+        return _above(s.value(TORQUE), config.limit * ctx.rated_torque_nm, config.deadband,
+                      "screw torque", "N·m")
+
+    return judge
+
+
+def expected_torque(s: Evaluator, ctx: FeederContext) -> float | None:
+    """k × model torque per Pa × reactor pressure [N·m], or None without a calibration."""
+    pressure = s.value(PRESSURE)
+    if ctx.k is None or ctx.torque_per_pa is None or pressure is None or pressure <= 0:
+        return None
+    return ctx.k * ctx.torque_per_pa * pressure
+
+
+def predicted_peak(s: Evaluator, ctx: FeederContext) -> float | None:
+    pressure = s.value(PRESSURE)
+    if ctx.peak_ratio is None or pressure is None:
+        return None
+    return ctx.peak_ratio * max(pressure, 0.0)
+
+
+def inferred_peak(s: Evaluator, ctx: FeederContext) -> float | None:
+    """Torque-inferred plug pressure: model peak × measured / expected torque [Pa]."""
+    expected, peak, torque = expected_torque(s, ctx), predicted_peak(s, ctx), s.value(TORQUE)
+    if expected is None or peak is None or torque is None or expected <= 0:
+        return None
+    return peak * torque / expected
+
+
+def half_band(ctx: FeederContext, rule: str) -> float:
+    floor = ctx.rules[rule].limit
+    return max(BAND_Z * (ctx.spread or 0.0), floor)
+
+
+def plug_pressure(s: Evaluator, ctx: FeederContext) -> Judgement:
+    config = ctx.rules["seizure_plug_pressure"]
+    if ctx.max_plug_pressure_pa is None:
+        return Judgement(None, None)
+    candidates = [v for v in (predicted_peak(s, ctx), inferred_peak(s, ctx)) if v is not None]
+    value = max(candidates) if candidates else None
+    return _above(value, config.limit * ctx.max_plug_pressure_pa, config.deadband,
+                  "peak plug pressure", "Pa")
+
+
+def torque_above_model(s: Evaluator, ctx: FeederContext) -> Judgement:
+    expected = expected_torque(s, ctx)
+    if expected is None:
+        return Judgement(None, None)
+    rule = "seizure_torque_above_model"
+    return _above(s.value(TORQUE), expected * (1 + half_band(ctx, rule)),
+                  ctx.rules[rule].deadband, "screw torque", "N·m (calibrated band top)")
+
+
+def torque_below_model(s: Evaluator, ctx: FeederContext) -> Judgement:
+    expected = expected_torque(s, ctx)
+    if expected is None:
+        return Judgement(None, None)
+    if not s.running(ctx):
+        return Judgement(False, True)
+    rule = "blowback_torque_below_model"
+    return _below(s.value(TORQUE), expected * (1 - half_band(ctx, rule)),
+                  ctx.rules[rule].deadband, "screw torque", "N·m (calibrated band bottom)")
+
+
+def plug_loose(s: Evaluator, ctx: FeederContext) -> Judgement:
+    inferred, peak, pressure = inferred_peak(s, ctx), predicted_peak(s, ctx), s.value(PRESSURE)
+    if inferred is None or peak is None or pressure is None:
+        return Judgement(None, None)
+    if not s.running(ctx):
+        return Judgement(False, True)
+    config = ctx.rules["blowback_plug_loose"]
+    floor = max(config.limit * peak, PLUG_MIN_RATIO * pressure)
+    return _below(inferred, floor, config.deadband, "torque-inferred plug pressure", "Pa")
+
+
+def blown_plug(s: Evaluator, ctx: FeederContext) -> Judgement:
+    config = ctx.rules["blowback_blown_plug"]
+    torque, pressure = s.windows.get(TORQUE), s.windows.get(PRESSURE)
+    if not torque or not pressure:
+        return Judgement(None, None)
+    torque_peak, pressure_peak = max(v for _, v in torque), max(v for _, v in pressure)
+    torque_now, pressure_now = torque[-1][1], pressure[-1][1]
+    dive = torque_peak > 0 and torque_now < (1 - config.limit) * torque_peak
+    falling = pressure_peak > 0 and pressure_now < (1 - PRESSURE_FALL) * pressure_peak
+    tripped = dive and falling
+    return Judgement(tripped, not tripped, torque_now, (1 - config.limit) * torque_peak,
+                     f"torque dived to {torque_now:.4g} N·m from {torque_peak:.4g} N·m and "
+                     f"reactor pressure fell to {pressure_now:.4g} Pa from {pressure_peak:.4g} "
+                     f"Pa within {DIVE_WINDOW_S:g} s")
+
+
+def flatline(channel: str) -> Any:
+    def judge(s: Evaluator, ctx: FeederContext) -> Judgement:
+        since = s.flat_since.get(channel)
+        if since is None:
+            return Judgement(None, None)
+        config = ctx.rules[f"dq_flatline_{channel}"]
+        age_s = (s.clock_us - since) / 1e6
+        flat = age_s >= config.limit
+        return Judgement(flat, not flat, age_s, config.limit,
+                         f"{channel} unchanged for {age_s:.0f} s (limit {config.limit:g} s)")
+
+    return judge
+
+
+JUDGES: dict[str, Any] = {
+    "seizure_torque_high": torque_high("seizure_torque_high"),
+    "seizure_torque_high_high": torque_high("seizure_torque_high_high"),
+    "seizure_plug_pressure": plug_pressure,
+    "seizure_torque_above_model": torque_above_model,
+    "blowback_plug_loose": plug_loose,
+    "blowback_torque_below_model": torque_below_model,
+    "blowback_blown_plug": blown_plug,
+    "dq_flatline_screw_torque_nm": flatline(TORQUE),
+    "dq_flatline_reactor_pressure_pa": flatline(PRESSURE),
+}

@@ -1,1 +1,45 @@
-"""PlugWatch adapters package (built by its own issue)."""
+"""Adapters bring readings in: CAN-bus drive telemetry, CAN log replay, the simulated plant.
+
+A lazy name → class registry (as python-can's ``can.interfaces``): ``import adapters`` never
+imports a transport, so a missing CAN driver cannot break it. Every adapter hands its readings
+to a :class:`~adapters.base.Sink` — the service's one ingest pipeline, locally or over HTTP.
+
+>>> sorted(ADAPTERS)
+['can', 'replay', 'simulator']
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+from adapters.base import AdapterConfigError, AdapterError, Reading, Sink, TransportError
+
+if TYPE_CHECKING:
+    from adapters.base import Adapter
+
+ADAPTERS: dict[str, str] = {
+    "can": "adapters.can:CanAdapter",
+    "replay": "adapters.replay:ReplayAdapter",
+    "simulator": "adapters.simulator:SimulatorAdapter",
+}
+"""Adapter name → ``module:Class``, imported only when asked for"""
+
+
+def adapter_class(name: str) -> type[Adapter]:
+    """The adapter class registered as ``name`` (imported now)."""
+    try:
+        target = ADAPTERS[name]
+    except KeyError:
+        raise AdapterConfigError(f"adapter: unknown {name!r}; known: "
+                                 f"{', '.join(sorted(ADAPTERS))}") from None
+    module, _, cls = target.partition(":")
+    try:
+        loaded: type[Adapter] = getattr(importlib.import_module(module), cls)
+    except ImportError as error:
+        raise AdapterConfigError(f"adapter {name!r} cannot load: {error}") from error
+    return loaded
+
+
+__all__ = ["ADAPTERS", "AdapterConfigError", "AdapterError", "Reading", "Sink",
+           "TransportError", "adapter_class"]

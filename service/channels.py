@@ -38,9 +38,12 @@ EARLIEST = datetime(2000, 1, 1, tzinfo=UTC)
 """Readings before this are refused as clock errors"""
 
 
+EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+
+
 def to_us(moment: datetime) -> int:
     """Microseconds since the Unix epoch (UTC) of a timezone-aware datetime."""
-    delta = moment - datetime(1970, 1, 1, tzinfo=UTC)
+    delta = moment - EPOCH
     return (delta.days * 86_400 + delta.seconds) * 1_000_000 + delta.microseconds
 
 

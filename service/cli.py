@@ -72,6 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     db.add_argument("action", choices=("upgrade", "downgrade", "current"))
     db.add_argument("revision", nargs="?", help="target revision (head / base by default)")
 
+    commands.add_parser("dispatch", help="deliver webhooks (a worker beside plugwatch serve)")
+
     keys = commands.add_parser("keys", help="API keys")
     keys.add_argument("action", choices=("create",))
     keys.add_argument("--scope", action="append", required=True, choices=SCOPES,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 
 from pydantic import ValidationError
 from sqlalchemy import select
@@ -49,6 +50,8 @@ def run(args: argparse.Namespace) -> int:
             downgrade(url, args.revision or "base")
         print(f"database schema at {current_revision(make_engine(url)) or 'base'} ({_safe(url)})")
         return 0
+    if args.command == "dispatch":
+        return dispatch(settings)
     if args.command == "keys":
         with session_factory(make_engine(url))() as session:
             key = create_key(session, args.name, args.scope, settings.secret_key)
@@ -66,7 +69,8 @@ def _safe(url: str) -> str:
 
 def seed_demo(settings: Settings) -> str:
     """Create the demo feedstock and feeder if absent; return a fresh admin key."""
-    with session_factory(make_engine(settings.resolved_database_url))() as session:
+    engine = make_engine(settings.resolved_database_url)
+    with session_factory(engine)() as session:
         if session.scalars(select(FeederRow).where(FeederRow.name == DEMO_FEEDER)).first() is None:
             fs = demo_feedstock()
             feedstock = create_feedstock(session, FeedstockCreate(
@@ -83,6 +87,7 @@ def seed_demo(settings: Settings) -> str:
                                                 max_plug_pressure_pa=5e6))
         key = create_key(session, "demo", ["admin"], settings.secret_key)
         session.commit()
+    engine.dispose()
     return key
 
 
@@ -90,6 +95,7 @@ def serve(settings: Settings, args: argparse.Namespace) -> int:
     import uvicorn
 
     from service.api.app import create_app
+    from service.background import Background
 
     host, port = args.host or settings.host, args.port or settings.port
     try:
@@ -101,5 +107,30 @@ def serve(settings: Settings, args: argparse.Namespace) -> int:
         print(f"PlugWatch on http://{host}:{port}  (API docs: http://{host}:{port}/docs)")
         print(f"admin API key (shown once): {key}")
         print(f"try: curl -H 'Authorization: Bearer {key}' http://{host}:{port}/v1/feeders")
-    uvicorn.run(app, host=host, port=port, log_level="info")
+    background = Background(make_engine(settings.resolved_database_url), settings)
+    background.start()
+    gc.collect()
+    gc.freeze()  # long-lived start-up objects out of the collector: shorter ingest pauses
+    try:
+        uvicorn.run(app, host=host, port=port, log_level="info")
+    finally:
+        background.stop()
+    return 0
+
+
+def dispatch(settings: Settings) -> int:
+    """A standalone webhook dispatcher until SIGTERM / SIGINT."""
+    import signal
+    import threading
+
+    from service.background import dispatch_config
+    from service.webhooks.worker import run_dispatch
+
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        run_dispatch(settings.resolved_database_url, dispatch_config(settings), stop)
+    except SchemaNotAtHeadError as error:
+        raise ServiceCliError(str(error)) from None
     return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import delete, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -22,7 +22,7 @@ from service.api.schemas import (
 )
 from service.channels import from_us, now_us
 from service.errors import ConflictError, FieldProblem, InvalidInputError, NotFoundError
-from service.tables import FeederRow, FeedstockAssignmentRow, FeedstockRow
+from service.tables import FeederRow, FeedstockAssignmentRow, FeedstockRow, ReadingRow
 
 FEEDSTOCK_FIELDS = ("wall_friction_angle_deg", "internal_friction_angle_deg", "walker_case",
                     "walker_shaft")
@@ -166,7 +166,9 @@ def update_feeder(session: Session, feeder_id: int, data: FeederUpdate) -> Feede
 
 
 def delete_feeder(session: Session, feeder_id: int) -> None:
-    session.delete(get_feeder(session, feeder_id))
+    row = get_feeder(session, feeder_id)
+    session.execute(delete(ReadingRow).where(ReadingRow.feeder_id == feeder_id))
+    session.delete(row)
 
 
 # ------------------------------------------------------------------------------- history

@@ -11,7 +11,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 from sqlalchemy import Connection, Engine, select
 
@@ -35,9 +35,8 @@ class RawReading(Protocol):
     source: str
 
 
-@dataclass(frozen=True, slots=True)
-class Reading:
-    """A validated reading as stored."""
+class Reading(NamedTuple):
+    """A validated reading as stored (a tuple: thousands are made per batch)."""
 
     feeder_id: int
     channel: int
@@ -144,7 +143,7 @@ class IngestPipeline:
     def _store(self, conn: Connection, readings: Sequence[Reading]) -> int:
         """Bulk insert, ignoring rows already stored; returns how many were new."""
         raw: Any = conn.connection.dbapi_connection
-        rows = [(r.feeder_id, r.channel, r.ts_us, r.value, r.source) for r in readings]
+        rows = list(readings)
         if self._postgres:
             return _store_postgres(raw, rows)
         before = raw.total_changes
@@ -153,7 +152,7 @@ class IngestPipeline:
         return int(raw.total_changes - before)
 
 
-def _store_postgres(raw: Any, rows: list[tuple[int, int, int, float, int]]) -> int:
+def _store_postgres(raw: Any, rows: list[Reading]) -> int:
     """COPY into a session-temporary staging table, then one INSERT ... ON CONFLICT DO NOTHING."""
     with raw.cursor() as cur:
         cur.execute("CREATE TEMP TABLE IF NOT EXISTS readings_stage (feeder_id integer, "

@@ -35,6 +35,27 @@ class Settings(BaseSettings):
                                       "clock a reading's time may be [s]")
     sqlite_busy_timeout_s: float = Field(10.0, gt=0, description="SQLite busy timeout [s]")
     alarms_enabled: bool = Field(True, description="Evaluate alarm rules as readings arrive")
+    dispatch_in_serve: bool = Field(True, description="plugwatch serve delivers webhooks too")
+    webhook_timeout_s: float = Field(15.0, gt=0, description="Webhook request timeout [s]")
+    webhook_retry_schedule_s: str = Field("1,5,30,120,600,1800,3600", description="Delays "
+                                          "before each webhook retry, comma-separated [s]")
+    webhook_jitter_fraction: float = Field(0.2, ge=0, lt=1, description="Retry jitter [-]")
+
+    @property
+    def webhook_schedule(self) -> tuple[float, ...]:
+        """The retry schedule as numbers [s]"""
+        return tuple(float(p) for p in self.webhook_retry_schedule_s.split(",") if p.strip())
+
+    @model_validator(mode="after")
+    def _check_schedule(self) -> Settings:
+        try:
+            schedule = self.webhook_schedule
+        except ValueError:
+            raise ValueError("PLUGWATCH_WEBHOOK_RETRY_SCHEDULE_S must be comma-separated "
+                             "seconds, e.g. 1,5,30") from None
+        if any(s < 0 for s in schedule):
+            raise ValueError("PLUGWATCH_WEBHOOK_RETRY_SCHEDULE_S must not be negative")
+        return self
 
     @model_validator(mode="after")
     def _refuse_default_secret(self) -> Settings:

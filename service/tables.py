@@ -75,8 +75,7 @@ class ReadingRow(Base):
     __tablename__ = "readings"
     __table_args__ = {"sqlite_with_rowid": False}  # noqa: RUF012 - SQLAlchemy's own protocol
 
-    feeder_id: Mapped[int] = mapped_column(ForeignKey("feeders.id", ondelete="CASCADE"),
-                                           primary_key=True)
+    feeder_id: Mapped[int] = mapped_column(Integer, primary_key=True)
     channel: Mapped[int] = mapped_column(SmallInteger, primary_key=True)
     ts_us: Mapped[int] = mapped_column(BigInteger, primary_key=True)
     value: Mapped[float] = mapped_column(Float)

@@ -54,8 +54,9 @@ def upgrade() -> None:
                     ["feeder_id", "start_us"])
     op.create_table(
         "readings",
-        sa.Column("feeder_id", sa.Integer, sa.ForeignKey("feeders.id", ondelete="CASCADE"),
-                  nullable=False),
+        # no foreign key: the ingest pipeline checks feeders per batch, and a per-row key check
+        # halves COPY's rate on PostgreSQL (docs/storage.md); delete_feeder removes readings
+        sa.Column("feeder_id", sa.Integer, nullable=False),
         sa.Column("channel", sa.SmallInteger, nullable=False),
         sa.Column("ts_us", sa.BigInteger, nullable=False),
         sa.Column("value", sa.Float, nullable=False),

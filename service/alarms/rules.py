@@ -135,13 +135,25 @@ class Outcome:
 
 @dataclass(slots=True)
 class Judgement:
-    """A rule's raw verdict at one instant: value against limit (None: cannot judge)."""
+    """A rule's raw verdict at one instant: value against limit (None: cannot judge).
+
+    The message is formatted only when the verdict changes an alarm (``what`` and ``unit``
+    name the value; ``text`` overrides them).
+    """
 
     tripped: bool | None
     cleared: bool | None
     value: float | None = None
     limit: float | None = None
-    message: str = ""
+    what: str = ""
+    unit: str = ""
+    text: str = ""
+
+    @property
+    def message(self) -> str:
+        if self.text or self.value is None or self.limit is None:
+            return self.text
+        return f"{self.what} {self.value:.4g} {self.unit} against limit {self.limit:.4g}"
 
 
 @dataclass
@@ -164,6 +176,7 @@ class Evaluator:
     suppressed: dict[str, bool] = field(default_factory=dict)
     late: int = 0
     """Late readings seen (stored, not evaluated)"""
+    _any_dq_changed: bool = True
 
     def dump(self) -> dict[str, Any]:
         return {"clock_us": self.clock_us, "last": self.last, "windows": self.windows,
@@ -198,21 +211,22 @@ class Evaluator:
             self.flat_since[channel] = ts_us
         self.last[channel] = (ts_us, value)
         if channel in (TORQUE, PRESSURE):
-            window = [p for p in self.windows.get(channel, [])
-                      if p[0] >= ts_us - int(DIVE_WINDOW_S * 1e6)]
-            window.append((ts_us, value))
-            self.windows[channel] = window
+            _slide_max(self.windows.setdefault(channel, []), ts_us, value)
         self.clock_us = max(self.clock_us, ts_us)
-        return self.evaluate(ctx)
+        return self.evaluate(ctx, channel)
 
-    def evaluate(self, ctx: FeederContext) -> list[Outcome]:
-        """Judge every rule at the event clock."""
-        outcomes = self._suppressions(ctx)
-        for rule, judge in JUDGES.items():
+    def evaluate(self, ctx: FeederContext, channel: str | None = None) -> list[Outcome]:
+        """Judge the rules that depend on ``channel`` (all when None) at the event clock."""
+        outcomes = self._suppressions(ctx) if self._any_dq_changed else []
+        self._any_dq_changed = False
+        for rule, judge in (JUDGES_BY_CHANNEL.get(channel, ALWAYS) if channel else
+                            tuple(JUDGES.items())):
             if rule in ctx.rules and not self.suppressed.get(rule, False):
                 outcome = self._debounce(rule, ctx.rules[rule], judge(self, ctx))
                 if outcome is not None:
                     outcomes.append(outcome)
+                    if rule.startswith("dq_"):
+                        outcomes += self._suppressions(ctx)
         return outcomes
 
     def check_stale(self, ctx: FeederContext, wall_us: int) -> list[Outcome]:
@@ -279,20 +293,29 @@ class Evaluator:
 # ---------------------------------------------------------------------------- the rules
 
 
+def _slide_max(window: list[tuple[int, float]], ts_us: int, value: float) -> None:
+    """Keep ``window`` a decreasing deque of (time, value): its head is the maximum of the
+    last DIVE_WINDOW_S (amortised O(1) per reading)."""
+    while window and window[-1][1] <= value:
+        window.pop()
+    window.append((ts_us, value))
+    horizon = ts_us - int(DIVE_WINDOW_S * 1e6)
+    while window[0][0] < horizon:
+        window.pop(0)
+
+
 def _above(value: float | None, limit: float | None, deadband: float, what: str,
            unit: str) -> Judgement:
     if value is None or limit is None or not math.isfinite(limit):
         return Judgement(None, None)
-    return Judgement(value > limit, value < limit * (1.0 - deadband), value, limit,
-                     f"{what} {value:.4g} {unit} against limit {limit:.4g} {unit}")
+    return Judgement(value > limit, value < limit * (1.0 - deadband), value, limit, what, unit)
 
 
 def _below(value: float | None, limit: float | None, deadband: float, what: str,
            unit: str) -> Judgement:
     if value is None or limit is None or not math.isfinite(limit):
         return Judgement(None, None)
-    return Judgement(value < limit, value > limit * (1.0 + deadband), value, limit,
-                     f"{what} {value:.4g} {unit} against floor {limit:.4g} {unit}")
+    return Judgement(value < limit, value > limit * (1.0 + deadband), value, limit, what, unit)
 
 
 def torque_high(rule: str) -> Any:
@@ -378,15 +401,18 @@ def blown_plug(s: Evaluator, ctx: FeederContext) -> Judgement:
     torque, pressure = s.windows.get(TORQUE), s.windows.get(PRESSURE)
     if not torque or not pressure:
         return Judgement(None, None)
-    torque_peak, pressure_peak = max(v for _, v in torque), max(v for _, v in pressure)
-    torque_now, pressure_now = torque[-1][1], pressure[-1][1]
+    # windows are monotone (sliding-maximum) deques: the first element is the window's peak
+    torque_peak, pressure_peak = torque[0][1], pressure[0][1]
+    torque_now, pressure_now = s.last[TORQUE][1], s.last[PRESSURE][1]
     dive = torque_peak > 0 and torque_now < (1 - config.limit) * torque_peak
     falling = pressure_peak > 0 and pressure_now < (1 - PRESSURE_FALL) * pressure_peak
     tripped = dive and falling
+    if not tripped and not s.active.get("blowback_blown_plug", False):
+        return Judgement(False, True)
     return Judgement(tripped, not tripped, torque_now, (1 - config.limit) * torque_peak,
-                     f"torque dived to {torque_now:.4g} N·m from {torque_peak:.4g} N·m and "
-                     f"reactor pressure fell to {pressure_now:.4g} Pa from {pressure_peak:.4g} "
-                     f"Pa within {DIVE_WINDOW_S:g} s")
+                     text=f"torque dived to {torque_now:.4g} N·m from {torque_peak:.4g} N·m "
+                     f"and reactor pressure fell to {pressure_now:.4g} Pa from "
+                     f"{pressure_peak:.4g} Pa within {DIVE_WINDOW_S:g} s")
 
 
 def flatline(channel: str) -> Any:
@@ -397,11 +423,23 @@ def flatline(channel: str) -> Any:
         config = ctx.rules[f"dq_flatline_{channel}"]
         age_s = (s.clock_us - since) / 1e6
         flat = age_s >= config.limit
-        return Judgement(flat, not flat, age_s, config.limit,
-                         f"{channel} unchanged for {age_s:.0f} s (limit {config.limit:g} s)")
+        return Judgement(flat, not flat, age_s, config.limit, f"{channel} unchanged for",
+                         "s")
 
     return judge
 
+
+DEPENDS: dict[str, tuple[str, ...]] = {
+    "seizure_torque_high": (TORQUE,),
+    "seizure_torque_high_high": (TORQUE,),
+    "seizure_plug_pressure": (TORQUE, PRESSURE),
+    "seizure_torque_above_model": (TORQUE, PRESSURE),
+    "blowback_plug_loose": (TORQUE, PRESSURE, SPEED),
+    "blowback_torque_below_model": (TORQUE, PRESSURE, SPEED),
+    "blowback_blown_plug": (TORQUE, PRESSURE),
+}
+"""Channels whose readings can change each rule's verdict; flat-line rules depend on the clock,
+so every reading judges them"""
 
 JUDGES: dict[str, Any] = {
     "seizure_torque_high": torque_high("seizure_torque_high"),
@@ -413,4 +451,12 @@ JUDGES: dict[str, Any] = {
     "blowback_blown_plug": blown_plug,
     "dq_flatline_screw_torque_nm": flatline(TORQUE),
     "dq_flatline_reactor_pressure_pa": flatline(PRESSURE),
+}
+
+
+ALWAYS = tuple((rule, judge) for rule, judge in JUDGES.items() if rule not in DEPENDS)
+JUDGES_BY_CHANNEL: dict[str, tuple[tuple[str, Any], ...]] = {
+    channel: tuple((rule, judge) for rule, judge in JUDGES.items()
+                   if channel in DEPENDS.get(rule, (channel,)))
+    for channel in (TORQUE, PRESSURE, SPEED, PLUG, "motor_torque_pct", "motor_current_a")
 }

@@ -18,6 +18,7 @@ from service.alarms.engine import AlarmEngine
 from service.api.alarm_routes import router as alarm_router
 from service.api.deps import AppState, ReadScope, State
 from service.api.routes import router
+from service.api.webhook_routes import router as webhook_router
 from service.db import SchemaNotAtHeadError, check_schema, make_engine, session_factory
 from service.errors import InvalidInputError, ServiceError
 from service.ingest import IngestPipeline
@@ -101,6 +102,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.metrics = CollectorRegistry()
     app.include_router(router)
     app.include_router(alarm_router)
+    app.include_router(webhook_router)
     _add_health(app)
     _add_handlers(app)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)

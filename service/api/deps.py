@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Annotated
@@ -10,7 +11,7 @@ from fastapi import Depends, HTTPException, Request
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.auth import allows, verify_key
+from service.auth import hash_key, verify_key
 from service.ingest import IngestPipeline
 from service.settings import Settings
 
@@ -55,16 +56,47 @@ def require(scope: str) -> Callable[..., str]:
         if not presented:
             raise HTTPException(401, "API key required (Authorization: Bearer <key>)",
                                 headers={"WWW-Authenticate": "Bearer"})
-        with state.sessions() as session:
-            row = verify_key(session, presented, state.settings.secret_key)
-        if row is None:
+        key = _known_key(state, presented)
+        if key is None:
             raise HTTPException(401, "invalid or revoked API key",
                                 headers={"WWW-Authenticate": "Bearer"})
-        if not allows(row, scope):
+        if not (scope in key.scopes or "admin" in key.scopes):
             raise HTTPException(403, f"this key lacks the {scope!r} scope")
-        return f"key:{row.name}#{row.id}"
+        return key.actor
 
     return check
+
+
+KEY_CACHE_S = 10.0
+"""How long a verified key is trusted without a database lookup (revocation delay) [s]"""
+
+
+@dataclass(frozen=True, slots=True)
+class _Key:
+    actor: str
+    scopes: frozenset[str]
+    expires: float
+
+
+_verified: dict[str, _Key] = {}
+
+
+def _known_key(state: AppState, presented: str) -> _Key | None:
+    digest = hash_key(presented, state.settings.secret_key)
+    cached = _verified.get(digest)
+    if cached is not None and cached.expires > time.monotonic():
+        return cached
+    with state.sessions() as session:
+        row = verify_key(session, presented, state.settings.secret_key)
+    if row is None:
+        _verified.pop(digest, None)
+        return None
+    if len(_verified) > 1000:
+        _verified.clear()
+    key = _Key(f"key:{row.name}#{row.id}", frozenset(row.scopes.split(",")),
+               time.monotonic() + KEY_CACHE_S)
+    _verified[digest] = key
+    return key
 
 
 ReadActor = Annotated[str, Depends(require("read"))]

@@ -1,0 +1,167 @@
+"""The adapter base class: it owns validation, batching, timeouts, reconnects with back-off,
+counters and clean shutdown; a backend implements only its transport (``open``, ``receive``,
+``close``), as python-can's ``BusABC`` does for buses.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from typing import ClassVar, Protocol
+
+CHANNELS = frozenset({"screw_torque_nm", "motor_torque_pct", "reactor_pressure_pa",
+                      "screw_speed_rad_s", "motor_current_a", "plug_pressure_pa"})
+"""Channel names the service accepts (the unit is in the name)"""
+
+
+class AdapterError(Exception):
+    """Root of the adapters' exceptions."""
+
+
+class AdapterConfigError(AdapterError):
+    """A configuration the adapter cannot run with (names the field and the reason)."""
+
+
+class TransportError(AdapterError):
+    """The transport failed (bus off, connection lost): the base reconnects with back-off."""
+
+
+@dataclass(frozen=True, slots=True)
+class Reading:
+    """One reading as every adapter produces it (the service's ingest ``RawReading``)."""
+
+    feeder_id: int
+    time: datetime
+    """Measurement time, timezone-aware"""
+    channel: str
+    value: float
+    source: str
+    """http, can, replay or simulator"""
+
+
+class Sink(Protocol):
+    """Where readings go: the local ingest pipeline, or the HTTP client with its spool."""
+
+    def __call__(self, readings: Sequence[Reading]) -> None: ...
+
+
+@dataclass
+class AdapterOptions:
+    """What the base class owns, with defaults that suit a plant."""
+
+    batch_size: int = 500
+    """Flush to the sink at this many readings [-]"""
+    flush_interval_s: float = 0.2
+    """... or this long after the first buffered reading [s]"""
+    receive_timeout_s: float = 0.1
+    """How long one ``receive`` may block [s]"""
+    backoff_s: tuple[float, ...] = (0.1, 0.5, 1.0, 2.0, 5.0)
+    """Waits between reconnect attempts; the last repeats [s]"""
+
+
+class Adapter(ABC):
+    """Base of every adapter; subclasses set ``name``/``source`` and implement the transport."""
+
+    name: ClassVar[str]
+    source: ClassVar[str]
+
+    def __init__(self, sink: Sink, options: AdapterOptions | None = None) -> None:
+        self.sink = sink
+        self.options = options or AdapterOptions()
+        self.counters: Counter[str] = Counter()
+        self._buffer: list[Reading] = []
+        self._first_buffered = 0.0
+
+    # ------------------------------------------------------------------ the transport
+
+    @abstractmethod
+    def open(self) -> None:
+        """Connect the transport (raise TransportError if it cannot)."""
+
+    @abstractmethod
+    def receive(self, timeout_s: float) -> Sequence[Reading] | None:
+        """Readings that arrived within ``timeout_s`` ([] if none); None at end of stream."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the transport."""
+
+    # ------------------------------------------------------------------- the base's job
+
+    def run(self, stop: threading.Event | None = None) -> Counter[str]:
+        """Receive until the stream ends or ``stop`` is set; flush and close on the way out."""
+        stop = stop or threading.Event()
+        attempt = 0
+        try:
+            while not stop.is_set():
+                try:
+                    self.open()
+                    attempt = 0
+                    if self._pump(stop):
+                        break
+                except TransportError as error:
+                    self.counters["transport_errors"] += 1
+                    self.counters["reconnects"] += 1
+                    self.counters[f"last_error:{type(error).__name__}"] = 1
+                    self._safe_close()
+                    wait = self.options.backoff_s[min(attempt, len(self.options.backoff_s) - 1)]
+                    attempt += 1
+                    stop.wait(wait)
+        finally:
+            self.flush()
+            self._safe_close()
+        return self.counters
+
+    def _pump(self, stop: threading.Event) -> bool:
+        """Move readings to the sink; True at end of stream."""
+        while not stop.is_set():
+            got = self.receive(self.options.receive_timeout_s)
+            if got is None:
+                return True
+            for reading in got:
+                self.accept(reading)
+            self._maybe_flush()
+        return False
+
+    def accept(self, reading: Reading) -> None:
+        """Validate one reading and buffer it (invalid ones are counted, never fatal)."""
+        self.counters["received"] += 1
+        if reading.channel not in CHANNELS:
+            self.counters["invalid_channel"] += 1
+            return
+        if not (isinstance(reading.value, int | float) and math.isfinite(reading.value)):
+            self.counters["invalid_value"] += 1
+            return
+        if reading.time.tzinfo is None:
+            self.counters["invalid_time"] += 1
+            return
+        if not self._buffer:
+            self._first_buffered = time.monotonic()
+        self._buffer.append(reading)
+
+    def _maybe_flush(self) -> None:
+        if len(self._buffer) >= self.options.batch_size or (
+                self._buffer and time.monotonic() - self._first_buffered
+                >= self.options.flush_interval_s):
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand the buffered readings to the sink."""
+        if not self._buffer:
+            return
+        batch, self._buffer = self._buffer, []
+        self.sink(batch)
+        self.counters["emitted"] += len(batch)
+        self.counters["batches"] += 1
+
+    def _safe_close(self) -> None:
+        try:
+            self.close()
+        except Exception:  # closing a broken transport must not mask its error
+            self.counters["close_errors"] += 1

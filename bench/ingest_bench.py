@@ -1,0 +1,673 @@
+"""HTTP batch ingest end to end against the raw driver's bulk path, and prediction latency.
+
+For each engine (an SQLite file in a temporary directory; a fresh PostgreSQL database) the
+database is migrated, the demo feeder is seeded and a real server is started in a subprocess
+(``python -m service.cli serve``, i.e. ``plugwatch serve``, one uvicorn worker on 127.0.0.1 at a
+free port). Batches of 5,000 readings, serialised to JSON before timing, are posted with one
+keep-alive ``httpx.Client``; each is validated, stored and committed by the service before it
+answers. Interleaved with them, batch by batch, the same number of rows goes straight into the
+same database's ``readings`` table through the driver's bulk path (``sqlite3`` executemany with
+``ON CONFLICT DO NOTHING``, one transaction per batch; psycopg ``COPY readings ... FROM STDIN``,
+one transaction per batch) for a second feeder, so nothing conflicts and both paths see the same
+table size. The figure is the ratio of the two rates. Last, the prediction endpoint is timed
+with the model cache warm. The readings are the demo feeder in normal operation, so the server's
+ingest hooks (the alarm engine) run but no alarm fires.
+
+Writes ``ingest_bench.csv`` and ``ingest_bench.md`` to ``--out`` (default ``docs/benchmarks``)
+and prints the table. ``--quick`` posts 4 batches and 100 prediction requests per engine
+(smoke test, under 30 s). ``--no-alarms`` runs the server with ``PLUGWATCH_ALARMS_ENABLED=false``
+(the pipeline without its alarm hook) and writes ``ingest_bench_no_alarms.csv`` / ``.md``::
+
+    python bench/ingest_bench.py [--quick] [--no-alarms] [--out DIR]
+    python -m bench.ingest_bench [--quick] [--no-alarms] [--out DIR]
+
+PostgreSQL must answer at ``host=127.0.0.1 port=5432 user=postgres`` (``scripts/
+ensure-postgres.sh``); the benchmark database is dropped afterwards, even on error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import datetime as dt
+import importlib.util
+import json
+import os
+import platform
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:  # run as ``python bench/ingest_bench.py``
+    sys.path.insert(0, str(REPO_ROOT))
+
+import fastapi  # noqa: E402
+import httpx  # noqa: E402
+import psycopg  # noqa: E402
+import pydantic  # noqa: E402
+import sqlalchemy  # noqa: E402
+import uvicorn  # noqa: E402
+from sqlalchemy import func, select  # noqa: E402
+
+from model import demo_geometry  # noqa: E402
+from model.scene_io import GeometryIn  # noqa: E402
+from service.api.schemas import FeederCreate  # noqa: E402
+from service.channels import BY_NAME, SOURCE_CODE, to_us  # noqa: E402
+from service.commands import DEMO_DRIVE, DEMO_FEEDER, seed_demo  # noqa: E402
+from service.db import make_engine, session_factory, upgrade  # noqa: E402
+from service.feeders import create_feeder  # noqa: E402
+from service.settings import Settings  # noqa: E402
+from service.tables import FeederRow, ReadingRow  # noqa: E402
+
+DEFAULT_OUT = REPO_ROOT / "docs" / "benchmarks"
+STEM = "ingest_bench"
+NO_ALARMS_STEM = "ingest_bench_no_alarms"
+"""Output names with ``--no-alarms``, so the default configuration's files stay as they are"""
+
+BATCH = 5_000
+"""Readings per HTTP request and rows per raw transaction"""
+WARMUP_BATCHES = 2
+BATCHES = 40
+QUICK_BATCHES = 4
+PREDICTIONS = 1_000
+QUICK_PREDICTIONS = 100
+PREDICTION_WARMUP = 20
+
+TARGET_READINGS_PER_S = 100_000.0
+"""End-to-end ingest target on each engine [readings/s]"""
+TARGET_RATIO = 0.30
+"""End-to-end rate as a fraction of the raw driver's rate beside it [-]"""
+TARGET_PREDICTION_P50_MS = 5.0
+"""Prediction endpoint median latency, model cache warm [ms]"""
+
+NOMINAL = {"screw_torque_nm": 340.0, "reactor_pressure_pa": 273e3, "screw_speed_rad_s": 5.0,
+           "motor_current_a": 60.0, "plug_pressure_pa": 2.36e6}
+"""Channels the readings cycle through and their nominal values: the demo feeder in normal
+operation (273 kPa backpressure, the model's torque and peak plug pressure for it), so no alarm
+rule fires (motor_torque_pct, which is converted, is left out)"""
+CHANNELS = tuple(NOMINAL)
+JITTER = 0.005
+"""Readings scatter pseudo-randomly by up to ± this fraction around the nominal value [-]"""
+START = dt.datetime(2026, 1, 1, tzinfo=dt.UTC)
+STEP_US = 1_000
+"""Time step between consecutive readings of a run [µs]"""
+RAW_FEEDER = "bench raw-driver feeder"
+PG_ADMIN_DSN = "host=127.0.0.1 port=5432 user=postgres dbname=test"
+PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/{name}"
+SERVER_START_TIMEOUT_S = 60.0
+INSERT_SQL = ("INSERT INTO readings (feeder_id, channel, ts_us, value, source) "
+              "VALUES (?, ?, ?, ?, ?) ON CONFLICT DO NOTHING")
+COPY_SQL = "COPY readings (feeder_id, channel, ts_us, value, source) FROM STDIN"
+
+Row = tuple[int, int, int, float, int]
+
+
+# ----------------------------------------------------------------------------- config
+
+
+@dataclass(frozen=True)
+class Config:
+    quick: bool
+    out_dir: Path
+    batches: int
+    predictions: int
+    alarms: bool
+    """Leave the server's alarm engine (an ingest hook) as configured; False disables it"""
+
+    @property
+    def stem(self) -> str:
+        return STEM if self.alarms else NO_ALARMS_STEM
+
+    @property
+    def server_env(self) -> dict[str, str]:
+        return {} if self.alarms else {"PLUGWATCH_ALARMS_ENABLED": "false"}
+
+
+def parse_args(argv: Sequence[str] | None) -> Config:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--quick", action="store_true",
+                        help=f"{QUICK_BATCHES} batches and {QUICK_PREDICTIONS} prediction "
+                        "requests per engine (smoke test)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                        help="output directory (default: docs/benchmarks)")
+    parser.add_argument("--no-alarms", action="store_true",
+                        help="run the server with PLUGWATCH_ALARMS_ENABLED=false (writes "
+                        f"{NO_ALARMS_STEM}.csv / .md)")
+    args = parser.parse_args(argv)
+    return Config(quick=args.quick, out_dir=args.out,
+                  batches=QUICK_BATCHES if args.quick else BATCHES,
+                  predictions=QUICK_PREDICTIONS if args.quick else PREDICTIONS,
+                  alarms=not args.no_alarms)
+
+
+# ---------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True)
+class Timed:
+    """A sequence of timed operations."""
+
+    count: int
+    """Readings (ingest) or requests (prediction)"""
+    seconds: list[float]
+    """Duration of each batch or request [s]"""
+
+    @property
+    def total_s(self) -> float:
+        return sum(self.seconds)
+
+    @property
+    def rate(self) -> float:
+        return self.count / self.total_s
+
+    def percentile_ms(self, q: float) -> float:
+        return percentile(self.seconds, q) * 1e3
+
+
+@dataclass(frozen=True)
+class EngineResult:
+    engine: str
+    version: str
+    http: Timed
+    raw: Timed
+    prediction: Timed
+    prediction_bytes: int
+
+    @property
+    def ratio(self) -> float:
+        return self.http.rate / self.raw.rate
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """The ``q``-th percentile (0-100) with linear interpolation between order statistics."""
+    ordered = sorted(values)
+    rank = q / 100.0 * (len(ordered) - 1)
+    low = int(rank)
+    high = min(low + 1, len(ordered) - 1)
+    return ordered[low] + (ordered[high] - ordered[low]) * (rank - low)
+
+
+# ------------------------------------------------------------------------------ data
+
+
+def reading_index(batch: int, i: int) -> int:
+    return batch * BATCH + i
+
+
+def reading_value(g: int) -> float:
+    """The value of the run's ``g``-th reading: nominal ± :data:`JITTER`, never repeated twice
+    in a row on a channel (no flat line)."""
+    nominal = NOMINAL[CHANNELS[g % len(CHANNELS)]]
+    return round(nominal * (1.0 + JITTER * ((g * 7919) % 1001 - 500) / 500.0), 3)
+
+
+def http_bodies(feeder_id: int, batches: int) -> list[bytes]:
+    """The JSON request bodies, one per batch, serialised before anything is timed."""
+    start_us = to_us(START)
+    bodies = []
+    for b in range(batches):
+        readings = []
+        for i in range(BATCH):
+            g = reading_index(b, i)
+            moment = START + dt.timedelta(microseconds=g * STEP_US)
+            assert to_us(moment) == start_us + g * STEP_US
+            readings.append({"feeder_id": feeder_id,
+                             "time": moment.isoformat(timespec="milliseconds")
+                             .replace("+00:00", "Z"),
+                             "channel": CHANNELS[g % len(CHANNELS)],
+                             "value": reading_value(g), "source": "http"})
+        bodies.append(json.dumps({"readings": readings}).encode())
+    return bodies
+
+
+def raw_batches(feeder_id: int, batches: int) -> list[list[Row]]:
+    """The same readings as :func:`http_bodies`, as stored rows of another feeder."""
+    start_us = to_us(START)
+    codes = [BY_NAME[c].code for c in CHANNELS]
+    source = SOURCE_CODE["http"]
+    out = []
+    for b in range(batches):
+        rows = []
+        for i in range(BATCH):
+            g = reading_index(b, i)
+            rows.append((feeder_id, codes[g % len(codes)], start_us + g * STEP_US,
+                         reading_value(g), source))
+        out.append(rows)
+    return out
+
+
+# --------------------------------------------------------------------------- databases
+
+
+@contextlib.contextmanager
+def postgres_database() -> Iterator[str]:
+    """A fresh PostgreSQL database's SQLAlchemy URL; dropped afterwards, even on error."""
+    name = f"plugwatch_bench_{uuid.uuid4().hex[:12]}"
+    with psycopg.connect(PG_ADMIN_DSN, autocommit=True, connect_timeout=5) as admin:
+        admin.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield PG_URL.format(name=name)
+    finally:
+        with psycopg.connect(PG_ADMIN_DSN, autocommit=True, connect_timeout=5) as admin:
+            admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def psycopg_dsn(url: str) -> str:
+    return sqlalchemy.make_url(url).set(drivername="postgresql").render_as_string(
+        hide_password=False)
+
+
+def prepare(settings: Settings) -> tuple[str, int, int]:
+    """Migrate, seed the demo feeder and a second one for the raw path: (key, demo, raw id)."""
+    url = settings.resolved_database_url
+    upgrade(url)
+    key = seed_demo(settings)
+    engine = make_engine(url)
+    try:
+        with session_factory(engine)() as session:
+            g = demo_geometry()
+            geometry = GeometryIn(nodes=[{"x_m": n.x_m, "case_radius_m": n.case_radius_m,
+                                          "shaft_radius_m": n.shaft_radius_m} for n in g.nodes],
+                                  hopper_end_m=g.hopper_end_m, flight_end_m=g.flight_end_m,
+                                  pitch_m=g.pitch_m, flight_thickness_m=g.flight_thickness_m)
+            raw = create_feeder(session, FeederCreate(name=RAW_FEEDER, geometry=geometry,
+                                                      drive=DEMO_DRIVE))
+            session.commit()
+            demo = session.scalars(select(FeederRow.id).where(FeederRow.name == DEMO_FEEDER)).one()
+            return key, demo, raw.id
+    finally:
+        engine.dispose()
+
+
+def count_readings(url: str, feeder_id: int) -> int:
+    engine = make_engine(url)
+    try:
+        with engine.connect() as conn:
+            return int(conn.execute(select(func.count()).select_from(ReadingRow)
+                                    .where(ReadingRow.feeder_id == feeder_id)).scalar_one())
+    finally:
+        engine.dispose()
+
+
+class RawWriter(Protocol):
+    def write(self, rows: list[Row]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class SqliteWriter:
+    """``sqlite3`` executemany, one transaction per batch, the service's connection pragmas."""
+
+    def __init__(self, path: str) -> None:
+        self.conn = sqlite3.connect(path, timeout=10.0, isolation_level=None)
+        for pragma in ("journal_mode=WAL", "synchronous=NORMAL", "foreign_keys=ON",
+                       "busy_timeout=10000"):
+            self.conn.execute(f"PRAGMA {pragma}")
+
+    def write(self, rows: list[Row]) -> None:
+        self.conn.execute("BEGIN")
+        self.conn.executemany(INSERT_SQL, rows)
+        self.conn.execute("COMMIT")
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+class PostgresWriter:
+    """psycopg ``COPY readings FROM STDIN`` (text format), one transaction per batch."""
+
+    def __init__(self, dsn: str) -> None:
+        self.conn = psycopg.connect(dsn)
+
+    def write(self, rows: list[Row]) -> None:
+        with self.conn.cursor() as cur, cur.copy(COPY_SQL) as copy:
+            for row in rows:
+                copy.write_row(row)
+        self.conn.commit()
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+# ------------------------------------------------------------------------------ server
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+@contextlib.contextmanager
+def server(settings: Settings, log_path: Path, extra_env: dict[str, str]) -> Iterator[str]:
+    """``plugwatch serve`` in a subprocess on a free port; its base URL. Stopped afterwards."""
+    port = free_port()
+    env = dict(os.environ)
+    env.update(PLUGWATCH_DATABASE_URL=settings.resolved_database_url,
+               PLUGWATCH_DATA_DIR=str(settings.data_dir),
+               PYTHONPATH=os.pathsep.join(p for p in (str(REPO_ROOT), env.get("PYTHONPATH"))
+                                          if p), **extra_env)
+    command = [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1",
+               "--port", str(port)]
+    base = f"http://127.0.0.1:{port}"
+    with log_path.open("wb") as log:
+        process = subprocess.Popen(command, cwd=REPO_ROOT, env=env, stdout=log,
+                                   stderr=subprocess.STDOUT)
+        try:
+            wait_ready(process, base, log_path)
+            yield base
+        finally:
+            stop(process)
+
+
+def wait_ready(process: subprocess.Popen[bytes], base: str, log_path: Path) -> None:
+    deadline = time.monotonic() + SERVER_START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"server exited with {process.returncode}:\n"
+                               f"{log_path.read_text(errors='replace')[-2000:]}")
+        with contextlib.suppress(httpx.TransportError):
+            if httpx.get(f"{base}/healthz", timeout=1.0).status_code == 200:
+                return
+        time.sleep(0.1)
+    raise RuntimeError(f"server not ready after {SERVER_START_TIMEOUT_S:g} s:\n"
+                       f"{log_path.read_text(errors='replace')[-2000:]}")
+
+
+def stop(process: subprocess.Popen[bytes]) -> None:
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)  # uvicorn's graceful shutdown
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout=10)
+
+
+# ------------------------------------------------------------------------------- timing
+
+
+def post_batch(client: httpx.Client, body: bytes) -> float:
+    """POST one pre-serialised batch; its wall time [s] (checked: every reading stored)."""
+    start = time.perf_counter()
+    response = client.post("/v1/readings", content=body)
+    elapsed = time.perf_counter() - start
+    if response.status_code != 200:
+        raise RuntimeError(f"POST /v1/readings: {response.status_code} {response.text[:500]}")
+    answer = response.json()
+    if answer["stored"] != BATCH or answer["duplicates"] != 0:
+        raise RuntimeError(f"POST /v1/readings stored {answer}, expected {BATCH} new readings")
+    return elapsed
+
+
+def write_raw(writer: RawWriter, rows: list[Row]) -> float:
+    start = time.perf_counter()
+    writer.write(rows)
+    return time.perf_counter() - start
+
+
+def time_ingest(client: httpx.Client, writer: RawWriter, bodies: list[bytes],
+                rows: list[list[Row]]) -> tuple[Timed, Timed]:
+    """Warm up, then alternate one HTTP batch and one raw batch; the two timings."""
+    http_s, raw_s = [], []
+    for b, (body, batch) in enumerate(zip(bodies, rows, strict=True)):
+        t_http, t_raw = post_batch(client, body), write_raw(writer, batch)
+        if b >= WARMUP_BATCHES:
+            http_s.append(t_http)
+            raw_s.append(t_raw)
+    measured = (len(bodies) - WARMUP_BATCHES) * BATCH
+    return Timed(measured, http_s), Timed(measured, raw_s)
+
+
+def time_prediction(client: httpx.Client, feeder_id: int, requests: int) -> tuple[Timed, int]:
+    """Post a reactor pressure reading, warm up, then time GET .../prediction; (timing, bytes)."""
+    moment = dt.datetime.now(dt.UTC) - dt.timedelta(seconds=1)
+    body = {"readings": [{"feeder_id": feeder_id, "time": moment.isoformat(),
+                          "channel": "reactor_pressure_pa", "value": 273_000.0,
+                          "source": "http"}]}
+    response = client.post("/v1/readings", json=body)
+    if response.status_code != 200:
+        raise RuntimeError(f"POST /v1/readings: {response.status_code} {response.text[:500]}")
+    path = f"/v1/feeders/{feeder_id}/prediction"
+    size = 0
+    for _ in range(PREDICTION_WARMUP):
+        response = client.get(path)
+        if response.status_code != 200:
+            raise RuntimeError(f"GET {path}: {response.status_code} {response.text[:500]}")
+        size = len(response.content)
+    seconds = []
+    for _ in range(requests):
+        start = time.perf_counter()
+        response = client.get(path)
+        seconds.append(time.perf_counter() - start)
+        if response.status_code != 200:
+            raise RuntimeError(f"GET {path}: {response.status_code} {response.text[:500]}")
+    return Timed(requests, seconds), size
+
+
+# -------------------------------------------------------------------------------- engines
+
+
+def run_engine(engine: str, url: str, data_dir: Path, cfg: Config) -> EngineResult:
+    data_dir.mkdir(parents=True, exist_ok=True)
+    settings = Settings(database_url=url, data_dir=data_dir)
+    key, feeder_id, raw_feeder_id = prepare(settings)
+    batches = WARMUP_BATCHES + cfg.batches
+    bodies = http_bodies(feeder_id, batches)
+    rows = raw_batches(raw_feeder_id, batches)
+    writer: RawWriter
+    if engine == "sqlite":
+        database = sqlalchemy.make_url(url).database
+        assert database is not None
+        writer, version = SqliteWriter(database), f"SQLite {sqlite3.sqlite_version}"
+    else:
+        writer = PostgresWriter(psycopg_dsn(url))
+        info = writer.conn.info.server_version
+        version = f"PostgreSQL {info // 10_000}.{info % 10_000}"
+    headers = {"Authorization": f"Bearer {key}", "Content-Type": "application/json"}
+    try:
+        with server(settings, data_dir / f"server-{engine}.log", cfg.server_env) as base, \
+                httpx.Client(base_url=base, headers=headers, timeout=120.0) as client:
+            http, raw = time_ingest(client, writer, bodies, rows)
+            prediction, size = time_prediction(client, feeder_id, cfg.predictions)
+    finally:
+        writer.close()
+    expected = batches * BATCH
+    stored = (count_readings(url, feeder_id), count_readings(url, raw_feeder_id))
+    if stored != (expected + 1, expected):
+        raise RuntimeError(f"{engine}: stored {stored} readings, expected "
+                           f"({expected + 1}, {expected})")
+    return EngineResult(engine, version, http, raw, prediction, size)
+
+
+def run(cfg: Config) -> list[EngineResult]:
+    results = []
+    with tempfile.TemporaryDirectory(prefix="plugwatch-ingest-bench-") as tmp:
+        data_dir = Path(tmp) / "sqlite"
+        url = f"sqlite:///{data_dir / 'plugwatch.db'}"
+        print(f"sqlite: {cfg.batches} × {BATCH} readings ...", flush=True)
+        results.append(run_engine("sqlite", url, data_dir, cfg))
+        print(f"postgresql: {cfg.batches} × {BATCH} readings ...", flush=True)
+        with postgres_database() as pg_url:
+            results.append(run_engine("postgresql", pg_url, Path(tmp) / "pg", cfg))
+    return results
+
+
+# -------------------------------------------------------------------------------- output
+
+
+def http_stack() -> str:
+    loop = "uvloop" if importlib.util.find_spec("uvloop") else "asyncio"
+    http = "httptools" if importlib.util.find_spec("httptools") else "h11"
+    return f"uvicorn {uvicorn.__version__} ({loop} event loop, {http} HTTP parser)"
+
+
+def print_table(results: list[EngineResult]) -> None:
+    print(f"\n{'engine':<11} {'path':<34} {'readings':>9} {'s':>7} {'per s':>10} "
+          f"{'p50 ms':>8} {'p99 ms':>8} {'ratio':>6}")
+    for r in results:
+        for label, timed, ratio in (("HTTP POST /v1/readings (e2e)", r.http, f"{r.ratio:.2f}"),
+                                    (raw_label(r.engine), r.raw, "")):
+            print(f"{r.engine:<11} {label:<34} {timed.count:>9,} {timed.total_s:>7.2f} "
+                  f"{timed.rate:>10,.0f} {timed.percentile_ms(50):>8.2f} "
+                  f"{timed.percentile_ms(99):>8.2f} {ratio:>6}")
+        p = r.prediction
+        print(f"{r.engine:<11} {'GET /v1/feeders/{id}/prediction':<34} {p.count:>9,} "
+              f"{p.total_s:>7.2f} {p.rate:>10,.0f} {p.percentile_ms(50):>8.2f} "
+              f"{p.percentile_ms(99):>8.2f} {'':>6}")
+
+
+def raw_label(engine: str) -> str:
+    return "raw sqlite3 executemany" if engine == "sqlite" else "raw psycopg COPY"
+
+
+CSV_FIELDS = ("engine", "measurement", "count", "batches", "batch_size", "seconds",
+              "rate_per_s", "p50_ms", "p99_ms", "ratio_to_raw")
+
+
+def write_csv(results: list[EngineResult], path: Path) -> None:
+    with path.open("w", newline="") as handle:
+        out = csv.writer(handle)
+        out.writerow(CSV_FIELDS)
+        for r in results:
+            for name, timed, batches, size, ratio in (
+                    ("http_ingest", r.http, len(r.http.seconds), BATCH, f"{r.ratio:.4f}"),
+                    ("raw_bulk", r.raw, len(r.raw.seconds), BATCH, ""),
+                    ("prediction", r.prediction, "", "", "")):
+                out.writerow([r.engine, name, timed.count, batches, size, f"{timed.total_s:.4f}",
+                              f"{timed.rate:.1f}", f"{timed.percentile_ms(50):.3f}",
+                              f"{timed.percentile_ms(99):.3f}", ratio])
+
+
+def hooks(cfg: Config) -> str:
+    """The server's ingest hooks as configured for this run."""
+    if not cfg.alarms:
+        return "none (alarm engine disabled with `PLUGWATCH_ALARMS_ENABLED=false`)"
+    enabled = getattr(Settings(), "alarms_enabled", None)
+    if enabled is None:
+        return "none (this service version has no alarm engine)"
+    return ("the alarm engine (`alarms_enabled` on, the default), evaluating every reading in "
+            "the batch's transaction; the readings are normal operation, so no rule fires"
+            if enabled else "none (`alarms_enabled` off in the environment)")
+
+
+def verdict(met: bool) -> str:
+    return "**met**" if met else "**NOT met**"
+
+
+def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetime,
+                   path: Path) -> None:
+    command = ("python bench/ingest_bench.py" + (" --quick" if cfg.quick else "")
+               + ("" if cfg.alarms else " --no-alarms"))
+    lines = [
+        "# Ingest benchmark: HTTP batch ingest against the raw driver, prediction latency",
+        "",
+        "Generated by `bench/ingest_bench.py`; every figure is from one run on the machine "
+        "below, and every ratio compares figures measured in that same run.",
+        "",
+        f"- Date: {started:%Y-%m-%d %H:%M} UTC; run: `{command}`",
+        f"- Machine: {platform.platform()}, {platform.machine()}, os.cpu_count() = "
+        f"{os.cpu_count()} (client, server and database share these CPUs)",
+        f"- Python {platform.python_version()}, SQLAlchemy {sqlalchemy.__version__}, psycopg "
+        f"{psycopg.__version__}, FastAPI {fastapi.__version__}, pydantic {pydantic.__version__}, "
+        f"httpx {httpx.__version__}, {http_stack()}",
+        "- Databases: " + ", ".join(f"{r.engine}: {r.version}" for r in results),
+        "",
+        "## How it was measured",
+        "",
+        "- Server: a subprocess `python -m service.cli serve --host 127.0.0.1 --port <free>` "
+        "(what `plugwatch serve` runs: `create_app(settings)` under `uvicorn.run`, one worker, "
+        "log level info with the access log to a file), configured through "
+        "`PLUGWATCH_DATABASE_URL` / `PLUGWATCH_DATA_DIR`. SQLite: a file in a temporary "
+        "directory (WAL, synchronous=NORMAL, as `service.db.make_engine` sets); PostgreSQL: a "
+        "fresh database on 127.0.0.1:5432, dropped afterwards. Both migrated with "
+        "`service.db.upgrade`, seeded with `seed_demo` (its admin key authenticates every "
+        f"request). Ingest hooks: {hooks(cfg)}.",
+        f"- End to end: {cfg.batches} batches of {BATCH:,} readings "
+        f"({cfg.batches * BATCH:,} readings) after {WARMUP_BATCHES} warm-up batches, each a "
+        "`POST /v1/readings` through one keep-alive `httpx.Client`; bodies are JSON "
+        "serialised before timing; a batch's time runs from sending the request to reading "
+        "the response, which the service sends after validating, storing and committing the "
+        f"batch (every response checked: {BATCH:,} stored, 0 duplicates). Readings cycle "
+        f"through {', '.join(CHANNELS)}, 1 ms apart from {START:%Y-%m-%d} (each channel every "
+        f"{len(CHANNELS)} ms), none repeated; values are the demo feeder in normal operation "
+        f"(nominal ± {JITTER:.1%}: {', '.join(f'{k} {v:g}' for k, v in NOMINAL.items())}).",
+        "- Raw driver, beside it in the same run: the same rows for a second feeder (so "
+        "nothing conflicts) written into the same `readings` table — SQLite: `sqlite3` "
+        "`executemany(INSERT ... ON CONFLICT DO NOTHING)` in one transaction per batch, with the "
+        "service's pragmas; PostgreSQL: psycopg `COPY readings (...) FROM STDIN` (text format, "
+        "`write_row`) in one transaction per batch. Raw batches alternate with HTTP batches, so "
+        "both paths see the same table size; rows are built before timing.",
+        f"- Prediction: one `reactor_pressure_pa` reading posted, {PREDICTION_WARMUP} warm-up "
+        f"requests (fills the model cache), then {cfg.predictions:,} sequential "
+        "`GET /v1/feeders/{id}/prediction` timed on the same client.",
+        "- Rates are readings (or requests) over the sum of the timed batches (or requests); "
+        "p50 / p99 interpolate between order statistics (with "
+        f"{cfg.batches} batches p99 is close to the slowest batch).",
+        "",
+        "## Results",
+        "",
+        "| engine | path | readings / requests | time [s] | per second | p50 [ms] | p99 [ms] | "
+        "end-to-end / raw |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in results:
+        for label, timed, ratio in (("HTTP `POST /v1/readings`, end to end", r.http,
+                                     f"{r.ratio:.3f}"),
+                                    (raw_label(r.engine), r.raw, ""),
+                                    ("`GET /v1/feeders/{id}/prediction`", r.prediction, "")):
+            lines.append(f"| {r.engine} | {label} | {timed.count:,} | {timed.total_s:.2f} | "
+                         f"{timed.rate:,.0f} | {timed.percentile_ms(50):.2f} | "
+                         f"{timed.percentile_ms(99):.2f} | {ratio} |")
+    lines += ["", "Prediction response size: " + ", ".join(
+        f"{r.engine} {r.prediction_bytes:,} B" for r in results) + ".", "", "## Targets", ""]
+    for r in results:
+        rate, p50 = r.http.rate, r.prediction.percentile_ms(50)
+        lines += [
+            f"- {r.engine}, ≥ {TARGET_READINGS_PER_S:,.0f} readings/s end to end in batches of "
+            f"{BATCH:,}: {verdict(rate >= TARGET_READINGS_PER_S)} — {rate:,.0f} readings/s, "
+            f"{rate / TARGET_READINGS_PER_S:.2f}× the target.",
+            f"- {r.engine}, end to end ≥ {TARGET_RATIO:.0%} of the raw driver beside it: "
+            f"{verdict(r.ratio >= TARGET_RATIO)} — {r.ratio:.1%} of {r.raw.rate:,.0f} rows/s "
+            f"({r.ratio / TARGET_RATIO:.2f}× the target ratio).",
+            f"- {r.engine}, prediction p50 < {TARGET_PREDICTION_P50_MS:g} ms with the cache "
+            f"warm: {verdict(p50 < TARGET_PREDICTION_P50_MS)} — p50 {p50:.2f} ms "
+            f"({p50 / TARGET_PREDICTION_P50_MS:.2f}× the budget), p99 "
+            f"{r.prediction.percentile_ms(99):.2f} ms.",
+        ]
+    if cfg.alarms:
+        lines += ["", f"`--no-alarms` measures the same with the alarm hook disabled "
+                  f"(`{NO_ALARMS_STEM}.md`), which separates its cost from the pipeline's."]
+    if cfg.quick:
+        lines += ["", "*Quick run (smoke test): too few batches for stable figures.*"]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = parse_args(argv)
+    started = dt.datetime.now(dt.UTC)
+    clock = time.perf_counter()
+    results = run(cfg)
+    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    print_table(results)
+    write_csv(results, cfg.out_dir / f"{cfg.stem}.csv")
+    write_markdown(results, cfg, started, cfg.out_dir / f"{cfg.stem}.md")
+    print(f"\nwrote {cfg.stem}.csv, {cfg.stem}.md to {cfg.out_dir} in "
+          f"{time.perf_counter() - clock:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

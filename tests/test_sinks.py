@@ -1,0 +1,90 @@
+"""Sinks: the in-process pipeline, and the HTTP client whose spool survives a service restart."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import httpx
+from test_serve import env_for, free_port
+
+from adapters.base import Reading
+from adapters.sinks import HttpSink, PipelineSink
+from service.commands import seed_demo
+from service.db import make_engine, upgrade
+from service.ingest import IngestPipeline
+from service.settings import Settings
+
+EXE = str(Path(sys.executable).with_name("plugwatch"))
+T0 = datetime(2026, 12, 1, 8, 0, tzinfo=UTC)
+
+
+def readings(n: int, offset_s: float = 0.0, feeder_id: int = 1) -> list[Reading]:
+    return [Reading(feeder_id, T0 + timedelta(seconds=offset_s + i * 0.1), "reactor_pressure_pa",
+                    2e5 + i, "simulator") for i in range(n)]
+
+
+def test_pipeline_sink_keeps_the_good_readings_of_a_bad_batch(db_url: str, tmp_path: Path) -> None:
+    seed_demo(Settings(database_url=db_url, data_dir=tmp_path))
+    sink = PipelineSink(IngestPipeline(make_engine(db_url)))
+    sink([*readings(3), Reading(999, T0, "reactor_pressure_pa", 1.0, "simulator")])
+    assert sink.counters["stored"] == 3 and sink.counters["rejected"] == 1
+
+
+def start_service(data_dir: Path, port: int) -> tuple[subprocess.Popen[str], str]:
+    proc = subprocess.Popen([EXE, "serve", "--demo", "--port", str(port)],
+                            env=env_for(data_dir), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    key = ""
+    while not key:
+        line = proc.stdout.readline()
+        assert line, "service exited"
+        match = re.search(r"admin API key \(shown once\): (\S+)", line)
+        key = match.group(1) if match else ""
+    for _ in range(100):
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/readyz").status_code == 200:
+                break
+        except httpx.TransportError:
+            time.sleep(0.1)
+    return proc, key
+
+
+def stored(port: int, key: str) -> list[dict[str, Any]]:
+    r = httpx.get(f"http://127.0.0.1:{port}/v1/feeders/1/readings", headers={
+        "Authorization": f"Bearer {key}"}, params={
+        "channel": "reactor_pressure_pa", "start": T0.isoformat(),
+        "end": (T0 + timedelta(hours=1)).isoformat()})
+    points: list[dict[str, Any]] = r.json()["points"]
+    return points
+
+
+def test_http_sink_spools_while_the_service_is_down_and_loses_nothing(tmp_path: Path) -> None:
+    data, port = tmp_path / "data", free_port()
+    upgrade(f"sqlite:///{data / 'plugwatch.db'}")
+    proc, key = start_service(data, port)
+    sink = HttpSink(f"http://127.0.0.1:{port}", key, tmp_path / "spool", timeout_s=2.0)
+    try:
+        sink(readings(50))
+        proc.kill()
+        proc.wait(timeout=10)
+        sink(readings(50, offset_s=100))          # service down: spooled
+        sink(readings(50, offset_s=200))
+        assert sink.pending() == 2 and sink.counters["unreachable"] >= 1
+        proc, key2 = start_service(data, port)    # restart on the same database
+        sink.headers = {"Authorization": f"Bearer {key2}"}
+        sink(readings(50, offset_s=300))          # drains the spool in order, then sends
+        assert sink.pending() == 0 and sink.counters["drained"] == 2
+        values = [p["value"] for p in stored(port, key2)]
+        assert len(values) == 200
+        times = [datetime.fromisoformat(p["time"]) for p in stored(port, key2)]
+        assert times == [r.time for offset in (0, 100, 200, 300) for r in readings(50, offset)]
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)

@@ -177,6 +177,8 @@ class Evaluator:
     late: int = 0
     """Late readings seen (stored, not evaluated)"""
     _any_dq_changed: bool = True
+    snap: Snapshot | None = None
+    """The derived quantities at the current evaluation (computed once, read by every rule)"""
 
     def dump(self) -> dict[str, Any]:
         return {"clock_us": self.clock_us, "last": self.last, "windows": self.windows,
@@ -217,16 +219,24 @@ class Evaluator:
 
     def evaluate(self, ctx: FeederContext, channel: str | None = None) -> list[Outcome]:
         """Judge the rules that depend on ``channel`` (all when None) at the event clock."""
+        plan = PLANS.get(channel, PLAN_CLOCK) if channel else PLAN_ALL
+        self.snap = Snapshot.of(self, ctx) if channel in MODEL_INPUTS or not channel else None
         outcomes = self._suppressions(ctx) if self._any_dq_changed else []
         self._any_dq_changed = False
-        for rule, judge in (JUDGES_BY_CHANNEL.get(channel, ALWAYS) if channel else
-                            tuple(JUDGES.items())):
-            if rule in ctx.rules and not self.suppressed.get(rule, False):
-                outcome = self._debounce(rule, ctx.rules[rule], judge(self, ctx))
-                if outcome is not None:
-                    outcomes.append(outcome)
-                    if rule.startswith("dq_"):
-                        outcomes += self._suppressions(ctx)
+        active, suppressed, rules = self.active, self.suppressed, ctx.rules
+        for rule, judge, watched in plan:
+            if watched is not None and watched != channel and not active.get(rule, False):
+                # a flat-line verdict changes only on its own channel or past its deadline
+                since = self.flat_since.get(watched)
+                if since is None or self.clock_us < since + rules[rule].limit * 1e6:
+                    continue
+            if suppressed.get(rule, False):
+                continue
+            outcome = self._debounce(rule, rules[rule], judge(self, ctx))
+            if outcome is not None:
+                outcomes.append(outcome)
+                if watched is not None:
+                    outcomes += self._suppressions(ctx)
         return outcomes
 
     def check_stale(self, ctx: FeederContext, wall_us: int) -> list[Outcome]:
@@ -321,33 +331,58 @@ def _below(value: float | None, limit: float | None, deadband: float, what: str,
 def torque_high(rule: str) -> Any:
     def judge(s: Evaluator, ctx: FeederContext) -> Judgement:
         config = ctx.rules[rule]
-        return _above(s.value(TORQUE), config.limit * ctx.rated_torque_nm, config.deadband,
+        return _above(_snap(s, ctx).torque_nm, config.limit * ctx.rated_torque_nm, config.deadband,
                       "screw torque", "N·m")
 
     return judge
 
 
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    """The values every model rule reads, at one instant of the event clock."""
+
+    torque_nm: float | None
+    pressure_pa: float | None
+    expected_nm: float | None
+    """k × model torque per Pa × reactor pressure [N·m], None without a calibration"""
+    peak_pa: float | None
+    """Model peak plug pressure at this reactor pressure [Pa]"""
+    inferred_pa: float | None
+    """Torque-inferred plug pressure: model peak × measured / expected torque [Pa]"""
+    running: bool
+
+    @classmethod
+    def of(cls, s: Evaluator, ctx: FeederContext) -> Snapshot:
+        t, p, w = s.last.get(TORQUE), s.last.get(PRESSURE), s.last.get(SPEED)
+        torque, pressure = (t[1] if t else None), (p[1] if p else None)
+        expected = peak = inferred = None
+        if pressure is not None:
+            if ctx.peak_ratio is not None:
+                peak = ctx.peak_ratio * max(pressure, 0.0)
+            if ctx.k is not None and ctx.torque_per_pa is not None and pressure > 0:
+                expected = ctx.k * ctx.torque_per_pa * pressure
+        if expected is not None and peak is not None and torque is not None and expected > 0:
+            inferred = peak * torque / expected
+        running = w is None or abs(w[1]) > RUNNING_FRACTION * ctx.rated_speed_rad_s
+        return cls(torque, pressure, expected, peak, inferred, running)
+
+
+def _snap(s: Evaluator, ctx: FeederContext) -> Snapshot:
+    return s.snap if s.snap is not None else Snapshot.of(s, ctx)
+
+
 def expected_torque(s: Evaluator, ctx: FeederContext) -> float | None:
     """k × model torque per Pa × reactor pressure [N·m], or None without a calibration."""
-    pressure = s.value(PRESSURE)
-    if ctx.k is None or ctx.torque_per_pa is None or pressure is None or pressure <= 0:
-        return None
-    return ctx.k * ctx.torque_per_pa * pressure
+    return _snap(s, ctx).expected_nm
 
 
 def predicted_peak(s: Evaluator, ctx: FeederContext) -> float | None:
-    pressure = s.value(PRESSURE)
-    if ctx.peak_ratio is None or pressure is None:
-        return None
-    return ctx.peak_ratio * max(pressure, 0.0)
+    return _snap(s, ctx).peak_pa
 
 
 def inferred_peak(s: Evaluator, ctx: FeederContext) -> float | None:
     """Torque-inferred plug pressure: model peak × measured / expected torque [Pa]."""
-    expected, peak, torque = expected_torque(s, ctx), predicted_peak(s, ctx), s.value(TORQUE)
-    if expected is None or peak is None or torque is None or expected <= 0:
-        return None
-    return peak * torque / expected
+    return _snap(s, ctx).inferred_pa
 
 
 def half_band(ctx: FeederContext, rule: str) -> float:
@@ -359,37 +394,41 @@ def plug_pressure(s: Evaluator, ctx: FeederContext) -> Judgement:
     config = ctx.rules["seizure_plug_pressure"]
     if ctx.max_plug_pressure_pa is None:
         return Judgement(None, None)
-    candidates = [v for v in (predicted_peak(s, ctx), inferred_peak(s, ctx)) if v is not None]
+    snap = _snap(s, ctx)
+    candidates = [v for v in (snap.peak_pa, snap.inferred_pa) if v is not None]
     value = max(candidates) if candidates else None
     return _above(value, config.limit * ctx.max_plug_pressure_pa, config.deadband,
                   "peak plug pressure", "Pa")
 
 
 def torque_above_model(s: Evaluator, ctx: FeederContext) -> Judgement:
-    expected = expected_torque(s, ctx)
+    snap = _snap(s, ctx)
+    expected = snap.expected_nm
     if expected is None:
         return Judgement(None, None)
     rule = "seizure_torque_above_model"
-    return _above(s.value(TORQUE), expected * (1 + half_band(ctx, rule)),
+    return _above(snap.torque_nm, expected * (1 + half_band(ctx, rule)),
                   ctx.rules[rule].deadband, "screw torque", "N·m (calibrated band top)")
 
 
 def torque_below_model(s: Evaluator, ctx: FeederContext) -> Judgement:
-    expected = expected_torque(s, ctx)
+    snap = _snap(s, ctx)
+    expected = snap.expected_nm
     if expected is None:
         return Judgement(None, None)
-    if not s.running(ctx):
+    if not snap.running:
         return Judgement(False, True)
     rule = "blowback_torque_below_model"
-    return _below(s.value(TORQUE), expected * (1 - half_band(ctx, rule)),
+    return _below(snap.torque_nm, expected * (1 - half_band(ctx, rule)),
                   ctx.rules[rule].deadband, "screw torque", "N·m (calibrated band bottom)")
 
 
 def plug_loose(s: Evaluator, ctx: FeederContext) -> Judgement:
-    inferred, peak, pressure = inferred_peak(s, ctx), predicted_peak(s, ctx), s.value(PRESSURE)
+    snap = _snap(s, ctx)
+    inferred, peak, pressure = snap.inferred_pa, snap.peak_pa, snap.pressure_pa
     if inferred is None or peak is None or pressure is None:
         return Judgement(None, None)
-    if not s.running(ctx):
+    if not snap.running:
         return Judgement(False, True)
     config = ctx.rules["blowback_plug_loose"]
     floor = max(config.limit * peak, PLUG_MIN_RATIO * pressure)
@@ -454,9 +493,18 @@ JUDGES: dict[str, Any] = {
 }
 
 
-ALWAYS = tuple((rule, judge) for rule, judge in JUDGES.items() if rule not in DEPENDS)
-JUDGES_BY_CHANNEL: dict[str, tuple[tuple[str, Any], ...]] = {
-    channel: tuple((rule, judge) for rule, judge in JUDGES.items()
-                   if channel in DEPENDS.get(rule, (channel,)))
-    for channel in (TORQUE, PRESSURE, SPEED, PLUG, "motor_torque_pct", "motor_current_a")
-}
+FLATLINE = {f"dq_flatline_{c}": c for c in (TORQUE, PRESSURE)}
+MODEL_INPUTS = frozenset({TORQUE, PRESSURE, SPEED})
+Plan = tuple[tuple[str, Any, str | None], ...]
+"""(rule, judge, the channel a flat-line rule watches or None)"""
+
+
+def _plan(channel: str | None) -> Plan:
+    return tuple((rule, judge, FLATLINE.get(rule)) for rule, judge in JUDGES.items()
+                 if channel is None or channel in DEPENDS.get(rule, (channel,)))
+
+
+PLAN_ALL = _plan(None)
+PLAN_CLOCK = tuple(step for step in PLAN_ALL if step[0] not in DEPENDS)
+PLANS: dict[str, Plan] = {c: _plan(c) for c in (TORQUE, PRESSURE, SPEED, PLUG,
+                                                "motor_torque_pct", "motor_current_a")}

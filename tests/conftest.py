@@ -220,3 +220,17 @@ def feeder(client: TestClient, admin: dict[str, str]) -> dict[str, object]:
     assert made.status_code == 201, made.text
     result: dict[str, object] = made.json()
     return result
+
+
+@pytest.fixture
+def calibrated(client: TestClient, admin: dict[str, str], ingester: dict[str, str],
+               feeder: dict[str, object]) -> dict[str, object]:
+    """The feeder after 10 healthy minutes and a calibration over them."""
+    from alarm_fixtures import healthy, iso, post
+
+    fid = int(feeder["id"])  # type: ignore[call-overload]
+    post(client, ingester, fid, healthy(0, 600))
+    r = client.post(f"/v1/feeders/{fid}/calibration", headers=admin,
+                    json={"start": iso(0), "end": iso(600)})
+    assert r.status_code == 201, r.text
+    return {**feeder, "calibration": r.json()}

@@ -9,10 +9,10 @@ from typing import Any
 from fastapi.testclient import TestClient
 from standardwebhooks.webhooks import Webhook
 
+from alarm_fixtures import healthy, post
 from receiver import Receiver
 from service.db import make_engine
 from service.webhooks.dispatcher import DispatchConfig, Dispatcher
-from test_alarm_scenarios import calibrated, healthy, post  # noqa: F401 - fixture
 
 
 def deliver_until(dispatcher: Dispatcher, receiver: Receiver, count: int,

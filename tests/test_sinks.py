@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from test_serve import env_for, free_port
 
 from adapters.base import Reading
 from adapters.sinks import HttpSink, PipelineSink
@@ -19,6 +18,7 @@ from service.commands import seed_demo
 from service.db import make_engine, upgrade
 from service.ingest import IngestPipeline
 from service.settings import Settings
+from test_serve import env_for, free_port
 
 EXE = str(Path(sys.executable).with_name("plugwatch"))
 T0 = datetime(2026, 12, 1, 8, 0, tzinfo=UTC)

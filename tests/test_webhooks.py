@@ -22,10 +22,10 @@ from uuid import uuid4
 
 import pytest
 from fastapi.testclient import TestClient
-from receiver import Answer, Received, Receiver
 from sqlalchemy import Engine, func, select, update
 from standardwebhooks.webhooks import Webhook
 
+from receiver import Answer, Received, Receiver
 from service.api.webhook_routes import router
 from service.channels import now_us
 from service.db import make_engine, session_factory

@@ -1,0 +1,246 @@
+"""Log replay: traffic recorded by python-can's own writers (``can.Logger``) from a ``virtual``
+bus while the live adapter listens replays to the same readings, in every format python-can
+writes, compressed too; pacing at the recorded speed, faster, or as fast as possible."""
+
+from __future__ import annotations
+
+import gzip
+import math
+import shutil
+import struct
+import threading
+import time
+from collections import Counter
+from collections.abc import Sequence
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+from uuid import uuid4
+
+import can
+import pytest
+
+from adapters import adapter_class
+from adapters.base import AdapterConfigError, AdapterOptions, Reading
+from adapters.can import DEMO_SIGNALS, CanAdapter
+from adapters.replay import MAX_GAP_S, ReplayAdapter, open_log
+
+EXACT = (".log", ".log.gz", ".blf", ".blf.gz", ".csv", ".csv.gz", ".trc", ".trc.gz", ".db")
+"""Formats that keep absolute times to the microsecond (as measured below)"""
+START_TO_MS = (".asc", ".asc.gz")
+"""Vector ASC keeps times relative to the measurement start to the microsecond, but the start
+itself only to the millisecond (in the recording machine's local time)"""
+NO_ERROR_FRAMES = (".trc", ".trc.gz")
+"""python-can's TRC writer drops error frames"""
+FAST = AdapterOptions(flush_interval_s=0.01, receive_timeout_s=0.02)
+T0 = datetime(2026, 3, 1, 12, 0, 0, tzinfo=UTC).timestamp()
+
+
+class ListSink(list[Reading]):
+    """A sink that keeps every reading in order."""
+
+    def __call__(self, readings: Sequence[Reading]) -> None:
+        self.extend(readings)
+
+
+class Count(can.Listener):
+    def __init__(self) -> None:
+        self.n = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.n += 1
+
+
+def config(channel: str = "unused") -> dict[str, Any]:
+    return {"feeder_id": 3, "interface": "virtual", "channel": channel,
+            "signals": DEMO_SIGNALS}
+
+
+def traffic() -> list[can.Message]:
+    """Every mapped frame with changing values, and bad frames between them."""
+    frames = []
+    for i in range(60):
+        frames += [
+            can.Message(arbitration_id=0x181, is_extended_id=False,
+                        data=struct.pack("<Hhi", 0x0627, 150 + i, 1190 + i)),
+            can.Message(arbitration_id=0x281, is_extended_id=False,
+                        data=struct.pack("<hI", 540 + i, 560_000)),
+            can.Message(arbitration_id=0x3A1, is_extended_id=False,
+                        data=struct.pack("<ihBB", 27_300 + 7 * i, 600, 0, i)),
+            can.Message(arbitration_id=0x3A2, is_extended_id=False,
+                        data=struct.pack("<ihBB", 236_000 - 11 * i, 600, i % 7 == 3, i))]
+    bad = [can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(8)),
+           can.Message(arbitration_id=0x181, is_extended_id=False, data=bytes(3)),
+           can.Message(arbitration_id=0x181, is_extended_id=False,
+                       data=struct.pack("<Hhi", 0, 32_000, 0)),
+           can.Message(arbitration_id=0x0CF00400, is_extended_id=True, data=bytes(8)),
+           can.Message(arbitration_id=0x004, is_error_frame=True, data=bytes(8))]
+    for k, msg in enumerate(bad):
+        frames.insert(17 + 37 * k, msg)
+    return frames
+
+
+Recording = tuple[ListSink, Counter[str], dict[str, Path]]
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Recording:
+    """The live adapter and python-can's writers on one virtual bus, one traffic."""
+    folder = tmp_path_factory.mktemp("logs")
+    channel = f"pw-{uuid4().hex}"
+    paths = {fmt: folder / f"plant.2026-03-01{fmt}" for fmt in EXACT + START_TO_MS
+             if fmt != ".blf.gz"}
+    live = ListSink()
+    adapter = CanAdapter(live, FAST, config=config(channel))
+    stop = threading.Event()
+    thread = threading.Thread(target=adapter.run, args=(stop,))
+    thread.start()
+    recorder = can.Bus(interface="virtual", channel=channel)
+    count = Count()
+    notifier = can.Notifier(recorder, [count, *(can.Logger(p) for p in paths.values())])
+    sent = traffic()
+    try:
+        while adapter.bus is None:
+            time.sleep(0.005)
+        with can.Bus(interface="virtual", channel=channel) as sender:
+            for msg in sent:
+                sender.send(msg)
+        deadline = time.monotonic() + 10
+        while (count.n < len(sent) or adapter.counters["frames"] < len(sent)
+               or adapter.counters["received"] > adapter.counters["emitted"]):
+            assert time.monotonic() < deadline
+            time.sleep(0.005)
+    finally:
+        stop.set()
+        thread.join(5)
+        notifier.stop()
+        recorder.shutdown()
+    with paths[".blf"].open("rb") as blf, gzip.open(folder / "plant.2026-03-01.blf.gz",
+                                                     "wb") as packed:
+        shutil.copyfileobj(blf, packed)
+    paths[".blf.gz"] = folder / "plant.2026-03-01.blf.gz"
+    return live, adapter.counters, paths
+
+
+def replay(path: Path, **kwargs: Any) -> tuple[ListSink, Counter[str]]:
+    got = ListSink()
+    adapter = ReplayAdapter(got, FAST, path=path, can_config=config(), **kwargs)
+    adapter.run()
+    return got, adapter.counters
+
+
+def test_the_live_adapter_saw_the_whole_traffic(recording: Recording) -> None:
+    live, counters, _ = recording
+    assert counters["frames"] == 245
+    assert len(live) == 60 * 5 - 9  # plug pressure with a bad status is not taken
+    assert (counters["unknown_id"], counters["wrong_dlc"], counters["out_of_range"],
+            counters["unmapped_id"], counters["error_frames"],
+            counters["sensor_status"]) == (1, 1, 1, 1, 1, 9)
+
+
+@pytest.mark.parametrize("fmt", EXACT)
+def test_replay_gives_the_live_readings_to_the_microsecond(recording: Recording,
+                                                            fmt: str) -> None:
+    live, live_counters, paths = recording
+    got, counters = replay(paths[fmt], speed=0)
+    assert [(r.feeder_id, r.channel, r.value, r.time) for r in got] == [
+        (r.feeder_id, r.channel, r.value, r.time) for r in live]
+    assert {r.source for r in got} == {"replay"}
+    assert {r.source for r in live} == {"can"}
+    kinds = ("unknown_id", "wrong_dlc", "out_of_range", "unmapped_id", "sensor_status")
+    assert [counters[k] for k in kinds] == [live_counters[k] for k in kinds]
+    assert counters["error_frames"] == (0 if fmt in NO_ERROR_FRAMES else 1)
+
+
+@pytest.mark.parametrize("fmt", START_TO_MS)
+def test_asc_replay_keeps_the_relative_times_and_the_start_to_the_ms(recording: Recording,
+                                                                      fmt: str) -> None:
+    live, _, paths = recording
+    got, _ = replay(paths[fmt], speed=0)
+    assert [(r.channel, r.value) for r in got] == [(r.channel, r.value) for r in live]
+    shift = got[0].time - live[0].time
+    assert timedelta(milliseconds=-1) < shift <= timedelta(0)
+    assert all(abs((g.time - r.time) - shift) <= timedelta(microseconds=1)
+               for g, r in zip(got, live, strict=True))
+
+
+def test_dotted_names_and_gzip_open_where_can_logreader_refuses(recording: Recording) -> None:
+    path = recording[2][".log.gz"]
+    with pytest.raises(ValueError, match="unknown log format"):
+        can.LogReader(path)
+    with open_log(path) as reader:
+        assert sum(1 for _ in reader) == 245
+
+
+def log_file(folder: Path, timestamps: Sequence[float], name: str = "paced.log") -> Path:
+    path = folder / name
+    with can.Logger(path) as writer:
+        for i, ts in enumerate(timestamps):
+            writer.on_message_received(can.Message(
+                timestamp=ts, arbitration_id=0x281, is_extended_id=False,
+                data=struct.pack("<hI", 500 + i, 560_000)))
+    return path
+
+
+@pytest.mark.parametrize(("speed", "low_s", "high_s"), [
+    (1.0, 0.58, 1.5), (4.0, 0.14, 0.45), (0.0, 0.0, 0.1)])
+def test_replay_paces_at_the_recorded_speed_or_faster(tmp_path: Path, speed: float,
+                                                      low_s: float, high_s: float) -> None:
+    path = log_file(tmp_path, [T0 + 0.1 * i for i in range(7)])  # 0.6 s recorded
+    started = time.monotonic()
+    got, _ = replay(path, speed=speed)
+    elapsed_s = time.monotonic() - started
+    assert low_s <= elapsed_s <= high_s
+    assert [r.time.timestamp() for r in got] == pytest.approx([T0 + 0.1 * i for i in range(7)])
+
+
+def test_long_pauses_in_a_recording_are_cut(tmp_path: Path) -> None:
+    path = log_file(tmp_path, [T0, T0 + 3600.0, T0 + 3600.05])
+    started = time.monotonic()
+    got, _ = replay(path, speed=1000.0)  # an hour at 1000 × would still take 3.6 s
+    assert time.monotonic() - started < MAX_GAP_S / 1000 + 1.0
+    assert got[1].time == datetime.fromtimestamp(T0 + 3600.0, UTC)
+
+
+def test_progress_bar_counts_the_frames(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    path = log_file(tmp_path, [T0 + 0.001 * i for i in range(25)])
+    got, _ = replay(path, speed=0, progress=True)
+    assert len(got) == 25
+    err = capsys.readouterr().err
+    assert "paced.log" in err and "25/25" in err and "frame" in err
+
+
+def test_a_damaged_log_ends_the_replay_counted(tmp_path: Path) -> None:
+    path = log_file(tmp_path, [T0, T0 + 0.01])
+    with path.open("a") as f:
+        f.write("this is not candump\n(1772366400.5) vcan0 281#F401C08B0800\n")
+    got, counters = replay(path, speed=0)
+    assert len(got) == 2
+    assert counters["log_read_errors"] == 1
+
+
+@pytest.mark.parametrize(("name", "match"), [
+    ("missing.log", "no such file"), ("notes.txt", "unknown log format"),
+    ("notes", "unknown log format")])
+def test_bad_paths_are_config_errors(tmp_path: Path, name: str, match: str) -> None:
+    if name != "missing.log":
+        (tmp_path / name).write_text("x")
+    with pytest.raises(AdapterConfigError, match=match):
+        replay(tmp_path / name)
+
+
+def test_speed_must_not_be_negative(tmp_path: Path) -> None:
+    with pytest.raises(AdapterConfigError, match="speed"):
+        ReplayAdapter(ListSink(), path=tmp_path / "x.log", can_config=config(), speed=-1)
+    with pytest.raises(AdapterConfigError, match="speed"):
+        ReplayAdapter(ListSink(), path=tmp_path / "x.log", can_config=config(), speed=math.nan)
+
+
+def test_registry_builds_the_replay_adapter(tmp_path: Path) -> None:
+    path = log_file(tmp_path, [T0])
+    got = ListSink()
+    adapter = adapter_class("replay")(got, path=path, can_config=config(),  # type: ignore[call-arg]
+                                      speed=0)
+    adapter.run()
+    assert [r.channel for r in got] == ["motor_current_a"]

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
+from adapters.base import AdapterError
 from model import (
     METHODS,
     ModelError,
@@ -66,13 +67,20 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--host", help="bind address (default PLUGWATCH_HOST or 127.0.0.1)")
     serve.add_argument("--port", type=int, help="port (default PLUGWATCH_PORT or 8000)")
     serve.add_argument("--demo", action="store_true",
-                       help="seed the demo feeder and feedstock and print a fresh admin key")
+                       help="seed the demo feeder and feedstock, print a fresh admin key and "
+                       "feed the demo feeder from the simulated plant")
+    serve.add_argument("--simulate", default="steady", metavar="SCENARIO",
+                       help="with --demo: the simulator's scenario (default steady; 'none': "
+                       "no simulator)")
 
     db = commands.add_parser("db", help="database schema (Alembic)")
     db.add_argument("action", choices=("upgrade", "downgrade", "current"))
     db.add_argument("revision", nargs="?", help="target revision (head / base by default)")
 
     commands.add_parser("dispatch", help="deliver webhooks (a worker beside plugwatch serve)")
+    from service.adapter_commands import add_parsers
+
+    add_parsers(commands)
 
     keys = commands.add_parser("keys", help="API keys")
     keys.add_argument("action", choices=("create",))
@@ -211,6 +219,10 @@ def run(args: argparse.Namespace) -> int:
         print(format_sweep(args.format))
     elif args.command == "bench":
         return run_bench(args)
+    elif args.command in ("simulate", "replay", "ingest"):
+        from service.adapter_commands import run as run_adapter
+
+        return run_adapter(args)
     else:
         from service import commands
 
@@ -222,7 +234,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return run(args)
-    except (CliError, ModelError, ServiceCliError) as error:
+    except (CliError, ModelError, ServiceCliError, AdapterError) as error:
         print(f"plugwatch: error: {error}", file=sys.stderr)
         return EXIT_USAGE
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import gc
+import threading
+from collections.abc import Callable
 
 from pydantic import ValidationError
 from sqlalchemy import select
@@ -108,7 +110,9 @@ def serve(settings: Settings, args: argparse.Namespace) -> int:
         print(f"admin API key (shown once): {key}")
         print(f"try: curl -H 'Authorization: Bearer {key}' http://{host}:{port}/v1/feeders")
     background = Background(make_engine(settings.resolved_database_url), settings)
-    background.start()
+    extra = [demo_simulator(app.state.plugwatch.pipeline, args.simulate)] \
+        if args.demo and args.simulate != "none" else []
+    background.start(extra)
     gc.collect()
     gc.freeze()  # long-lived start-up objects out of the collector: shorter ingest pauses
     try:
@@ -118,10 +122,32 @@ def serve(settings: Settings, args: argparse.Namespace) -> int:
     return 0
 
 
+DEMO_SEGMENT_S = 3600.0
+"""The demo simulator runs its scenario in one-hour segments, one after another [s]"""
+
+
+def demo_simulator(pipeline: object, scenario: str) -> Callable[[threading.Event], object]:
+    """The simulated plant feeding the demo feeder in-process, in real time, until stopped."""
+    from adapters.simulator import PlantConfig, SimulatorAdapter, scenario_named
+    from adapters.sinks import PipelineSink
+
+    scenario_named(scenario)  # a bad name fails now, with the known names
+    sink = PipelineSink(pipeline)
+
+    def run(stop: threading.Event) -> None:
+        segment = 0
+        while not stop.is_set():
+            SimulatorAdapter(sink, config=PlantConfig(seed=segment), scenario=scenario,
+                             duration_s=DEMO_SEGMENT_S, speed=1.0).run(stop)
+            segment += 1
+
+    print(f"simulated plant: scenario {scenario!r} feeding the demo feeder in real time")
+    return run
+
+
 def dispatch(settings: Settings) -> int:
     """A standalone webhook dispatcher until SIGTERM / SIGINT."""
     import signal
-    import threading
 
     from service.background import dispatch_config
     from service.webhooks.worker import run_dispatch

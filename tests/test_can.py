@@ -378,7 +378,7 @@ print("counters " + json.dumps(adapter.counters), flush=True)
 PROBE = """
 import json, sys
 from adapters.can import CanAdapter
-CanAdapter(ListSink(), config=json.loads(sys.argv[1])).open()
+CanAdapter(print, config=json.loads(sys.argv[1])).open()
 """
 SENDER = """
 import json, sys, time, can

@@ -25,8 +25,10 @@ from adapters.base import AdapterConfigError, AdapterOptions, Reading
 from adapters.can import DEMO_SIGNALS, CanAdapter
 from adapters.replay import MAX_GAP_S, ReplayAdapter, open_log
 
-EXACT = (".log", ".log.gz", ".blf", ".blf.gz", ".csv", ".csv.gz", ".trc", ".trc.gz", ".db")
+EXACT = (".log", ".log.gz", ".blf", ".blf.gz", ".csv", ".csv.gz", ".db")
 """Formats that keep absolute times to the microsecond (as measured below)"""
+TO_1_US = (".trc", ".trc.gz")
+"""PCAN TRC keeps them to ±1 µs: start and offsets are rounded apart"""
 START_TO_MS = (".asc", ".asc.gz")
 """Vector ASC keeps times relative to the measurement start to the microsecond, but the start
 itself only to the millisecond (in the recording machine's local time)"""
@@ -87,17 +89,17 @@ Recording = tuple[ListSink, Counter[str], dict[str, Path]]
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Recording:
     """The live adapter and python-can's writers on one virtual bus, one traffic."""
     folder = tmp_path_factory.mktemp("logs")
-    channel = f"pw-{uuid4().hex}"
-    paths = {fmt: folder / f"plant.2026-03-01{fmt}" for fmt in EXACT + START_TO_MS
+    channel = f"pw-{uuid4().hex}-bus"  # BLF takes trailing digits for a channel number
+    paths = {fmt: folder / f"plant{fmt}" for fmt in EXACT + TO_1_US + START_TO_MS
              if fmt != ".blf.gz"}
+    recorder = can.Bus(interface="virtual", channel=channel)
+    count = Count()
+    notifier = can.Notifier(recorder, [count, *(can.Logger(p) for p in paths.values())])
     live = ListSink()
     adapter = CanAdapter(live, FAST, config=config(channel))
     stop = threading.Event()
     thread = threading.Thread(target=adapter.run, args=(stop,))
     thread.start()
-    recorder = can.Bus(interface="virtual", channel=channel)
-    count = Count()
-    notifier = can.Notifier(recorder, [count, *(can.Logger(p) for p in paths.values())])
     sent = traffic()
     try:
         while adapter.bus is None:
@@ -115,10 +117,9 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Recording:
         thread.join(5)
         notifier.stop()
         recorder.shutdown()
-    with paths[".blf"].open("rb") as blf, gzip.open(folder / "plant.2026-03-01.blf.gz",
-                                                     "wb") as packed:
+    paths[".blf.gz"] = folder / "plant.blf.gz"  # python-can reads it, but does not write it
+    with paths[".blf"].open("rb") as blf, gzip.open(paths[".blf.gz"], "wb") as packed:
         shutil.copyfileobj(blf, packed)
-    paths[".blf.gz"] = folder / "plant.2026-03-01.blf.gz"
     return live, adapter.counters, paths
 
 
@@ -132,19 +133,23 @@ def replay(path: Path, **kwargs: Any) -> tuple[ListSink, Counter[str]]:
 def test_the_live_adapter_saw_the_whole_traffic(recording: Recording) -> None:
     live, counters, _ = recording
     assert counters["frames"] == 245
-    assert len(live) == 60 * 5 - 9  # plug pressure with a bad status is not taken
+    # plug pressure with a bad status is not taken; the frame with the torque out of range
+    # still gives its speed
+    assert len(live) == 60 * 5 - 9 + 1
     assert (counters["unknown_id"], counters["wrong_dlc"], counters["out_of_range"],
             counters["unmapped_id"], counters["error_frames"],
             counters["sensor_status"]) == (1, 1, 1, 1, 1, 9)
 
 
-@pytest.mark.parametrize("fmt", EXACT)
+@pytest.mark.parametrize("fmt", EXACT + TO_1_US)
 def test_replay_gives_the_live_readings_to_the_microsecond(recording: Recording,
                                                             fmt: str) -> None:
     live, live_counters, paths = recording
     got, counters = replay(paths[fmt], speed=0)
-    assert [(r.feeder_id, r.channel, r.value, r.time) for r in got] == [
-        (r.feeder_id, r.channel, r.value, r.time) for r in live]
+    assert [(r.feeder_id, r.channel, r.value) for r in got] == [
+        (r.feeder_id, r.channel, r.value) for r in live]
+    tolerance = timedelta(microseconds=1 if fmt in TO_1_US else 0)
+    assert all(abs(g.time - r.time) <= tolerance for g, r in zip(got, live, strict=True))
     assert {r.source for r in got} == {"replay"}
     assert {r.source for r in live} == {"can"}
     kinds = ("unknown_id", "wrong_dlc", "out_of_range", "unmapped_id", "sensor_status")
@@ -164,8 +169,10 @@ def test_asc_replay_keeps_the_relative_times_and_the_start_to_the_ms(recording: 
                for g, r in zip(got, live, strict=True))
 
 
-def test_dotted_names_and_gzip_open_where_can_logreader_refuses(recording: Recording) -> None:
-    path = recording[2][".log.gz"]
+def test_dotted_names_and_gzip_open_where_can_logreader_refuses(recording: Recording,
+                                                                tmp_path: Path) -> None:
+    path = tmp_path / "plant.2026-03-01.log.gz"
+    shutil.copy(recording[2][".log.gz"], path)
     with pytest.raises(ValueError, match="unknown log format"):
         can.LogReader(path)
     with open_log(path) as reader:

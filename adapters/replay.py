@@ -1,0 +1,172 @@
+"""Replay recorded CAN traffic through the live decoder: ``plugwatch replay FILE``.
+
+Any log python-can reads (candump ``.log``, Vector ``.asc`` and ``.blf``, ``.csv``, PCAN
+``.trc``, ``.db``; ``.mf4`` with asammdf), gzip-compressed too, is decoded by the same
+:class:`~adapters.can.Decoder` and DBC as live traffic, at the recorded pace, faster, or as fast
+as possible. Readings keep their recorded times and have source ``replay``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import logging
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import can
+from can.io.generic import BinaryIOMessageReader, MessageReader, TextIOMessageReader
+from tqdm import tqdm
+
+from adapters.base import Adapter, AdapterConfigError, AdapterOptions, Reading, Sink
+from adapters.can import CanConfig, Decoder
+
+log = logging.getLogger("plugwatch.adapters.replay")
+
+MAX_GAP_S = 60.0
+"""A pause in the recording longer than this is cut to it (as ``can.MessageSync`` does) [s]"""
+
+
+def open_log(path: Path) -> MessageReader:
+    """A python-can reader for ``path`` by its suffix, with absolute timestamps throughout.
+
+    Unlike ``can.LogReader``, it accepts dots in the file name before ``.log.gz`` and reads
+    ``.asc`` with absolute times (python-can's default there is relative to the first frame).
+    """
+    suffixes = [s.lower() for s in path.suffixes]
+    compressed = bool(suffixes) and suffixes[-1] == ".gz"
+    suffix = suffixes[-2] if compressed and len(suffixes) > 1 else suffixes[-1] if suffixes else ""
+    try:
+        reader_class = can.io.MESSAGE_READERS[suffix]
+    except KeyError:
+        known = ", ".join(sorted(can.io.MESSAGE_READERS))
+        raise AdapterConfigError(f"replay: {path.name}: unknown log format {suffix!r}; known: "
+                                 f"{known} (each also .gz)") from None
+    kwargs: dict[str, Any] = {"relative_timestamp": False} if suffix == ".asc" else {}
+    source: Any = path
+    if compressed:
+        mode = ("rt" if issubclass(reader_class, TextIOMessageReader)
+                else "rb" if issubclass(reader_class, BinaryIOMessageReader) else None)
+        if mode is None:
+            raise AdapterConfigError(f"replay: {path.name}: {suffix} cannot be read compressed")
+        source = gzip.open(path, mode)  # noqa: SIM115 - the reader closes it
+    try:
+        return reader_class(source, **kwargs)
+    except (OSError, ValueError, ImportError) as error:
+        raise AdapterConfigError(f"replay: cannot read {path}: {error}") from error
+
+
+class ReplayAdapter(Adapter):
+    """Readings from a CAN log file; ``speed`` 1 is the recorded pace, 0 as fast as possible."""
+
+    name: ClassVar[str] = "replay"
+    source: ClassVar[str] = "replay"
+
+    def __init__(self, sink: Sink, options: AdapterOptions | None = None, *, path: Path | str,
+                 can_config: CanConfig | Mapping[str, Any], speed: float = 1.0,
+                 progress: bool = False) -> None:
+        super().__init__(sink, options)
+        if not speed >= 0:
+            raise AdapterConfigError(f"replay: speed must be ≥ 0, got {speed}")
+        self.path = Path(path)
+        self.config = (can_config if isinstance(can_config, CanConfig)
+                       else CanConfig.from_dict(can_config))
+        self.decoder = Decoder(self.config, self.counters, self.source)
+        self.speed = speed
+        self.progress = progress
+        self._reader: MessageReader | None = None
+        self._messages: Iterator[can.Message] | None = None
+        self._pending: can.Message | None = None
+        self._bar: tqdm[Any] | None = None
+        self._clock: _Pace | None = None
+
+    def open(self) -> None:
+        if self._messages is not None:
+            return
+        if not self.path.is_file():
+            raise AdapterConfigError(f"replay: no such file: {self.path}")
+        self._reader = open_log(self.path)
+        self._messages = iter(self._reader)
+        if self.progress:
+            self._bar = tqdm(total=self._count_frames(), unit="frame", desc=self.path.name)
+        self._clock = _Pace(self.speed)
+
+    def _count_frames(self) -> int | None:
+        try:
+            with open_log(self.path) as reader:
+                return sum(1 for _ in reader)
+        except Exception:  # a damaged file still replays, without a total
+            return None
+
+    def receive(self, timeout_s: float) -> Sequence[Reading] | None:
+        deadline = time.monotonic() + timeout_s
+        readings: list[Reading] = []
+        while len(readings) < self.options.batch_size:
+            msg = self._peek()
+            if msg is None:
+                return readings or None
+            if not self._wait_for(msg, deadline):
+                break
+            self._pending = None
+            readings.extend(self.decoder.decode(msg))
+            if self._bar is not None:
+                self._bar.update()
+        return readings
+
+    def _peek(self) -> can.Message | None:
+        if self._pending is None and self._messages is not None:
+            try:
+                self._pending = next(self._messages)
+            except StopIteration:
+                self._messages = iter(())
+            except Exception as error:  # a damaged log ends the replay, counted
+                self.counters["log_read_errors"] += 1
+                log.warning("replay: %s: stopped reading: %s", self.path.name, error)
+                self._messages = iter(())
+        return self._pending
+
+    def _wait_for(self, msg: can.Message, deadline: float) -> bool:
+        """Sleep until ``msg`` is due; False if it is not due before ``deadline``."""
+        assert self._clock is not None
+        due = self._clock.due(msg.timestamp)
+        now = time.monotonic()
+        if due > deadline:
+            time.sleep(max(deadline - now, 0.0))
+            return False
+        if due > now:
+            time.sleep(due - now)
+        return True
+
+    def close(self) -> None:
+        reader, self._reader = self._reader, None
+        if reader is not None:
+            reader.stop()
+        bar, self._bar = self._bar, None
+        if bar is not None:
+            bar.close()
+
+
+class _Pace:
+    """Wall-clock due times of recorded timestamps at ``speed`` × the recorded pace."""
+
+    def __init__(self, speed: float) -> None:
+        self.speed = speed
+        self._start_wall = 0.0
+        self._start_recorded: float | None = None
+        self._last = 0.0
+
+    def due(self, recorded_s: float) -> float:
+        if self.speed == 0:
+            return -float("inf")
+        if self._start_recorded is None:
+            self._start_wall, self._start_recorded, self._last = (time.monotonic(), recorded_s,
+                                                                  recorded_s)
+        gap = recorded_s - self._last
+        if gap > MAX_GAP_S:
+            self._start_recorded += gap - MAX_GAP_S
+        self._last = max(self._last, recorded_s)
+        return self._start_wall + (recorded_s - self._start_recorded) / self.speed
+
+
+__all__ = ["MAX_GAP_S", "ReplayAdapter", "open_log"]

@@ -1,0 +1,73 @@
+"""The simulated plant on a CAN bus: its readings encoded with the shipped DBC, so the CAN path
+(bus, filters, decoding, scaling) is exercised exactly as a plant's drive would exercise it."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator
+from itertools import groupby
+from typing import Any
+
+import can
+
+from adapters.base import Reading
+from adapters.can import CanConfig, load_dbc
+
+DEMO_GEAR_RATIO = 25.0
+"""The demo drive's gearbox: motor turns per screw turn [-]"""
+RPM_TO_SCREW_RAD_S = 2.0 * math.pi / 60.0 / DEMO_GEAR_RATIO
+STATUS_OPERATION_ENABLED = 0x0637
+"""CiA 402 statusword: ready, switched on, operation enabled, voltage enabled"""
+
+
+def demo_can_config(feeder_id: int = 1, interface: str = "virtual",
+                    channel: str | None = "plugwatch-demo") -> dict[str, Any]:
+    """The CAN configuration of the demo feeder's drive and reactor transducer."""
+    return {
+        "feeder_id": feeder_id, "interface": interface, "channel": channel,
+        "signals": {
+            "DRIVE_TPDO1.TorqueActual": {"channel": "motor_torque_pct", "scale": 0.1},
+            "DRIVE_TPDO1.VelocityActual": {"channel": "screw_speed_rad_s",
+                                           "scale": RPM_TO_SCREW_RAD_S},
+            "PT_REACTOR.Pressure": {"channel": "reactor_pressure_pa", "scale": 1000.0,
+                                    "valid_when": {"Status": 0}},
+        },
+    }
+
+
+class FrameEncoder:
+    """Turn readings into the frames that carry them (the DBC mapping run backwards)."""
+
+    def __init__(self, config: CanConfig) -> None:
+        self.db = load_dbc(config.resolved_dbc)
+        self.by_channel: dict[str, tuple[str, str, float, float]] = {}
+        for key, mapping in config.signals.items():
+            message, signal = key.split(".", 1)
+            self.by_channel[mapping.channel] = (message, signal, mapping.scale, mapping.offset)
+        self.counter = 0
+
+    def frames(self, readings: Iterable[Reading]) -> Iterator[can.Message]:
+        """Frames for readings in time order; readings of one instant share their frames."""
+        for moment, group in groupby(readings, key=lambda r: r.time):
+            values: dict[str, dict[str, float]] = {}
+            for r in group:
+                target = self.by_channel.get(r.channel)
+                if target is None or not math.isfinite(r.value):
+                    continue
+                message, signal, scale, offset = target
+                values.setdefault(message, {})[signal] = (r.value - offset) / scale
+            for message, signals in values.items():
+                yield self._frame(message, signals, moment.timestamp())
+
+    def _frame(self, name: str, signals: dict[str, float], timestamp_s: float) -> can.Message:
+        message = self.db.get_message_by_name(name)
+        data: dict[str, float] = {s.name: 0 for s in message.signals}
+        if name == "DRIVE_TPDO1":
+            data["Statusword"] = STATUS_OPERATION_ENABLED
+        self.counter = (self.counter + 1) % 256
+        if "Counter" in data:
+            data["Counter"] = self.counter
+        data.update(signals)
+        payload = message.encode(data, scaling=True, strict=False)
+        return can.Message(arbitration_id=message.frame_id, data=payload,
+                           is_extended_id=message.is_extended_frame, timestamp=timestamp_s)

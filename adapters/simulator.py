@@ -44,6 +44,9 @@ approach with time constant ``tau_s``"""
 _NOISE_STREAM = {"torque": 0, "pressure": 1, "speed": 2}
 """RNG stream per measured quantity, so choosing channels or adding faults keeps the noise"""
 _FAULT_STREAM = 1000
+_SAME_READING = {"screw_torque_nm": ("screw_torque_nm", "motor_torque_pct"),
+                 "motor_torque_pct": ("screw_torque_nm", "motor_torque_pct")}
+"""Channels that are one drive reading (one per-mille count): a fault on one hits both"""
 
 
 @dataclass(frozen=True)
@@ -117,8 +120,9 @@ class Event:
     - a level (:data:`LEVELS`): ``to`` [-], ``shape`` (:data:`SHAPES`), ``over_s`` or ``tau_s``;
     - ``feedstock``: ``feedstock`` (a :class:`~model.Feedstock`), ``over_s`` to blend in [s];
     - ``breakaway``: ``peak_fraction_of_rated`` [-], ``hold_s``, ``decay_s`` [s];
-    - a fault (:data:`FAULTS`): ``channel`` (None: all, bus_off only), ``for_s`` [s],
-      ``probability`` per sample [-], ``factor`` (spikes) [-].
+    - a fault (:data:`FAULTS`): ``channel`` (None: all, bus_off only; either torque channel
+      means both, one drive reading), ``for_s`` [s], ``probability`` per sample [-],
+      ``factor`` (spikes) [-].
     """
 
     at_s: float
@@ -375,12 +379,12 @@ def _apply_faults(config: PlantConfig, t_s: Array, events: list[Event],
             for mask in emitted.values():
                 mask[window] = False
             continue
-        channel = p["channel"]
-        if channel not in values:
-            continue  # a fault on a channel this plant does not emit
         rng = np.random.default_rng((config.seed, _FAULT_STREAM + index))
         hit = rng.random(len(t_s[window])) < p.get("probability", 1.0)
-        _fault(event.kind, values[channel], emitted[channel], window, hit, p)
+        # a fault on a channel this plant does not emit changes nothing
+        for channel in _SAME_READING.get(p["channel"], (p["channel"],)):
+            if channel in values:
+                _fault(event.kind, values[channel], emitted[channel], window, hit, p)
 
 
 def _fault(kind: str, value: Array, mask: Mask, window: slice, hit: Mask,
@@ -502,9 +506,14 @@ class SimulatorAdapter(Adapter):
         return (time.monotonic() - self._wall0_s) * self.speed
 
     def _take(self, until_s: float, limit: int | None) -> list[Reading]:
+        """Readings due by ``until_s`` [s], about ``limit`` of them, never splitting a sample
+        (a CAN encoder packs one sample's channels into shared frames)."""
         out: list[Reading] = []
-        while self._next is not None and self._next[0] <= until_s and (
-                limit is None or len(out) < limit):
+        last_s = -math.inf
+        while self._next is not None and self._next[0] <= until_s:
+            if limit is not None and len(out) >= limit and self._next[0] != last_s:
+                break
+            last_s = self._next[0]
             out.append(self._next[1])
             self._next = next(self._stream, None) if self._stream is not None else None
         return out

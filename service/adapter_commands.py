@@ -109,7 +109,15 @@ class CanSendSink:
         from adapters.sim_can import FrameEncoder
 
         self.encoder = FrameEncoder(config)
-        self.bus = can.Bus(**config.bus_kwargs([]))
+        kwargs = config.bus_kwargs([])
+        if config.interface == "virtual":
+            # keep the simulated time on the frames: a virtual bus would stamp them on send,
+            # squeezing a faster-than-real-time run into a few wall seconds
+            kwargs.setdefault("preserve_timestamps", True)
+        self.bus = can.Bus(**kwargs)
+
+    def close(self) -> None:
+        self.bus.shutdown()
 
     def __call__(self, readings: Sequence[Reading]) -> None:
         for frame in self.encoder.frames(readings):
@@ -136,6 +144,10 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         stop.set()
         counters = adapter.counters
+    finally:
+        close = getattr(adapter.sink, "close", None)
+        if close is not None:
+            close()
     print(json.dumps({k: v for k, v in sorted(counters.items())}))
     return 0
 

@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from functools import cache
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -287,6 +288,16 @@ def test_sensor_faults_produce_stuck_values_spikes_nan_and_dropouts() -> None:
     assert kept == pytest.approx(0.7, abs=0.06)
 
 
+def test_a_torque_fault_hits_both_channels_of_the_one_drive_reading() -> None:
+    readings = run("sensor_faults")
+    t, pct = series(readings, "motor_torque_pct")
+    assert len(set(pct[(t >= 120) & (t < 170)])) == 1
+    assert np.isnan(pct[(t >= 290) & (t < 300)]).all()
+    stamps = {ch: {at_s(r) for r in readings if r.channel == ch and 360 <= at_s(r) < 420}
+              for ch in ("screw_torque_nm", "motor_torque_pct")}
+    assert stamps["screw_torque_nm"] == stamps["motor_torque_pct"]
+
+
 def test_bus_off_emits_nothing_then_nothing_from_one_node() -> None:
     readings = run("bus_off")
     assert not [r for r in readings if 120.0 <= at_s(r) < 180.0]
@@ -321,6 +332,17 @@ def test_unpaced_adapter_emits_every_finite_reading_and_counts_nan_as_invalid() 
     assert sink.readings == [r for r in everything if not math.isnan(r.value)]
     assert counters["emitted"] == len(everything) - len(nan)
     assert adapter.receive(0.1) is None
+
+
+def test_unpaced_batches_never_split_a_sample() -> None:
+    adapter = SimulatorAdapter(ListSink(), AdapterOptions(batch_size=7), config=CONFIG,
+                               scenario="sensor_faults", duration_s=60.0, start=T0, speed=0)
+    adapter.open()
+    batches = []
+    while (got := adapter.receive(0.1)) is not None:
+        batches.append(got)
+    assert all(len(b) >= 7 for b in batches[:-1])
+    assert all(a[-1].time != b[0].time for a, b in pairwise(batches))
 
 
 def test_paced_adapter_releases_readings_as_simulated_time_comes() -> None:

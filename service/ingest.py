@@ -15,7 +15,7 @@ from typing import Any, NamedTuple, Protocol
 
 from sqlalchemy import Connection, Engine, select
 
-from service.channels import BY_NAME, EARLIEST, SOURCE_CODE, SOURCES, now_us, to_us
+from service.channels import BY_NAME, EARLIEST, EPOCH, SOURCE_CODE, SOURCES, now_us, to_us
 from service.errors import FieldProblem, InvalidInputError
 from service.tables import FeederRow
 
@@ -103,6 +103,14 @@ class IngestPipeline:
     def _validate(self, items: Sequence[RawReading], drives: dict[int, Drive],
                   field: str) -> list[Reading]:
         latest = now_us() + self.future_tolerance_us
+        try:
+            return _all_valid(items, drives, latest)
+        except _Invalid:
+            return self._diagnose(items, drives, field, latest)
+
+    def _diagnose(self, items: Sequence[RawReading], drives: dict[int, Drive], field: str,
+                  latest: int) -> list[Reading]:
+        """The slow path: find and name every problem of a batch that failed the fast one."""
         problems: list[FieldProblem] = []
         readings: list[Reading] = []
         for i, item in enumerate(items):
@@ -150,6 +158,33 @@ class IngestPipeline:
         raw.executemany("INSERT INTO readings (feeder_id, channel, ts_us, value, source) "
                         "VALUES (?, ?, ?, ?, ?) ON CONFLICT DO NOTHING", rows)
         return int(raw.total_changes - before)
+
+
+class _Invalid(Exception):
+    pass
+
+
+def _all_valid(items: Sequence[RawReading], drives: dict[int, Drive], latest: int) -> list[Reading]:
+    """The fast path for a batch with nothing wrong (raises _Invalid at the first doubt).
+
+    NaN fails every comparison, so the range test rejects it too.
+    """
+    out: list[Reading] = []
+    append, channels, sources = out.append, BY_NAME, SOURCE_CODE
+    try:
+        for item in items:
+            channel, source, moment = channels[item.channel], sources[item.source], item.time
+            if source == DRIVE_SOURCE or item.feeder_id not in drives or moment.tzinfo is None:
+                raise _Invalid
+            delta = moment - EPOCH
+            ts = (delta.days * 86_400 + delta.seconds) * 1_000_000 + delta.microseconds
+            value = float(item.value)
+            if not (channel.low <= value <= channel.high and EARLIEST_US <= ts <= latest):
+                raise _Invalid
+            append(Reading(item.feeder_id, channel.code, ts, value, source))
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise _Invalid from None
+    return out
 
 
 def _store_postgres(raw: Any, rows: list[Reading]) -> int:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 TORQUE = "screw_torque_nm"
 PRESSURE = "reactor_pressure_pa"
@@ -263,7 +263,8 @@ class Evaluator:
         active = self.active.get(rule, False)
         verdict = j.tripped if not active else (not j.cleared if j.cleared is not None else None)
         if verdict is None or verdict == active:
-            self.pending_us.pop(rule, None)
+            if rule in self.pending_us:
+                del self.pending_us[rule]
             return None
         since = self.pending_us.setdefault(rule, self.clock_us)
         delay_s = config.on_delay_s if verdict else config.off_delay_s
@@ -337,9 +338,9 @@ def torque_high(rule: str) -> Any:
     return judge
 
 
-@dataclass(frozen=True, slots=True)
-class Snapshot:
-    """The values every model rule reads, at one instant of the event clock."""
+class Snapshot(NamedTuple):
+    """The values every model rule reads, at one instant of the event clock (a tuple: one is
+    made per reading)."""
 
     torque_nm: float | None
     pressure_pa: float | None

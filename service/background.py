@@ -7,6 +7,7 @@ import logging
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session
@@ -73,3 +74,30 @@ class Background:
                     alarms.tick(session, now_us())
             except Exception:  # a failed round (database busy) is retried next tick
                 log.exception("alarm tick failed")
+
+
+def feeder_adapters(state: Any) -> list[Any]:
+    """Build the adapters every feeder is configured with, feeding the app's pipeline; they
+    are registered in ``state.adapters`` so the feeder status shows their counters. A feeder
+    whose configuration cannot load is logged and skipped: the service still starts."""
+    from sqlalchemy import select
+
+    from adapters import AdapterError, adapter_class
+    from adapters.sinks import PipelineSink
+    from service.tables import FeederRow
+
+    built = []
+    with state.sessions() as session:
+        feeders = list(session.scalars(select(FeederRow).where(FeederRow.adapters.is_not(None))))
+    for feeder in feeders:
+        for spec in feeder.adapters or []:
+            try:
+                cls: Any = adapter_class(spec["type"])
+                adapter = cls(PipelineSink(state.pipeline),
+                              config={**spec["config"], "feeder_id": feeder.id})
+            except (AdapterError, KeyError, TypeError) as error:
+                log.error("feeder %s: adapter %s not started: %s", feeder.id, spec, error)
+                continue
+            state.adapters.setdefault(feeder.id, []).append(adapter)
+            built.append(adapter)
+    return built

@@ -97,7 +97,7 @@ def serve(settings: Settings, args: argparse.Namespace) -> int:
     import uvicorn
 
     from service.api.app import create_app
-    from service.background import Background
+    from service.background import Background, feeder_adapters
 
     host, port = args.host or settings.host, args.port or settings.port
     try:
@@ -112,6 +112,7 @@ def serve(settings: Settings, args: argparse.Namespace) -> int:
     background = Background(make_engine(settings.resolved_database_url), settings)
     extra = [demo_simulator(app.state.plugwatch.pipeline, args.simulate)] \
         if args.demo and args.simulate != "none" else []
+    extra += [adapter.run for adapter in feeder_adapters(app.state.plugwatch)]
     background.start(extra)
     gc.collect()
     gc.freeze()  # long-lived start-up objects out of the collector: shorter ingest pauses

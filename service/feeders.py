@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 from model import Feedstock, Geometry, ModelInputError
 from model.scene_io import GeometryIn
 from service.api.schemas import (
+    AdapterSpec,
     AssignmentPublic,
     Drive,
     FeederCreate,
@@ -50,6 +51,18 @@ def _check_geometry(geometry: GeometryIn) -> None:
         geometry.to_model()
     except ModelInputError as error:
         raise InvalidInputError([FieldProblem(error.field, error.reason)]) from None
+
+
+def _check_adapters(specs: list[AdapterSpec] | None, feeder_id: int) -> None:
+    from adapters.base import AdapterConfigError
+    from adapters.can import CanConfig
+
+    for i, spec in enumerate(specs or []):
+        try:
+            CanConfig.from_dict({**spec.config, "feeder_id": feeder_id})
+        except AdapterConfigError as error:
+            raise InvalidInputError([FieldProblem(f"body.adapters[{i}].config",
+                                                  str(error))]) from None
 
 
 def _flush_unique(session: Session, what: str) -> None:
@@ -132,6 +145,8 @@ def feeder_public(session: Session, row: FeederRow) -> FeederPublic:
                         rated_screw_torque_nm=drive.rated_screw_torque_nm,
                         trailing_flight=row.trailing_flight,
                         max_plug_pressure_pa=row.max_plug_pressure_pa, bands=row.bands,
+                        adapters=[AdapterSpec.model_validate(a) for a in row.adapters or []]
+                        or None,
                         feedstock_id=current.feedstock_id if current else None,
                         created_at=from_us(row.created_us))
 
@@ -141,9 +156,11 @@ def create_feeder(session: Session, data: FeederCreate) -> FeederRow:
     row = FeederRow(name=data.name, geometry=data.geometry.model_dump(mode="json"),
                     trailing_flight=data.trailing_flight,
                     max_plug_pressure_pa=data.max_plug_pressure_pa, bands=data.bands,
+                    adapters=[a.model_dump() for a in data.adapters] if data.adapters else None,
                     created_us=now_us(), **data.drive.model_dump())
     session.add(row)
     _flush_unique(session, f"feeder named {data.name!r}")
+    _check_adapters(data.adapters, row.id)
     if data.feedstock_id is not None:
         # the feedstock a feeder is configured with also covers data older than the config
         assign_feedstock(session, row.id, data.feedstock_id, 0, "initial")
@@ -161,6 +178,9 @@ def update_feeder(session: Session, feeder_id: int, data: FeederUpdate) -> Feede
     for key in ("name", "trailing_flight", "max_plug_pressure_pa", "bands"):
         if key in data.model_fields_set:
             setattr(row, key, getattr(data, key))
+    if "adapters" in data.model_fields_set:
+        _check_adapters(data.adapters, row.id)
+        row.adapters = [a.model_dump() for a in data.adapters] if data.adapters else None
     _flush_unique(session, f"feeder named {data.name!r}")
     return row
 

@@ -56,6 +56,8 @@ class FeederRow(Base):
     max_plug_pressure_pa: Mapped[float | None] = mapped_column(Float, nullable=True)
     bands: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created_us: Mapped[int] = mapped_column(BigInteger)
+    adapters: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
+    """Adapters ``plugwatch serve`` runs for this feeder, e.g. a CAN bus and its signals"""
 
 
 class FeedstockAssignmentRow(Base):

@@ -89,3 +89,32 @@ def test_unknown_ids_are_404(client: TestClient, admin: dict[str, str],
     r = client.post(f"/v1/feeders/{feeder['id']}/feedstock", json={"feedstock_id": 999},
                     headers=admin)
     assert r.status_code == 404 and "feedstock 999" in r.json()["detail"]
+
+
+def test_feeder_adapters_are_validated_and_run_with_counters_in_status(
+        client: TestClient, admin: dict[str, str], feeder: dict[str, Any]) -> None:
+    """A feeder's CAN adapter config is checked on PATCH (field path on error); serve's
+    adapters appear in the feeder status with their counters."""
+    import can
+
+    from adapters.sim_can import demo_can_config
+    from service.background import feeder_adapters
+
+    config = {k: v for k, v in demo_can_config(feeder["id"], "virtual", "status-test").items()
+              if k != "feeder_id"}
+    bad = client.patch(f"/v1/feeders/{feeder['id']}", headers=admin, json={
+        "adapters": [{"type": "can", "config": {**config, "signals": {}}}]})
+    assert bad.status_code == 422 and bad.json()["detail"][0]["field"] == "body.adapters[0].config"
+    ok = client.patch(f"/v1/feeders/{feeder['id']}", headers=admin,
+                      json={"adapters": [{"type": "can", "config": config}]})
+    assert ok.status_code == 200 and ok.json()["adapters"][0]["type"] == "can"
+    state = client.app.state.plugwatch  # type: ignore[attr-defined]
+    (adapter,) = feeder_adapters(state)
+    adapter.open()
+    with can.Bus(interface="virtual", channel="status-test") as bus:
+        bus.send(can.Message(arbitration_id=0x7FF, data=b"\x00"))  # an unknown frame
+        adapter.receive(0.5)
+    adapter.close()
+    status = client.get(f"/v1/feeders/{feeder['id']}/status", headers=admin).json()
+    (shown,) = status["adapters"]
+    assert shown["name"] == "can" and sum(shown["counters"].values()) >= 1

@@ -1,5 +1,5 @@
-"""Alarms (calibrations, alarm state, append-only journal, rule state) and webhooks
-(subscriptions, transactional outbox).
+"""Alarms (calibrations, alarm state, append-only journal, rule state), webhooks
+(subscriptions, transactional outbox), and the adapters a feeder is configured with.
 
 Revision ID: 0002
 Revises: 0001
@@ -16,6 +16,8 @@ depends_on = None
 
 
 def upgrade() -> None:
+    with op.batch_alter_table("feeders") as batch:
+        batch.add_column(sa.Column("adapters", sa.JSON, nullable=True))
     op.create_table(
         "calibrations",
         sa.Column("id", sa.Integer, primary_key=True),
@@ -131,3 +133,5 @@ def downgrade() -> None:
     op.drop_table("alarms")
     op.drop_index("ix_calibrations_feeder", table_name="calibrations")
     op.drop_table("calibrations")
+    with op.batch_alter_table("feeders") as batch:
+        batch.drop_column("adapters")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
-from typing import Annotated
+from dataclasses import dataclass, field
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Request
 from sqlalchemy import Engine
@@ -24,6 +24,8 @@ class AppState:
     engine: Engine
     sessions: sessionmaker[Session]
     pipeline: IngestPipeline
+    adapters: dict[int, list[Any]] = field(default_factory=dict)
+    """Adapters serve runs, by feeder id (their counters show in the feeder status)"""
 
 
 def app_state(request: Request) -> AppState:

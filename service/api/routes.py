@@ -266,7 +266,7 @@ def model_evaluate(body: SceneIn) -> dict[str, Any]:
 
 
 @router.get("/feeders/{feeder_id}/status", dependencies=[ReadScope], tags=["feeders"])
-def feeder_status(feeder_id: PathId, session: SessionDep) -> dict[str, Any]:
+def feeder_status(feeder_id: PathId, session: SessionDep, state: State) -> dict[str, Any]:
     """Latest value and age of every channel, and the current prediction, in one call."""
     feeder = get_feeder(session, feeder_id)
     now = now_us()
@@ -279,5 +279,8 @@ def feeder_status(feeder_id: PathId, session: SessionDep) -> dict[str, Any]:
         reason = None
     except MissingInputError as error:
         prediction, reason = None, str(error)
+    adapters = [{"name": a.name, "counters": dict(a.counters)}
+                for a in state.adapters.get(feeder_id, [])]
     return {"feeder_id": feeder_id, "name": feeder.name, "time": from_us(now).isoformat(),
-            "channels": channels, "prediction": prediction, "prediction_unavailable": reason}
+            "channels": channels, "adapters": adapters, "prediction": prediction,
+            "prediction_unavailable": reason}

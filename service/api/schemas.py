@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
 
@@ -62,6 +62,13 @@ class Drive(_In):
         return self.motor_rated_torque_nm * self.gear_ratio * self.drive_efficiency
 
 
+class AdapterSpec(_In):
+    """An adapter ``plugwatch serve`` runs for the feeder (docs/can.md for the CAN config)."""
+
+    type: Literal["can"] = Field(description="Adapter type")
+    config: dict[str, Any] = Field(description="The adapter's configuration (feeder_id implied)")
+
+
 class FeederCreate(_In):
     name: str = Field(min_length=1, max_length=200, description="Unique name")
     geometry: GeometryIn
@@ -69,7 +76,9 @@ class FeederCreate(_In):
     trailing_flight: bool = Field(True, description="Thesis model (True) or Fig. 7.12 (False)")
     feedstock_id: RowId | None = Field(None, description="Feedstock loaded now")
     max_plug_pressure_pa: float | None = Field(None, gt=0, description="Plug pressure limit [Pa]")
-    bands: dict[str, Any] | None = Field(None, description="Alarm bands (alarm issue)")
+    bands: dict[str, Any] | None = Field(None, description="Alarm rule overrides: "
+                                         '{"rules": {"seizure_torque_high": {"limit": 0.75}}}')
+    adapters: list[AdapterSpec] | None = Field(None, description="Adapters serve runs for it")
 
 
 class FeederUpdate(_In):
@@ -79,6 +88,7 @@ class FeederUpdate(_In):
     trailing_flight: bool | None = None
     max_plug_pressure_pa: float | None = Field(None, gt=0)
     bands: dict[str, Any] | None = None
+    adapters: list[AdapterSpec] | None = None
 
 
 class FeederPublic(BaseModel):
@@ -90,6 +100,7 @@ class FeederPublic(BaseModel):
     trailing_flight: bool
     max_plug_pressure_pa: float | None
     bands: dict[str, Any] | None
+    adapters: list[AdapterSpec] | None = None
     feedstock_id: int | None = Field(description="Feedstock loaded now")
     created_at: datetime
 

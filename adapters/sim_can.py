@@ -41,10 +41,14 @@ class FrameEncoder:
     def __init__(self, config: CanConfig) -> None:
         self.db = load_dbc(config.resolved_dbc)
         self.by_channel: dict[str, tuple[str, str, float, float]] = {}
+        self.mapped: dict[str, set[str]] = {}
         for key, mapping in config.signals.items():
             message, signal = key.split(".", 1)
             self.by_channel[mapping.channel] = (message, signal, mapping.scale, mapping.offset)
+            self.mapped.setdefault(message, set()).add(signal)
         self.counter = 0
+        self.incomplete = 0
+        """Frames not sent because a mapped signal had no reading (a dropout or a NaN)"""
 
     def frames(self, readings: Iterable[Reading]) -> Iterator[can.Message]:
         """Frames for readings in time order; readings of one instant share their frames."""
@@ -57,7 +61,10 @@ class FrameEncoder:
                 message, signal, scale, offset = target
                 values.setdefault(message, {})[signal] = (r.value - offset) / scale
             for message, signals in values.items():
-                yield self._frame(message, signals, moment.timestamp())
+                if self.mapped[message] <= signals.keys():
+                    yield self._frame(message, signals, moment.timestamp())
+                else:  # a real drive sends no frame rather than a frame with a zero in it
+                    self.incomplete += 1
 
     def _frame(self, name: str, signals: dict[str, float], timestamp_s: float) -> can.Message:
         message = self.db.get_message_by_name(name)

@@ -64,10 +64,10 @@ def test_seizure_over_the_virtual_can_bus(client: TestClient, db_url: str,
                                   scenario="densification_seizure", duration_s=660.0, speed=0)
         sent = sender.run()
         can_sink.close()
-        deadline = time.monotonic() + 30
-        while listener.counters["emitted"] < sent["emitted"] * 0.74 and time.monotonic() < deadline:
-            time.sleep(0.1)
-        time.sleep(0.5)
+        deadline, seen = time.monotonic() + 90, -1
+        while listener.counters["received"] != seen and time.monotonic() < deadline:
+            seen = listener.counters["received"]  # wait until the bus has gone quiet
+            time.sleep(1.0)
         stop.set()
         thread.join(10)
         deliver(db_url, receiver, 1)

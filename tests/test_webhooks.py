@@ -337,7 +337,9 @@ def test_410_gone_disables_the_subscription(engine: Engine, dispatcher: Dispatch
     with Receiver(lambda _r, _i: (410, {}, b"gone")) as receiver:
         gone, _ = subscribe(engine, receiver.url)
         publish(engine, event(), event(rule="blowback_pressure_drop"))
-        assert dispatcher.run_once() == 2
+        # the first 410 may disable the second message before it is sent: 1 or 2 requests
+        drain(dispatcher, lambda: statuses(engine) == ["disabled", "disabled"])
+        assert 1 <= len(receiver.requests) <= 2
         assert dispatcher.run_once() == 0
     with session_factory(engine)() as session:
         sub = session.get(SubscriptionRow, gone)

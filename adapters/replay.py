@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gzip
 import logging
+import re
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -28,11 +29,25 @@ MAX_GAP_S = 60.0
 """A pause in the recording longer than this is cut to it (as ``can.MessageSync`` does) [s]"""
 
 
+_UNPADDED_MS = re.compile(r"(:\d\d\.)(\d{1,2})\b")
+
+
+class _AscReader(can.ASCReader):
+    """python-can's ASCWriter writes the start's milliseconds unpadded (5 ms as ``.5``), which
+    the reader takes for 500 ms; Vector writes three digits, so a shorter fraction is ms."""
+
+    @staticmethod
+    def _datetime_to_timestamp(datetime_string: str) -> float:
+        padded = _UNPADDED_MS.sub(lambda m: m.group(1) + m.group(2).zfill(3), datetime_string)
+        return float(can.ASCReader._datetime_to_timestamp(padded))
+
+
 def open_log(path: Path) -> MessageReader:
     """A python-can reader for ``path`` by its suffix, with absolute timestamps throughout.
 
     Unlike ``can.LogReader``, it accepts dots in the file name before ``.log.gz`` and reads
-    ``.asc`` with absolute times (python-can's default there is relative to the first frame).
+    ``.asc`` with absolute times (python-can's default there is relative to the first frame),
+    its start time read right.
     """
     suffixes = [s.lower() for s in path.suffixes]
     compressed = bool(suffixes) and suffixes[-1] == ".gz"
@@ -43,7 +58,9 @@ def open_log(path: Path) -> MessageReader:
         known = ", ".join(sorted(can.io.MESSAGE_READERS))
         raise AdapterConfigError(f"replay: {path.name}: unknown log format {suffix!r}; known: "
                                  f"{known} (each also .gz)") from None
-    kwargs: dict[str, Any] = {"relative_timestamp": False} if suffix == ".asc" else {}
+    kwargs: dict[str, Any] = {}
+    if suffix == ".asc":
+        reader_class, kwargs = _AscReader, {"relative_timestamp": False}
     source: Any = path
     if compressed:
         mode = ("rt" if issubclass(reader_class, TextIOMessageReader)

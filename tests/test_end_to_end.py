@@ -62,7 +62,7 @@ def test_seizure_over_the_virtual_can_bus(client: TestClient, db_url: str,
         can_sink = CanSendSink(CanConfig.from_dict(config))
         sender = SimulatorAdapter(can_sink, config=PlantConfig(feeder_id=feeder["id"]),
                                   scenario="densification_seizure", duration_s=660.0, speed=0)
-        sent = sender.run()
+        sender.run()
         can_sink.close()
         deadline, seen = time.monotonic() + 90, -1
         while listener.counters["received"] != seen and time.monotonic() < deadline:

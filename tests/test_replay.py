@@ -169,6 +169,18 @@ def test_asc_replay_keeps_the_relative_times_and_the_start_to_the_ms(recording: 
                for g, r in zip(got, live, strict=True))
 
 
+@pytest.mark.parametrize("start_ms", [5, 50, 500])
+def test_asc_start_is_read_to_the_ms_whatever_its_milliseconds(tmp_path: Path,
+                                                                start_ms: int) -> None:
+    # python-can writes 5 ms as ".5", which its reader takes for 500 ms
+    first = T0 + start_ms / 1000 + 0.000_321
+    path = log_file(tmp_path, [first, first + 0.25], name="start.asc")
+    with open_log(path) as reader:
+        times = [m.timestamp for m in reader]
+    assert first - 0.001 < times[0] <= first
+    assert times[1] - times[0] == pytest.approx(0.25, abs=1e-6)
+
+
 def test_dotted_names_and_gzip_open_where_can_logreader_refuses(recording: Recording,
                                                                 tmp_path: Path) -> None:
     path = tmp_path / "plant.2026-03-01.log.gz"

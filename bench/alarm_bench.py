@@ -40,6 +40,7 @@ import contextlib
 import csv
 import datetime as dt
 import json
+import math
 import os
 import platform
 import random
@@ -108,8 +109,11 @@ EVENT_STEP_S = 1
 """Event time between consecutive readings of the latency run [s]"""
 EVENT_MARGIN_S = 120
 """The last reading's event time lies at least this far before the run's start [s]"""
-ARRIVAL_TIMEOUT_S = 30.0
-"""Longest wait for one transition's webhook before the run fails [s]"""
+ARRIVAL_TIMEOUT_S = 2.0
+"""Longest wait for one transition's webhook before the next POST [s]; a webhook that comes
+later still counts, with its real latency"""
+LATE_GRACE_S = 2.0
+"""Wait after the last POST for late webhooks [s]"""
 INGEST_BATCHES = 40
 QUICK_INGEST_BATCHES = 4
 POLL_S = DispatchConfig().poll_interval_s
@@ -120,6 +124,16 @@ TARGET_P99_MS = 250.0
 """Reading committed → webhook request sent, 99th percentile, default dispatcher [ms]"""
 TARGET_RATIO = 0.70
 """Ingest rate with alarm evaluation on as a fraction of the rate with it off [-]"""
+
+LOST_NOTE = (
+    "A lost transition is a POST whose reading should have changed the alarm but that made no "
+    "webhook (no outbox message was written). Known cause when this was written: the "
+    "wall-clock alarm tick of `plugwatch serve` (`service/background.py` → "
+    "`AlarmEngine.tick`) reads every feeder's `rule_state` without a lock and writes all of it "
+    "back at the end of its transaction; an ingest that commits in between (an activation, "
+    "say) is overwritten, so the rule state forgets the transition while the alarm row keeps "
+    "it, and the next opposite crossing agrees with the stale rule state and makes no "
+    "transition either (the crossing after that resynchronises).")
 
 KEY_LINE = re.compile(r"admin API key \(shown once\): (\S+)")
 
@@ -203,6 +217,13 @@ class Stats:
 class LatencyResult:
     engine: str
     samples: list[Sample]
+    """The transitions whose webhook arrived"""
+    posted: int
+    """Timed POSTs, each meant to make one transition"""
+    lost: list[str]
+    """Event times of timed POSTs whose transition never reached the receiver"""
+    wrong: list[str]
+    """Webhooks with another transition than the POST should have made"""
     rated_torque_nm: float
     limit_nm: float
     webhooks_received: int
@@ -213,6 +234,16 @@ class LatencyResult:
     @property
     def latency(self) -> Stats:
         return Stats.of([s.latency_s for s in self.samples])
+
+    def p_with_lost(self, q: float) -> float:
+        """The ``q``-th percentile over every timed POST, a lost webhook as infinitely late."""
+        finite = sorted(self.latency.values_ms)
+        ordered = finite + [math.inf] * len(self.lost)
+        rank = q / 100.0 * (len(ordered) - 1)
+        if math.ceil(rank) >= len(finite):
+            return math.inf
+        return percentile(finite, q * (len(ordered) - 1) / (len(finite) - 1)) \
+            if len(finite) > 1 else finite[0]
 
     @property
     def post(self) -> Stats:
@@ -462,17 +493,26 @@ def configure_latency(client: httpx.Client, receiver: Receiver) -> tuple[int, in
     return int(feeder["id"]), int(webhook["id"]), rated, limit
 
 
+@dataclass(frozen=True)
+class Posted:
+    """One timed POST: the transition it should make and when."""
+
+    expected: str
+    event_us: int
+    post_s: float
+    response_s: float
+
+
 def drive_transitions(client: httpx.Client, receiver: Receiver, feeder_id: int,
-                      cfg: Config) -> list[tuple[str, float, float, Arrival]]:
-    """Post one crossing reading at a time and wait for its webhook; the timed transitions as
-    (expected transition, POST sent, response arrived, arrival)."""
+                      cfg: Config) -> list[Posted]:
+    """Post one crossing reading at a time, each after the previous one's webhook arrived (or
+    :data:`ARRIVAL_TIMEOUT_S` passed without it); the timed POSTs."""
     total = cfg.warmup_transitions + cfg.transitions
     first_s = int(time.time()) - EVENT_MARGIN_S - total * EVENT_STEP_S
     rng = random.Random(SEED)
     timed = []
     for i in range(total):
         high = i % 2 == 0
-        expected = "activated" if high else "returned_to_normal"
         event_us = (first_s + i * EVENT_STEP_S) * 1_000_000
         body = json.dumps({"readings": [{
             "feeder_id": feeder_id, "time": iso(event_us), "channel": TORQUE_CHANNEL,
@@ -483,48 +523,55 @@ def drive_transitions(client: httpx.Client, receiver: Receiver, feeder_id: int,
         answer = checked(response)
         if answer["stored"] != 1:
             raise RuntimeError(f"transition {i}: POST /v1/readings answered {answer}")
-        arrival = receiver.wait_for(event_us, ARRIVAL_TIMEOUT_S)
-        if arrival is None:
-            raise RuntimeError(f"transition {i} ({expected} at {iso(event_us)}): no webhook "
-                               f"within {ARRIVAL_TIMEOUT_S:g} s")
-        if arrival.transition != expected:
-            raise RuntimeError(f"transition {i}: webhook says {arrival.transition!r}, "
-                               f"expected {expected!r}")
+        if receiver.wait_for(event_us, ARRIVAL_TIMEOUT_S) is None:
+            print(f"  transition {i} ({iso(event_us)}): no webhook within "
+                  f"{ARRIVAL_TIMEOUT_S:g} s", flush=True)
         if i >= cfg.warmup_transitions:
-            timed.append((expected, post_s, response_s, arrival))
+            timed.append(Posted("activated" if high else "returned_to_normal", event_us,
+                                post_s, response_s))
         time.sleep(rng.uniform(0.0, POLL_S))  # a random phase of the poll loop for the next
     return timed
 
 
-def delivery_log(client: httpx.Client, webhook_id: int,
-                 count: int) -> list[tuple[float | None, float | None, int]]:
-    """The newest ``count`` messages, oldest first: (enqueued, first attempt sent, attempts)."""
+def delivery_log(client: httpx.Client,
+                 webhook_id: int) -> dict[str, tuple[float, float | None, int]]:
+    """The newest 1,000 messages by webhook-id: (enqueued, first attempt sent, attempts)."""
     rows = checked(client.get(f"/v1/webhooks/{webhook_id}/deliveries",
-                              params={"limit": min(count, 1000)}))
-    out: list[tuple[float | None, float | None, int]] = []
-    for row in sorted(rows, key=lambda r: int(r["id"])):
+                              params={"limit": 1000}))
+    out = {}
+    for row in rows:
         attempts = row["attempt_log"]
         sent = dt.datetime.fromisoformat(attempts[0]["sent_at"]).timestamp() if attempts else None
-        out.append((dt.datetime.fromisoformat(row["created_at"]).timestamp(), sent,
-                    int(row["attempts"])))
-    return [(None, None, 0)] * (count - len(out)) + out
+        out[str(row["message_id"])] = (dt.datetime.fromisoformat(row["created_at"]).timestamp(),
+                                       sent, int(row["attempts"]))
+    return out
 
 
 def run_latency(engine: str, url: str, data_dir: Path, cfg: Config) -> LatencyResult:
     with Receiver() as receiver, demo_server(url, data_dir, "latency", alarms=True) as srv, \
             client_for(srv) as client:
         feeder_id, webhook_id, rated, limit = configure_latency(client, receiver)
-        timed = drive_transitions(client, receiver, feeder_id, cfg)
-        log = delivery_log(client, webhook_id, len(timed))
-        time.sleep(0.5)  # let a duplicate (a retried message) show up before counting
+        posted = drive_transitions(client, receiver, feeder_id, cfg)
+        time.sleep(LATE_GRACE_S)  # a late webhook still counts, with its real latency
+        log = delivery_log(client, webhook_id)
         received = receiver.requests
+        arrivals = dict(receiver.arrivals)
         if receiver.bad:
             raise RuntimeError(f"{engine}: unreadable webhook bodies: {receiver.bad[:3]}")
-    samples = [Sample(expected, post_s, response_s, arrival.at_s, enqueued, sent)
-               for (expected, post_s, response_s, arrival), (enqueued, sent, _) in
-               zip(timed, log, strict=True)]
-    retried = sum(1 for _, _, attempts in log if attempts > 1)
-    return LatencyResult(engine, samples, rated, limit, received, retried)
+    samples, lost, wrong, retried = [], [], [], 0
+    for p in posted:
+        arrival = arrivals.get(p.event_us)
+        if arrival is None:
+            lost.append(iso(p.event_us))
+            continue
+        if arrival.transition != p.expected:
+            wrong.append(f"{iso(p.event_us)}: {arrival.transition} (expected {p.expected})")
+        enqueued, sent, attempts = log.get(arrival.message_id, (None, None, 0))
+        retried += attempts > 1
+        samples.append(Sample(arrival.transition, p.post_s, p.response_s, arrival.at_s,
+                              enqueued, sent))
+    return LatencyResult(engine, samples, len(posted), lost, wrong, rated, limit, received,
+                         retried)
 
 
 # ------------------------------------------------------------------------------ ingest
@@ -643,6 +690,10 @@ def print_table(results: list[EngineResult]) -> None:
         for _, label, s in latency_rows(e.latency):
             print(f"{e.engine:<11} {label:<46} {s.count:>5} {s.p(50):>8.1f} {s.p(90):>8.1f} "
                   f"{s.p(99):>8.1f} {s.max:>8.1f}")
+        r = e.latency
+        print(f"{e.engine:<11} {'timed POSTs; webhooks lost; wrong transition':<46} "
+              f"{r.posted:>5} {len(r.lost):>8} {len(r.wrong):>8}   p99 with lost as ∞: "
+              f"{r.p_with_lost(99):.1f} ms")
     print(f"\n{'engine':<11} {'ingest':<14} {'readings':>9} {'s':>7} {'per s':>9} "
           f"{'p50 ms':>8} {'p99 ms':>8} {'on/off':>7}")
     for e in results:
@@ -657,7 +708,8 @@ def print_table(results: list[EngineResult]) -> None:
 
 
 CSV_FIELDS = ("engine", "measurement", "count", "p50_ms", "p90_ms", "p99_ms", "max_ms",
-              "mean_ms", "seconds", "readings_per_s", "ratio_on_off", "target", "met")
+              "mean_ms", "posted", "lost", "p99_lost_as_inf_ms", "seconds", "readings_per_s",
+              "ratio_on_off", "target", "met")
 
 
 def write_csv(results: list[EngineResult], path: Path) -> None:
@@ -666,12 +718,15 @@ def write_csv(results: list[EngineResult], path: Path) -> None:
         out.writerow(CSV_FIELDS)
         for e in results:
             if e.latency is not None:
-                for name, _, s in latency_rows(e.latency):
+                r = e.latency
+                for name, _, s in latency_rows(r):
                     primary = name == "webhook_latency"
+                    extra = ([r.posted, len(r.lost), f"{r.p_with_lost(99):.3f}"] if primary
+                             else ["", "", ""])
                     out.writerow([e.engine, name, s.count, f"{s.p(50):.3f}", f"{s.p(90):.3f}",
-                                  f"{s.p(99):.3f}", f"{s.max:.3f}", f"{s.mean:.3f}", "", "", "",
-                                  f"p99<{TARGET_P99_MS:g}ms" if primary else "",
-                                  str(s.p(99) < TARGET_P99_MS).lower() if primary else ""])
+                                  f"{s.p(99):.3f}", f"{s.max:.3f}", f"{s.mean:.3f}", *extra,
+                                  "", "", "", f"p99<{TARGET_P99_MS:g}ms" if primary else "",
+                                  str(latency_met(r)).lower() if primary else ""])
             if e.ingest is not None:
                 i = e.ingest
                 for name, timed, primary in (("ingest_alarms_on", i.on, True),
@@ -679,10 +734,16 @@ def write_csv(results: list[EngineResult], path: Path) -> None:
                     b = timed.batch
                     out.writerow([e.engine, name, timed.readings, f"{b.p(50):.3f}",
                                   f"{b.p(90):.3f}", f"{b.p(99):.3f}", f"{b.max:.3f}",
-                                  f"{b.mean:.3f}", f"{timed.total_s:.4f}", f"{timed.rate:.1f}",
+                                  f"{b.mean:.3f}", "", "", "", f"{timed.total_s:.4f}",
+                                  f"{timed.rate:.1f}",
                                   f"{i.ratio:.4f}" if primary else "",
                                   f"ratio>={TARGET_RATIO:g}" if primary else "",
                                   str(i.ratio >= TARGET_RATIO).lower() if primary else ""])
+
+
+def latency_met(r: LatencyResult) -> bool:
+    """p99 under the budget over every timed POST (a lost webhook as infinitely late)"""
+    return r.p_with_lost(99) < TARGET_P99_MS and not r.wrong
 
 
 def verdict(met: bool) -> str:
@@ -781,10 +842,23 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
                 text = f"**{text}**"
             lines.append(f"| {e.engine} | {text} | {s.count:,} | {s.p(50):.1f} | "
                          f"{s.p(90):.1f} | {s.p(99):.1f} | {s.max:.1f} | {s.mean:.1f} |")
-    lines += ["", "Webhook requests received in all (warm-up included): " + ", ".join(
-        f"{e.engine} {e.latency.webhooks_received:,} for "
-        f"{cfg.warmup_transitions + cfg.transitions:,} transitions, "
-        f"{e.latency.retried} timed messages retried" for e in results if e.latency) + ".",
+    lines += [""]
+    for e in results:
+        if e.latency is None:
+            continue
+        r = e.latency
+        shown = ", ".join(r.lost[:10]) + (" ..." if len(r.lost) > 10 else "")
+        lines.append(f"- {e.engine}: {r.posted:,} timed POSTs, {len(r.samples):,} webhooks "
+                     f"arrived, **{len(r.lost)} lost** (no webhook within "
+                     f"{ARRIVAL_TIMEOUT_S:g} s, nor by {LATE_GRACE_S:g} s after the last "
+                     f"POST), {len(r.wrong)} with an unexpected transition, {r.retried} needed "
+                     f"a retry; {r.webhooks_received:,} webhook requests received in all "
+                     "(warm-up included); p99 with the lost ones as infinitely late: "
+                     f"{r.p_with_lost(99):.1f} ms." + (f" Lost (event times): {shown}."
+                                                        if r.lost else ""))
+    if any(e.latency is not None and e.latency.lost for e in results):
+        lines += ["", LOST_NOTE]
+    lines += [
         "", "### Ingest with alarm evaluation on and off", "",
         "| engine | alarms | readings | time [s] | readings/s | batch p50 [ms] | "
         "batch p99 [ms] | on / off |",
@@ -801,10 +875,14 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
     for e in results:
         if e.latency is not None:
             p99 = e.latency.latency.p(99)
+            r = e.latency
+            lost = (f"; {len(r.lost)} of {r.posted:,} transitions lost, so over all of them "
+                    f"p99 is {r.p_with_lost(99):.1f} ms" if r.lost else "")
             lines.append(f"- {e.engine}, committed → webhook sent p99 < {TARGET_P99_MS:g} ms "
-                         f"with the default dispatcher: {verdict(p99 < TARGET_P99_MS)} — p99 "
-                         f"{p99:.1f} ms, {p99 / TARGET_P99_MS:.2f}× the budget (p50 "
-                         f"{e.latency.latency.p(50):.1f} ms).")
+                         f"with the default dispatcher: {verdict(latency_met(r))} — p99 "
+                         f"{p99:.1f} ms over the {len(r.samples):,} delivered, "
+                         f"{p99 / TARGET_P99_MS:.2f}× the budget (p50 {r.latency.p(50):.1f} "
+                         f"ms){lost}.")
         if e.ingest is not None:
             i = e.ingest
             lines.append(f"- {e.engine}, ingest with alarms on ≥ {TARGET_RATIO:.0%} of the rate "

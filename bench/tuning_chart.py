@@ -398,7 +398,9 @@ class SeedResult:
     healthy_s: dict[str, float] = field(default_factory=dict)
     spreads: dict[str, float] = field(default_factory=dict)
     checked: int = 0
-    """(setting, rule, run) activation lists the self-check compared"""
+    """(setting, rule, run) activation lists the self-check compared with the Evaluator"""
+    simulated: int = 0
+    """Runs checked against ``simulate()``"""
     seconds: float = 0.0
 
 
@@ -477,7 +479,7 @@ def run_seed(noise: Noise, seed: int, cfg: Config, unit: Unit, onset: Mapping[st
             result.false_alarms[key] = alarms
     if check:
         result.checked = self_check(cfg, recorded, runs)
-        result.checked += simulate_check(noise, seed)
+        result.simulated = simulate_check(noise, seed)
     result.seconds = time.perf_counter() - begun
     return result
 
@@ -661,8 +663,10 @@ def plot(rows: Sequence[Row], cfg: Config, path: Path) -> None:
             ax.set_xlim(-0.3 * linthresh, top * 2.0)
             ax.grid(True, which="both", alpha=0.3)
             default = DEFAULT_RULES[case.rule]
-            ax.set_title(f"{case.rule}\n{case.scenario}; default: on {default.on_delay_s:g} s, "
-                         f"db {default.deadband:g}", fontsize=9)
+            if i == 0:
+                ax.set_title(f"{case.rule} ({case.scenario})\ndefault: on-delay "
+                             f"{default.on_delay_s:g} s, deadband {default.deadband:g}",
+                             fontsize=10)
             if j == 0:
                 ax.set_ylabel(f"{noise.name}: {noise.label}\ndetection delay [s]",
                               fontsize=9)
@@ -743,6 +747,7 @@ def machine_lines(cfg: Config, seconds: float) -> list[str]:
 def method_lines(cfg: Config, onset: Mapping[str, float], unit: Unit,
                  results: Sequence[SeedResult]) -> list[str]:
     checked = sum(r.checked for r in results)
+    simulated = sum(r.simulated for r in results)
     spreads = {n.name: statistics.median(s for r in results if r.noise == n.name
                                          for s in r.spreads.values()) for n in NOISES}
     lines = [
@@ -791,7 +796,7 @@ def method_lines(cfg: Config, onset: Mapping[str, float], unit: Unit,
         f"{checked} activation lists from the full `Evaluator` with `rule_configs(overrides)` "
         f"(settings {', '.join(f'{on:g} s/{db:g}' for on, db in cfg.checks)}, seed 0, every "
         f"variant, steady cut to {cfg.check_steady_s:g} s) matched the replay exactly, and the "
-        "readings matched `simulate()`.",
+        f"readings of {simulated} runs matched `simulate()` reading for reading.",
     ]
     return lines
 
@@ -818,13 +823,14 @@ def findings(rows: Sequence[Row], cfg: Config) -> list[str]:
         d = DEFAULT_RULES[case.rule]
         parts = []
         for noise in NOISES:
-            r = _row(rows, noise.name, case.rule, d.on_delay_s, d.deadband)
-            zero = _row(rows, noise.name, case.rule, cfg.on_delays_s[0], cfg.deadbands[0])
-            if r is None or zero is None:
-                continue
-            parts.append(f"{noise.name}: default {_fmt_delay(r)}, {_fmt_fa(r)}/h; on-delay "
-                         f"{zero.on_delay_s:g} s/deadband {zero.deadband:g}: "
-                         f"{_fmt_delay(zero)}, {_fmt_fa(zero)}/h")
+            cells = []
+            for label, on, db in (("default", d.on_delay_s, d.deadband),
+                                  ("no on-delay", cfg.on_delays_s[0], cfg.deadbands[0])):
+                r = _row(rows, noise.name, case.rule, on, db)
+                if r is not None:
+                    cells.append(f"{label} ({on:g} s, {db:g}): {_fmt_delay(r)}, "
+                                 f"{_fmt_fa(r)}/h")
+            parts.append(f"{noise.name}: " + "; ".join(cells))
         best = recommend(rows, case.rule)
         if best is None:
             rec = (f"no setting tried stays ≤ {FA_TARGET_PER_H:g}/h on every variant and misses "
@@ -832,10 +838,9 @@ def findings(rows: Sequence[Row], cfg: Config) -> list[str]:
         else:
             rec = (f"**on-delay {best.on_delay_s:g} s, deadband {best.deadband:g}** (worst "
                    f"variant, {best.noise}: {_fmt_delay(best)}, {_fmt_fa(best)} false alarms/h)")
-        default = (f" (default: on-delay {d.on_delay_s:g} s, deadband {d.deadband:g})"
-                   if (d.on_delay_s in cfg.on_delays_s and d.deadband in cfg.deadbands) else
-                   f" (default on-delay {d.on_delay_s:g} s / deadband {d.deadband:g} not on the "
-                   "grid)")
+        on_grid = d.on_delay_s in cfg.on_delays_s and d.deadband in cfg.deadbands
+        default = (f" (default: on-delay {d.on_delay_s:g} s, deadband {d.deadband:g}"
+                   + ("" if on_grid else ", not on this grid") + ")")
         out += [f"### `{case.rule}` on `{case.scenario}`", "",
                 f"- Recommended: {rec}{default}.",
                 *(f"- {p}" for p in parts), ""]

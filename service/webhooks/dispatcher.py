@@ -261,6 +261,11 @@ def _response_outcome(response: httpx.Response, sent_us: int, duration_ms: float
 def record(conn: Connection, claim: Claim, outcome: Outcome, config: DispatchConfig,
            rng: random.Random) -> None:
     """Log the attempt and move the message on, unless its lease was lost meanwhile."""
+    if outcome.status_code == 410:
+        # a 410 rewrites every undelivered row of the subscription: take the subscription's
+        # lock before any outbox row's, so two 410s in flight cannot deadlock
+        conn.execute(select(SubscriptionRow.id).where(
+            SubscriptionRow.id == claim.subscription_id).with_for_update())
     locked = select(OutboxRow.id).where(OutboxRow.id == claim.id).with_for_update()
     if conn.execute(locked).first() is None:
         log.info("webhook message %s was deleted with its subscription during its attempt",

@@ -5,6 +5,7 @@ counters and clean shutdown; a backend implements only its transport (``open``, 
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -14,6 +15,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import ClassVar, Protocol
+
+log = logging.getLogger("plugwatch.adapters")
 
 CHANNELS = frozenset({"screw_torque_nm", "motor_torque_pct", "reactor_pressure_pa",
                       "screw_speed_rad_s", "motor_current_a", "plug_pressure_pa"})
@@ -152,11 +155,22 @@ class Adapter(ABC):
             self.flush()
 
     def flush(self) -> None:
-        """Hand the buffered readings to the sink."""
+        """Hand the buffered readings to the sink; if it fails, keep them for the next try
+        (nothing accepted is dropped) and wait a moment so a broken sink is not hammered."""
         if not self._buffer:
             return
         batch, self._buffer = self._buffer, []
-        self.sink(batch)
+        try:
+            self.sink(batch)
+        except AdapterConfigError:
+            self._buffer = batch + self._buffer
+            raise
+        except Exception:
+            self._buffer = batch + self._buffer
+            self.counters["sink_errors"] += 1
+            log.exception("sink failed; %d readings kept for the next try", len(batch))
+            time.sleep(self.options.backoff_s[0])
+            return
         self.counters["emitted"] += len(batch)
         self.counters["batches"] += 1
 

@@ -11,28 +11,23 @@ from typing import Any
 import can
 
 from adapters.base import Reading
-from adapters.can import CanConfig, load_dbc
+from adapters.can import DEMO_SIGNALS, CanConfig, load_dbc
 
-DEMO_GEAR_RATIO = 25.0
-"""The demo drive's gearbox: motor turns per screw turn [-]"""
-RPM_TO_SCREW_RAD_S = 2.0 * math.pi / 60.0 / DEMO_GEAR_RATIO
 STATUS_OPERATION_ENABLED = 0x0637
 """CiA 402 statusword: ready, switched on, operation enabled, voltage enabled"""
 
 
+SIMULATED_SIGNALS = ("DRIVE_TPDO1.TorqueActual", "DRIVE_TPDO1.VelocityActual",
+                     "PT_REACTOR.Pressure")
+"""The signals the simulated plant drives (its channels are torque, speed, reactor pressure)"""
+
+
 def demo_can_config(feeder_id: int = 1, interface: str = "virtual",
                     channel: str | None = "plugwatch-demo") -> dict[str, Any]:
-    """The CAN configuration of the demo feeder's drive and reactor transducer."""
-    return {
-        "feeder_id": feeder_id, "interface": interface, "channel": channel,
-        "signals": {
-            "DRIVE_TPDO1.TorqueActual": {"channel": "motor_torque_pct", "scale": 0.1},
-            "DRIVE_TPDO1.VelocityActual": {"channel": "screw_speed_rad_s",
-                                           "scale": RPM_TO_SCREW_RAD_S},
-            "PT_REACTOR.Pressure": {"channel": "reactor_pressure_pa", "scale": 1000.0,
-                                    "valid_when": {"Status": 0}},
-        },
-    }
+    """The CAN configuration of the demo feeder's drive and reactor transducer (the shipped
+    :data:`~adapters.can.DEMO_SIGNALS`, less those the simulator does not drive)."""
+    return {"feeder_id": feeder_id, "interface": interface, "channel": channel,
+            "signals": {key: DEMO_SIGNALS[key] for key in SIMULATED_SIGNALS}}
 
 
 class FrameEncoder:

@@ -24,7 +24,7 @@ to both alternately, batch by batch, so drift of the machine hits both alike. Th
 ratio of the two rates.
 
 Writes ``alarm_bench.csv`` and ``alarm_bench.md`` to ``--out`` (default ``docs/benchmarks``) and
-prints the table. ``--quick``: 50 transitions per engine and 4 ingest batches (smoke test)::
+prints the table. ``--quick``: 45 transitions per engine and 4 ingest batches (smoke test)::
 
     python bench/alarm_bench.py [--quick] [--out DIR]
     python -m bench.alarm_bench [--quick] [--out DIR]
@@ -101,7 +101,7 @@ HIGH_NM = 1_900.0
 LOW_NM = 500.0
 """Screw torque below the limit less its deadband [N·m]"""
 TRANSITIONS = 1_000
-QUICK_TRANSITIONS = 50
+QUICK_TRANSITIONS = 45
 WARMUP_TRANSITIONS = 10
 """Transitions made (and checked) before the timed ones; even, so timing starts on activated"""
 QUICK_WARMUP_TRANSITIONS = 2
@@ -109,10 +109,10 @@ EVENT_STEP_S = 1
 """Event time between consecutive readings of the latency run [s]"""
 EVENT_MARGIN_S = 120
 """The last reading's event time lies at least this far before the run's start [s]"""
-ARRIVAL_TIMEOUT_S = 2.0
+ARRIVAL_TIMEOUT_S = 1.0
 """Longest wait for one transition's webhook before the next POST [s]; a webhook that comes
 later still counts, with its real latency"""
-LATE_GRACE_S = 2.0
+LATE_GRACE_S = 1.0
 """Wait after the last POST for late webhooks [s]"""
 INGEST_BATCHES = 40
 QUICK_INGEST_BATCHES = 4
@@ -418,29 +418,46 @@ def server_env(url: str, data_dir: Path, alarms: bool) -> dict[str, str]:
     return env
 
 
+@dataclass(frozen=True)
+class ServerSpec:
+    url: str
+    data_dir: Path
+    name: str
+    alarms: bool
+
+
 @contextlib.contextmanager
-def demo_server(url: str, data_dir: Path, name: str, alarms: bool) -> Iterator[Server]:
-    """``plugwatch serve --demo --simulate none`` on a migrated database, on a free port; its
-    URL and the admin key it printed. Stopped afterwards (SIGINT, then kill)."""
-    data_dir.mkdir(parents=True, exist_ok=True)
-    upgrade(url)
-    port = free_port()
-    command = [sys.executable, "-m", "service.cli", "serve", "--demo", "--simulate", "none",
-               "--host", "127.0.0.1", "--port", str(port)]
-    log_path = data_dir / f"server-{name}.log"
-    with log_path.open("wb") as log:
-        process = subprocess.Popen(command, cwd=REPO_ROOT, env=server_env(url, data_dir, alarms),
-                                   stdout=log, stderr=subprocess.STDOUT)
+def demo_servers(*specs: ServerSpec) -> Iterator[list[Server]]:
+    """``plugwatch serve --demo --simulate none`` per spec, on a migrated database and a free
+    port, all started before waiting for any; their URLs and the admin keys they printed.
+    Stopped afterwards (SIGINT, then kill), even on error."""
+    started: list[tuple[subprocess.Popen[bytes], str, Path]] = []
+    with contextlib.ExitStack() as stack:
         try:
-            base = f"http://127.0.0.1:{port}"
-            wait_ready(process, base, log_path)
-            match = KEY_LINE.search(log_path.read_text(errors="replace"))
-            if match is None:
-                raise RuntimeError(f"{name}: no admin key in the server's output:\n"
-                                   f"{log_path.read_text(errors='replace')[-2000:]}")
-            yield Server(base, match.group(1), log_path)
+            for spec in specs:
+                spec.data_dir.mkdir(parents=True, exist_ok=True)
+                upgrade(spec.url)
+                port = free_port()
+                log_path = spec.data_dir / f"server-{spec.name}.log"
+                log = stack.enter_context(log_path.open("wb"))
+                command = [sys.executable, "-m", "service.cli", "serve", "--demo", "--simulate",
+                           "none", "--host", "127.0.0.1", "--port", str(port)]
+                process = subprocess.Popen(command, cwd=REPO_ROOT, stdout=log,
+                                           stderr=subprocess.STDOUT,
+                                           env=server_env(spec.url, spec.data_dir, spec.alarms))
+                started.append((process, f"http://127.0.0.1:{port}", log_path))
+            servers = []
+            for (process, base, log_path), spec in zip(started, specs, strict=True):
+                wait_ready(process, base, log_path)
+                match = KEY_LINE.search(log_path.read_text(errors="replace"))
+                if match is None:
+                    raise RuntimeError(f"{spec.name}: no admin key in the server's output:\n"
+                                       f"{log_path.read_text(errors='replace')[-2000:]}")
+                servers.append(Server(base, match.group(1), log_path))
+            yield servers
         finally:
-            stop(process)
+            for process, _, _ in started:
+                stop(process)
 
 
 def client_for(server: Server) -> httpx.Client:
@@ -548,7 +565,8 @@ def delivery_log(client: httpx.Client,
 
 
 def run_latency(engine: str, url: str, data_dir: Path, cfg: Config) -> LatencyResult:
-    with Receiver() as receiver, demo_server(url, data_dir, "latency", alarms=True) as srv, \
+    with Receiver() as receiver, \
+            demo_servers(ServerSpec(url, data_dir, "latency", alarms=True)) as (srv,), \
             client_for(srv) as client:
         feeder_id, webhook_id, rated, limit = configure_latency(client, receiver)
         posted = drive_transitions(client, receiver, feeder_id, cfg)
@@ -594,8 +612,8 @@ def run_ingest(engine: str, urls: tuple[str, str], data_dirs: tuple[Path, Path],
     """Alternate batches between an alarms-on and an alarms-off server (both on ``engine``)."""
     total = WARMUP_BATCHES + cfg.batches
     seconds: dict[bool, list[float]] = {True: [], False: []}
-    with demo_server(urls[0], data_dirs[0], "alarms-on", alarms=True) as on, \
-            demo_server(urls[1], data_dirs[1], "alarms-off", alarms=False) as off, \
+    with demo_servers(ServerSpec(urls[0], data_dirs[0], "alarms-on", alarms=True),
+                      ServerSpec(urls[1], data_dirs[1], "alarms-off", alarms=False)) as (on, off), \
             client_for(on) as on_client, client_for(off) as off_client:
         clients = {True: on_client, False: off_client}
         feeders = {a: int(demo_feeder(c)["id"]) for a, c in clients.items()}

@@ -95,6 +95,9 @@ WANDER_STREAM = 3000
 """RNG stream of the feed variability (the simulator uses 0-2 and 1000 + event index)"""
 FA_TARGET_PER_H = 0.1
 """False-alarm rate a recommended setting must stay at or below on every noise variant [1/h]"""
+MIN_ON_DELAY_S = 1.0
+"""Shortest on-delay recommended: at 0 one sample raises an alarm, and the simulated glitches
+are one-sided (spikes up), so the data cannot vouch for 0 s on a rule that trips below [s]"""
 
 
 @dataclass(frozen=True)
@@ -150,6 +153,8 @@ class Config:
     """(on-delay, deadband) settings the self-check runs through the full Evaluator"""
     check_steady_s: float
     """Length of the steady run the self-check uses [s]"""
+    glitch_seeds: int
+    """Seeds of ``sensor_faults`` run per on-delay"""
     jobs: int
     out_dir: Path
 
@@ -522,21 +527,61 @@ def simulate_check(noise: Noise, seed: int) -> int:
     return 1
 
 
-def _task(args: tuple[Noise, int, Config, Unit, dict[str, float], bool]) -> SeedResult:
-    return run_seed(*args)
+def glitch_alarms(cfg: Config, unit: Unit, seed: int, on_delay_s: float) -> set[str]:
+    """Rules of interest that ``sensor_faults`` (stuck values, 5 × spikes on 2 % of samples,
+    NaN, dropouts; default noise) raises through the full Evaluator at this on-delay, every
+    deadband at its default: none should, the scenario has no process fault."""
+    scenario = SCENARIOS["sensor_faults"]
+    config = PlantConfig(seed=seed, channels=CHANNELS)
+    finite = [r for r in simulate(config, scenario, scenario.duration_s, T0)
+              if math.isfinite(r.value)]  # the adapter base drops NaN
+    healthy = [r for r in finite if to_us(r.time) < T0_US + scenario.healthy_s * 1e6]
+    opening = Run([to_us(r.time) for r in healthy if r.channel == TORQUE],
+                  {c: [r.value for r in healthy if r.channel == c] for c in (TORQUE, PRESSURE)})
+    k, spread = calibrate(opening, scenario.healthy_s, unit)
+    ctx = context(unit, k, spread, {"rules": {r: {"on_delay_s": on_delay_s} for r in RULES}})
+    evaluator, raised = Evaluator(), set()
+    for r in finite:
+        ts_us = to_us(r.time)
+        for o in evaluator.step(ctx, r.channel, ts_us, r.value, ts_us):
+            if o.kind == "condition" and o.active and o.rule in RULES:
+                raised.add(o.rule)
+    return raised
 
 
-def run_all(cfg: Config) -> tuple[list[SeedResult], dict[str, float], Unit]:
+SeedTask = tuple[Noise, int, Config, Unit, dict[str, float], bool]
+GlitchTask = tuple[Config, Unit, int, float]
+
+
+def _task(task: SeedTask | GlitchTask) -> SeedResult | tuple[float, set[str]]:
+    if len(task) == 6:
+        return run_seed(*task)
+    cfg, unit, seed, on_delay_s = task
+    return on_delay_s, glitch_alarms(cfg, unit, seed, on_delay_s)
+
+
+def run_all(cfg: Config) -> tuple[list[SeedResult], dict[str, float], Unit,
+                                  dict[tuple[str, float], int]]:
+    """Every seed of every noise variant, and the glitch runs (``cfg.jobs`` processes)."""
     unit = model_unit()
     onset = onsets(unit)
-    tasks = [(noise, seed, cfg, unit, onset, seed == 0) for noise in NOISES
-             for seed in range(cfg.seeds)]
+    tasks: list[SeedTask | GlitchTask] = [(noise, seed, cfg, unit, onset, seed == 0)
+                                          for noise in NOISES for seed in range(cfg.seeds)]
+    tasks += [(cfg, unit, seed, on) for on in cfg.on_delays_s for seed in range(cfg.glitch_seeds)]
     if cfg.jobs <= 1:
-        results = [_task(t) for t in tasks]
+        done = [_task(t) for t in tasks]
     else:
         with ProcessPoolExecutor(max_workers=cfg.jobs) as pool:
-            results = list(pool.map(_task, tasks))
-    return results, onset, unit
+            done = list(pool.map(_task, tasks))
+    glitches = {(rule, on): 0 for rule in RULES for on in cfg.on_delays_s}
+    results = []
+    for item in done:
+        if isinstance(item, SeedResult):
+            results.append(item)
+        else:
+            for rule in item[1]:
+                glitches[(rule, item[0])] += 1
+    return results, onset, unit, glitches
 
 
 # ------------------------------------------------------------------------------- aggregation
@@ -614,27 +659,75 @@ def write_csv(rows: Sequence[Row], path: Path) -> None:
                              f"{r.fa_upper_per_h:.4f}"])
 
 
+@dataclass(frozen=True)
+class Study:
+    """Everything one run of the benchmark found."""
+
+    cfg: Config
+    unit: Unit
+    onset: dict[str, float]
+    results: list[SeedResult]
+    rows: list[Row]
+    glitches: dict[tuple[str, float], int]
+    """(rule, on-delay) → ``sensor_faults`` seeds in which the rule went active"""
+
+    def row(self, noise: str, rule: str, on: float, db: float) -> Row | None:
+        for r in self.rows:
+            if (r.noise, r.rule, r.on_delay_s, r.deadband) == (noise, rule, on, db):
+                return r
+        return None
+
+    def recommend(self, rule: str, floor_s: float = MIN_ON_DELAY_S) -> Row | None:
+        """The setting with the smallest worst-variant median delay among those with an
+        on-delay of at least ``floor_s`` that miss nothing, stay at or below the target
+        false-alarm rate on every noise variant and raise nothing on the sensor-fault glitches
+        (ties: the lower worst false-alarm rate, the deadband nearest the default, the shorter
+        on-delay); its row on the variant where it is slowest."""
+        by_setting: dict[tuple[float, float], list[Row]] = {}
+        for r in self.rows:
+            if r.rule == rule:
+                by_setting.setdefault((r.on_delay_s, r.deadband), []).append(r)
+        default_db = DEFAULT_RULES[rule].deadband
+        ok = [(max(r.median_delay_s for r in group), max(r.false_alarms_per_h for r in group),
+               abs(db - default_db), on, (on, db)) for (on, db), group in by_setting.items()
+              if on >= floor_s and self.glitches.get((rule, on), 0) == 0
+              and all(r.missed_fraction == 0 and r.false_alarms_per_h <= FA_TARGET_PER_H
+                      for r in group)]
+        if not ok:
+            return None
+        group = by_setting[min(ok)[4]]
+        return max(group, key=lambda r: (r.median_delay_s, r.false_alarms_per_h))
+
+
 # ---------------------------------------------------------------------------------- the chart
 
 
-def plot(rows: Sequence[Row], cfg: Config, path: Path) -> None:
+def plot(study: Study, path: Path) -> None:
     """Rows: noise variants; columns: rules. Delay (y) against false alarms per hour (x,
-    symlog: 0 is on the axis), one line per deadband, one marker shape per on-delay, the
-    shaded band the seeds' interquartile range of the delay."""
+    symlog: 0 is on the axis), one line per deadband, one marker shape per on-delay (labelled),
+    the shaded band and whiskers the seeds' interquartile range of the delay; rings mark the
+    rule's default and the recommended setting."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
 
+    cfg, rows = study.cfg, study.rows
     markers = "os^Dvp*hX<>"
     colours = plt.get_cmap("viridis")
     n_db = len(cfg.deadbands)
+
+    def colour(d: int) -> Any:
+        return colours(d / max(n_db - 1, 1) * 0.85)
+
+    def width(d: int) -> float:
+        return 1.0 + 2.2 * (n_db - 1 - d) / max(n_db - 1, 1)
+
     fig, axes = plt.subplots(len(NOISES), len(CASES), figsize=(5.0 * len(CASES),
-                                                                 3.9 * len(NOISES) + 0.9),
+                                                                 4.0 * len(NOISES) + 1.0),
                              squeeze=False, sharex=True)
-    min_rate = min(1.0 / r.healthy_h for r in rows)
-    linthresh = 10 ** math.floor(math.log10(min_rate))
+    linthresh = 10 ** math.floor(math.log10(min(1.0 / r.healthy_h for r in rows)))
     top = max([r.false_alarms_per_h for r in rows] + [1.0])
     for i, noise in enumerate(NOISES):
         for j, case in enumerate(CASES):
@@ -643,77 +736,65 @@ def plot(rows: Sequence[Row], cfg: Config, path: Path) -> None:
             for d, deadband in enumerate(cfg.deadbands):
                 line = sorted((r for r in sel if r.deadband == deadband),
                               key=lambda r: r.on_delay_s)
-                colour = colours(d / max(n_db - 1, 1) * 0.85)
                 xs = [r.false_alarms_per_h for r in line]
-                width = 1.0 + 2.2 * (n_db - 1 - d) / max(n_db - 1, 1)
-                ax.plot(xs, [r.median_delay_s for r in line], "-", color=colour, lw=width,
+                ax.plot(xs, [r.median_delay_s for r in line], "-", color=colour(d), lw=width(d),
                         alpha=0.85, zorder=2 + d)
-                band_x = xs + xs[::-1]
-                band_y = [r.p25 for r in line] + [r.p75 for r in line][::-1]
-                ax.fill(band_x, band_y, color=colour, alpha=0.10, lw=0, zorder=1)
+                ax.fill(xs + xs[::-1], [r.p25 for r in line] + [r.p75 for r in line][::-1],
+                        color=colour(d), alpha=0.10, lw=0, zorder=1)
                 for m, r in enumerate(line):
+                    ax.plot([r.false_alarms_per_h] * 2, [r.p25, r.p75], "-", color=colour(d),
+                            lw=0.8, alpha=0.7, zorder=2 + d)
                     ax.plot(r.false_alarms_per_h, r.median_delay_s, markers[m % len(markers)],
-                            color=colour, ms=7 - 3 * d / max(n_db - 1, 1), mec="black",
+                            color=colour(d), ms=7.5 - 3 * d / max(n_db - 1, 1), mec="black",
                             mew=0.4, zorder=3 + d)
+                    if d == n_db - 1:
+                        ax.annotate(f"{r.on_delay_s:g} s", (r.false_alarms_per_h,
+                                                            r.median_delay_s),
+                                    xytext=(7, -3), textcoords="offset points", fontsize=7)
                     if r.missed_fraction > 0:
                         ax.annotate(f"{r.missed_fraction:.0%} missed",
                                     (r.false_alarms_per_h, r.median_delay_s), fontsize=7,
-                                    xytext=(4, -8), textcoords="offset points", color=colour)
+                                    xytext=(7, -11), textcoords="offset points", color="red")
+            default = DEFAULT_RULES[case.rule]
+            best = study.recommend(case.rule)
+            for setting, style in (((default.on_delay_s, default.deadband), ("black", 13, "--")),
+                                   ((best.on_delay_s, best.deadband) if best else None,
+                                    ("red", 17, "-"))):
+                ring = study.row(noise.name, case.rule, *setting) if setting else None
+                if ring is not None:
+                    ax.plot(ring.false_alarms_per_h, ring.median_delay_s, "o", mfc="none",
+                            mec=style[0], ms=style[1], mew=1.4, ls="", zorder=20)
             ax.set_xscale("symlog", linthresh=linthresh, linscale=0.6)
             ax.set_xlim(-0.3 * linthresh, top * 2.0)
             ax.grid(True, which="both", alpha=0.3)
-            default = DEFAULT_RULES[case.rule]
             if i == 0:
-                ax.set_title(f"{case.rule} ({case.scenario})\ndefault: on-delay "
-                             f"{default.on_delay_s:g} s, deadband {default.deadband:g}",
+                ax.set_title(f"{case.rule}\n({case.scenario}; default on-delay "
+                             f"{default.on_delay_s:g} s, deadband {default.deadband:g})",
                              fontsize=10)
             if j == 0:
-                ax.set_ylabel(f"{noise.name}: {noise.label}\ndetection delay [s]",
-                              fontsize=9)
+                ax.set_ylabel(f"{noise.name}: {noise.label}\ndetection delay [s]", fontsize=9)
             if i == len(NOISES) - 1:
                 ax.set_xlabel("false alarms per hour (symlog; 0 = none seen)")
-    handles = [Line2D([], [], color=colours(d / max(n_db - 1, 1) * 0.85),
-                      lw=1.0 + 2.2 * (n_db - 1 - d) / max(n_db - 1, 1),
-                      label=f"deadband {db:g}") for d, db in enumerate(cfg.deadbands)]
+    handles = [Line2D([], [], color=colour(d), lw=width(d), label=f"deadband {db:g}")
+               for d, db in enumerate(cfg.deadbands)]
     handles += [Line2D([], [], ls="", marker=markers[m % len(markers)], color="grey",
                        mec="black", label=f"on-delay {on:g} s")
                 for m, on in enumerate(cfg.on_delays_s)]
-    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 11), fontsize=9,
+    handles += [Line2D([], [], ls="", marker="o", mfc="none", mec="black", ms=11, mew=1.4,
+                       label="rule default"),
+                Line2D([], [], ls="", marker="o", mfc="none", mec="red", ms=13, mew=1.4,
+                       label="recommended")]
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 13), fontsize=9,
                frameon=False)
-    fig.suptitle(f"Alarm tuning: detection delay (median, IQR band over {rows[0].seeds} seeds) "
-                 "against false alarms per hour (steady + healthy openings)", fontsize=12)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    fig.suptitle(f"Alarm tuning: detection delay (median; band and whiskers: interquartile range "
+                 f"over {cfg.seeds} seeds) against false alarms per hour (steady + healthy "
+                 "openings)", fontsize=12)
+    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
 # ------------------------------------------------------------------------------ the report
-
-
-def recommend(rows: Sequence[Row], rule: str) -> Row | None:
-    """The setting with the smallest worst-variant median delay among those that miss nothing
-    and stay at or below the target false-alarm rate on every noise variant (ties: the larger
-    deadband, then the shorter on-delay); returns its row on the noisiest variant."""
-    by_setting: dict[tuple[float, float], list[Row]] = {}
-    for r in rows:
-        if r.rule == rule:
-            by_setting.setdefault((r.on_delay_s, r.deadband), []).append(r)
-    ok = [(max(r.median_delay_s for r in group), -s[1], s[0], s) for s, group in
-          by_setting.items()
-          if all(r.missed_fraction == 0 and r.false_alarms_per_h <= FA_TARGET_PER_H
-                 for r in group)]
-    if not ok:
-        return None
-    setting = min(ok)[3]
-    group = by_setting[setting]
-    return max(group, key=lambda r: (r.false_alarms_per_h, r.median_delay_s))
-
-
-def _row(rows: Sequence[Row], noise: str, rule: str, on: float, db: float) -> Row | None:
-    for r in rows:
-        if (r.noise, r.rule, r.on_delay_s, r.deadband) == (noise, rule, on, db):
-            return r
-    return None
 
 
 def _fmt_delay(r: Row) -> str:
@@ -744,28 +825,93 @@ def machine_lines(cfg: Config, seconds: float) -> list[str]:
     ]
 
 
-def method_lines(cfg: Config, onset: Mapping[str, float], unit: Unit,
-                 results: Sequence[SeedResult]) -> list[str]:
+def headline_lines(study: Study) -> list[str]:
+    """Findings computed from the rows (the prose around the numbers is fixed)."""
+    cfg, rows = study.cfg, study.rows
+    out = []
+    for noise in NOISES:
+        mine = [r for r in rows if r.noise == noise.name]
+        alarmed = sorted({r.on_delay_s for r in mine if r.false_alarms > 0})
+        hours = min(r.healthy_h for r in mine)
+        if not alarmed:
+            out.append(f"- `{noise.name}` ({noise.label}): no false alarm from any rule at any "
+                       f"setting in {hours:.0f} healthy hours per rule.")
+            continue
+        worst = max(mine, key=lambda r: r.false_alarms_per_h)
+        clean = [on for on in cfg.on_delays_s if on > max(alarmed)]
+        where = (f"on-delay {alarmed[0]:g} s" if len(alarmed) == 1
+                 else f"on-delays ≤ {max(alarmed):g} s")
+        out.append(f"- `{noise.name}` ({noise.label}): false alarms only at {where} (worst: "
+                   f"{worst.rule} at {worst.on_delay_s:g} s / "
+                   f"{worst.deadband:g}, {worst.false_alarms_per_h:.2g}/h)"
+                   + (f"; none from {clean[0]:g} s on, in {hours:.0f} healthy hours per rule."
+                      if clean else "."))
+    first, last = cfg.deadbands[0], cfg.deadbands[-1]
+    delay_diff = 0.0
+    cuts = []
+    for r in rows:
+        wide = study.row(r.noise, r.rule, r.on_delay_s, last)
+        if r.deadband != first or wide is None:
+            continue
+        if not (math.isnan(r.median_delay_s) or math.isnan(wide.median_delay_s)):
+            delay_diff = max(delay_diff, abs(wide.median_delay_s - r.median_delay_s))
+        if r.false_alarms > 0:
+            cuts.append((1.0 - wide.false_alarms / r.false_alarms, r))
+    if cuts:
+        cut, at = max(cuts, key=lambda c: c[0])
+        out.append(f"- Deadband {first:g} → {last:g}: at most {cut:.0%} fewer false alarms "
+                   f"({at.noise}, {at.rule}, on-delay {at.on_delay_s:g} s), and the median delay "
+                   f"moves by at most {delay_diff:.1f} s. The on-delay is the knob; the "
+                   "deadband only stops re-alarming after a clear.")
+    base, loud = NOISES[0].name, NOISES[1].name
+    pen = []
+    for case in CASES:
+        d = DEFAULT_RULES[case.rule]
+        a, b = (study.row(n, case.rule, d.on_delay_s, d.deadband) for n in (base, loud))
+        if a is not None and b is not None:
+            pen.append(f"{case.rule} {a.median_delay_s:.1f} → {b.median_delay_s:.1f} s")
+    if pen:
+        out.append(f"- An on-delay costs more than itself once noise straddles the limit: the "
+                   "condition must hold *without a break* for the whole on-delay, so on a slow "
+                   f"ramp the alarm waits until the noise no longer dips back. Default settings, "
+                   f"`{base}` → `{loud}`: " + "; ".join(pen) + ".")
+    zero_on = cfg.on_delays_s[0]
+    glitchy = [rule for rule in RULES if study.glitches.get((rule, zero_on), 0)]
+    if glitchy:
+        later = any(study.glitches.get((rule, on), 0) for rule in RULES
+                    for on in cfg.on_delays_s if on > zero_on)
+        out.append(f"- On-delay {zero_on:g} s lets a single-sample glitch through: "
+                   + ", ".join(f"`{rule}` went active in {study.glitches[(rule, zero_on)]} of "
+                               f"{cfg.glitch_seeds} `sensor_faults` runs" for rule in glitchy)
+                   + " (its 5 × torque spikes); "
+                   + ("some longer on-delays too (table below)." if later else
+                      "no rule did at any longer on-delay."))
+    return out
+
+
+def method_lines(study: Study) -> list[str]:
+    cfg, unit, onset, results = study.cfg, study.unit, study.onset, study.results
     checked = sum(r.checked for r in results)
     simulated = sum(r.simulated for r in results)
     spreads = {n.name: statistics.median(s for r in results if r.noise == n.name
                                          for s in r.spreads.values()) for n in NOISES}
-    lines = [
+    return [
         f"- **Runs.** {cfg.seeds} seeds (0–{cfg.seeds - 1}) × {len(NOISES)} noise variants; per "
-        f"seed: `steady` for {cfg.steady_s / 3600:g} h and "
+        f"seed: `steady` for {cfg.steady_s / 3600:.3g} h and "
         + ", ".join(f"`{n}` ({SCENARIOS[n].duration_s:g} s)" for n in FAULT_SCENARIOS)
         + ", demo plant (`PlantConfig` defaults but the torque noise), channels "
         "screw_torque_nm, reactor_pressure_pa, screw_speed_rad_s at 10 Hz.",
         "- **Noise variants.** " + "; ".join(f"`{n.name}`: {n.label}" for n in NOISES)
-        + ". Feed variability multiplies the true torque by exp(x), x an Ornstein–Uhlenbeck "
-        f"path sampled every {WANDER_STEP_S:g} s and ramped linearly between knots through the "
-        "simulator's own `ramp` events (on `densification`, or on `starvation` where the fault "
-        "drives densification: both multiply torque only); the reactor pressure does not "
-        "explain it, so the calibrated band sees it. It is an illustrative stand-in for feedstock "
+        + ". White noise is the simulator's own (`torque_noise_rel`). Feed variability "
+        "multiplies the true torque by exp(x), x an Ornstein–Uhlenbeck path sampled every "
+        f"{WANDER_STEP_S:g} s and ramped linearly between knots through the simulator's own "
+        "`ramp` events (on `densification`, or on `starvation` where the fault drives "
+        "densification: both multiply torque only); the reactor pressure does not explain it, "
+        "so the calibrated band sees it. It is an illustrative stand-in for feedstock "
         "heterogeneity, not fitted to plant data.",
         "- **Service view.** `FeederContext` from the model as in `tests/test_simulator.py` "
         f"(torque per Pa {unit.torque_per_pa:.4g} N·m/Pa, peak ratio {unit.peak_ratio:.4g}); "
-        f"k and spread fitted the service's way (10 s buckets, median, 1.4826 × MAD) on each "
+        "k and spread fitted the service's way (10 s buckets, median, 1.4826 × MAD) on each "
         "run's healthy opening (steady: its first 600 s), so the band half-width is max(3 × "
         "spread, 0.15). Median fitted spread: "
         + ", ".join(f"{n} {s:.4f}" for n, s in spreads.items()) + ".",
@@ -775,20 +921,25 @@ def method_lines(cfg: Config, onset: Mapping[str, float], unit: Unit,
         "…}}})`; every other field (off-delay, limit) at its default: off-delay "
         + ", ".join(f"{c.rule} {DEFAULT_RULES[c.rule].off_delay_s:g} s" for c in CASES) + ".",
         "- **Fault onset (\"truly begins\").** From the noise-free plant state "
-        "(`adapters.simulator.plant_state`, which the simulator exposes): the first "
-        "judgement at or after the fault's first event (120 s in both scenarios) at which the "
-        "true torque, pressure and speed — no noise, no quantisation, no feed variability — "
-        "under a perfect calibration (k = hidden_k, spread 0) trip the rule's raw condition, "
-        "i.e. the true torque has left the calibrated band (or crossed the rule's limit): "
-        + "; ".join(f"{rule} {t:.1f} s" for rule, t in onset.items()) + ".",
+        "(`adapters.simulator.plant_state`, which the simulator exposes), not from the event "
+        "times: the first judgement at or after the fault's first event (120 s in both "
+        "scenarios) at which the true torque, pressure and speed — no noise, no quantisation, "
+        "no feed variability — under a perfect calibration (k = hidden_k, spread 0) trip the "
+        "rule's raw condition, i.e. the true torque has left the calibrated band (or crossed "
+        "the rule's limit): " + "; ".join(f"{rule} {t:.1f} s" for rule, t in onset.items())
+        + ".",
         "- **Detection delay** = the first moment at or after the fault's first event at which "
         "the alarm is active, minus that onset (negative: noise carried it across early, or a "
         "false alarm was still standing when the fault began). Missed = never active before the "
         "scenario ends; missed seeds are left out of the median and quartiles.",
         "- **False alarms** = activations on the steady run plus activations before the fault's "
-        "first event in the fault scenario, over those hours pooled over seeds (no alarm in "
-        "`steady` is wanted). With none seen, the table gives the one-sided 95 % upper bound "
-        "(3 / hours).",
+        "first event in the fault scenario, over those hours pooled over seeds. With none seen, "
+        "the tables give the one-sided 95 % upper bound (≈ 3 / hours).",
+        "- **Glitches.** `sensor_faults` (stuck torque, 5 × torque spikes on 2 % of samples, "
+        f"NaN, dropouts, stuck pressure; default noise), {cfg.glitch_seeds} seeds per on-delay, "
+        "through the full `Evaluator` with the on-delay set on all four rules and NaN dropped "
+        "as the adapter base does; the scenario has no process fault, so any activation of "
+        "these rules is a false alarm.",
         "- **Evaluation.** Each run is fed once to `Evaluator.step` (readings in time order, "
         "wall clock = event time) and every judgement of the four rules is recorded; each "
         "setting then replays `Evaluator._debounce` over that record (the judge's verdict does "
@@ -798,17 +949,17 @@ def method_lines(cfg: Config, onset: Mapping[str, float], unit: Unit,
         f"variant, steady cut to {cfg.check_steady_s:g} s) matched the replay exactly, and the "
         f"readings of {simulated} runs matched `simulate()` reading for reading.",
     ]
-    return lines
 
 
 def reading_lines() -> list[str]:
     return [
         "- One panel per rule (column) and noise variant (row). Each line is one deadband; "
-        "along it, the marker shape gives the on-delay (legend). Down is faster detection, "
-        "left is fewer false alarms: the best settings sit bottom-left.",
-        "- The y value is the median detection delay over seeds; the shaded band joins the "
-        "25th and 75th percentiles. The x axis is symlog: the leftmost grid line is 0 (no false "
-        "alarm seen in the pooled healthy hours), linear up to the first decade.",
+        "along it, the marker shape (and the label next to it) gives the on-delay. Down is "
+        "faster detection, left is fewer false alarms: the best settings sit bottom-left. The "
+        "black dashed ring is the rule's default setting, the red ring the recommended one.",
+        "- The y value is the median detection delay over seeds; the whiskers and the shaded "
+        "band give the 25th–75th percentiles. The x axis is symlog: the leftmost grid line is "
+        "0 (no false alarm seen in the pooled healthy hours), linear up to the first decade.",
         "- In these rules the deadband is a clearing hysteresis only (`_above`/`_below`: an "
         "active alarm clears once the value is back past limit × (1 ∓ deadband)); it never "
         "changes when an alarm first trips. So lines of different deadbands share their y "
@@ -817,7 +968,8 @@ def reading_lines() -> list[str]:
     ]
 
 
-def findings(rows: Sequence[Row], cfg: Config) -> list[str]:
+def findings(study: Study) -> list[str]:
+    cfg = study.cfg
     out = []
     for case in CASES:
         d = DEFAULT_RULES[case.rule]
@@ -826,31 +978,36 @@ def findings(rows: Sequence[Row], cfg: Config) -> list[str]:
             cells = []
             for label, on, db in (("default", d.on_delay_s, d.deadband),
                                   ("no on-delay", cfg.on_delays_s[0], cfg.deadbands[0])):
-                r = _row(rows, noise.name, case.rule, on, db)
+                r = study.row(noise.name, case.rule, on, db)
                 if r is not None:
                     cells.append(f"{label} ({on:g} s, {db:g}): {_fmt_delay(r)}, "
                                  f"{_fmt_fa(r)}/h")
             parts.append(f"{noise.name}: " + "; ".join(cells))
-        best = recommend(rows, case.rule)
+        best = study.recommend(case.rule)
         if best is None:
-            rec = (f"no setting tried stays ≤ {FA_TARGET_PER_H:g}/h on every variant and misses "
-                   "nothing")
+            rec = "no setting tried meets the criterion"
         else:
-            rec = (f"**on-delay {best.on_delay_s:g} s, deadband {best.deadband:g}** (worst "
-                   f"variant, {best.noise}: {_fmt_delay(best)}, {_fmt_fa(best)} false alarms/h)")
+            rec = (f"**on-delay {best.on_delay_s:g} s, deadband {best.deadband:g}** (slowest on "
+                   f"`{best.noise}`: {_fmt_delay(best)}, {_fmt_fa(best)} false alarms/h)")
         on_grid = d.on_delay_s in cfg.on_delays_s and d.deadband in cfg.deadbands
         default = (f" (default: on-delay {d.on_delay_s:g} s, deadband {d.deadband:g}"
                    + ("" if on_grid else ", not on this grid") + ")")
+        free = study.recommend(case.rule, floor_s=-math.inf)
+        if free is not None and best is not None and free.on_delay_s < best.on_delay_s:
+            rec += (f"; without the {MIN_ON_DELAY_S:g} s floor the data would pick on-delay "
+                    f"{free.on_delay_s:g} s, deadband {free.deadband:g} ({_fmt_delay(free)} on "
+                    f"`{free.noise}`), leaving one-sample glitches unguarded")
         out += [f"### `{case.rule}` on `{case.scenario}`", "",
-                f"- Recommended: {rec}{default}.",
-                *(f"- {p}" for p in parts), ""]
+                f"- Recommended: {rec}{default}.", *(f"- {p}" for p in parts), ""]
     return out
 
 
-def table_lines(rows: Sequence[Row], cfg: Config) -> list[str]:
-    """Per rule and variant: delay and false alarms by on-delay (deadband 0 and the largest)."""
+def table_lines(study: Study) -> list[str]:
+    """Per rule and variant: delay and false alarms by on-delay (deadband 0 and the largest),
+    then the glitch counts."""
+    cfg = study.cfg
     lines = []
-    for db in (cfg.deadbands[0], cfg.deadbands[-1]):
+    for db in dict.fromkeys((cfg.deadbands[0], cfg.deadbands[-1])):
         lines += [f"Deadband {db:g} — median delay [s] / false alarms per h:", "",
                   "| rule | noise | " + " | ".join(f"on {on:g} s" for on in cfg.on_delays_s)
                   + " |", "| --- | --- |" + " --- |" * len(cfg.on_delays_s)]
@@ -858,45 +1015,60 @@ def table_lines(rows: Sequence[Row], cfg: Config) -> list[str]:
             for noise in NOISES:
                 cells = []
                 for on in cfg.on_delays_s:
-                    r = _row(rows, noise.name, case.rule, on, db)
+                    r = study.row(noise.name, case.rule, on, db)
                     if r is None:
                         cells.append("—")
                         continue
-                    delay = "missed" if math.isnan(r.median_delay_s) else \
-                        f"{r.median_delay_s:.1f}"
+                    delay = ("missed" if math.isnan(r.median_delay_s)
+                             else f"{r.median_delay_s:.1f}")
                     cells.append(f"{delay} / {r.false_alarms_per_h:.2g}")
                 lines.append(f"| {case.rule} | {noise.name} | " + " | ".join(cells) + " |")
         lines.append("")
-    return lines
+    lines += [f"`sensor_faults` runs (of {cfg.glitch_seeds}) in which the rule went active, by "
+              "on-delay (deadbands at their defaults):", "",
+              "| rule | " + " | ".join(f"on {on:g} s" for on in cfg.on_delays_s) + " |",
+              "| --- |" + " --- |" * len(cfg.on_delays_s)]
+    for rule in RULES:
+        lines.append(f"| {rule} | " + " | ".join(str(study.glitches.get((rule, on), 0))
+                                                   for on in cfg.on_delays_s) + " |")
+    return [*lines, ""]
 
 
-def write_markdown(rows: Sequence[Row], cfg: Config, onset: Mapping[str, float], unit: Unit,
-                   results: Sequence[SeedResult], seconds: float, path: Path) -> None:
+def write_markdown(study: Study, seconds: float, path: Path) -> None:
+    cfg = study.cfg
     lines = ["# Alarm tuning: detection delay against false-alarm rate", "",
              "Generated by `bench/tuning_chart.py`; numbers are from one run on the machine "
              "below.", "", *machine_lines(cfg, seconds), "",
              f"![tuning chart]({PNG_NAME})", "",
+             "## Headline", "", *headline_lines(study), "",
              "## How to read the chart", "", *reading_lines(), "",
              "## Recommended settings", "",
-             f"Criterion: nothing missed and at most {FA_TARGET_PER_H:g} false alarms per hour "
-             "on every noise variant, then the smallest worst-variant median delay (ties: the "
-             "larger deadband, then the shorter on-delay). Quartiles in brackets; a false-alarm "
-             "rate of 0 shows its 95 % upper bound.", "",
-             *findings(rows, cfg),
-             "## Numbers", "", *table_lines(rows, cfg),
+             f"Criterion: on-delay ≥ {MIN_ON_DELAY_S:g} s (at 0 a single sample raises the "
+             "alarm), nothing missed, at most "
+             f"{FA_TARGET_PER_H:g} false alarms per hour on every noise variant, and no "
+             "activation on the `sensor_faults` glitches; then the "
+             "smallest worst-variant median delay (ties: the lower false-alarm rate, the "
+             "deadband nearest the default, the shorter on-delay). Delays are median "
+             "(quartiles); a false-alarm rate of 0 shows its 95 % upper bound. The white-noise "
+             "variants alone would allow any on-delay ≥ 1 s; the feed-variability variant, an "
+             "assumption, is what sets the model rules' recommendations.", "",
+             *findings(study),
+             "## Numbers", "", *table_lines(study),
              f"All rows: [`{CSV_NAME}`]({CSV_NAME}) (one row per noise variant, rule, on-delay "
              "and deadband).", "",
-             "## Method", "", *method_lines(cfg, onset, unit, results), ""]
+             "## Method", "", *method_lines(study), ""]
     path.write_text("\n".join(lines), encoding="utf-8")
 
 
-def print_summary(rows: Sequence[Row]) -> None:
+def print_summary(study: Study) -> None:
+    for line in headline_lines(study):
+        print(line)
     for case in CASES:
-        best = recommend(rows, case.rule)
+        best = study.recommend(case.rule)
         text = (f"on-delay {best.on_delay_s:g} s, deadband {best.deadband:g}: "
                 f"{_fmt_delay(best)}, {_fmt_fa(best)} false alarms/h ({best.noise})"
-                if best else "none meets the target")
-        print(f"{case.rule:<30} {text}")
+                if best else "none meets the criterion")
+        print(f"recommended {case.rule:<28} {text}")
 
 
 # ------------------------------------------------------------------------------------ main
@@ -912,25 +1084,27 @@ def parse_args(argv: list[str] | None) -> Config:
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                         help="worker processes (default: os.cpu_count())")
     args = parser.parse_args(argv)
+    if args.seeds is not None and args.seeds < 1:
+        parser.error("--seeds must be >= 1")
     if args.quick:
         return Config(True, args.seeds or 5, 1200.0, (0.0, 5.0, 30.0), (0.0, 0.05),
-                      ((2.0, 0.05),), 600.0, max(1, args.jobs), args.out)
+                      ((2.0, 0.05),), 600.0, 2, max(1, args.jobs), args.out)
     return Config(False, args.seeds or 30, 3600.0, (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 30.0),
-                  (0.0, 0.02, 0.05, 0.1), ((0.0, 0.0), (1.0, 0.02), (10.0, 0.1)), 1200.0,
+                  (0.0, 0.02, 0.05, 0.1), ((0.0, 0.0), (1.0, 0.02), (10.0, 0.1)), 1200.0, 5,
                   max(1, args.jobs), args.out)
 
 
 def main(argv: list[str] | None = None) -> int:
     cfg = parse_args(argv)
     begun = time.perf_counter()
-    results, onset, unit = run_all(cfg)
-    rows = aggregate(results, cfg)
+    results, onset, unit, glitches = run_all(cfg)
+    study = Study(cfg, unit, onset, results, aggregate(results, cfg), glitches)
     cfg.out_dir.mkdir(parents=True, exist_ok=True)
-    write_csv(rows, cfg.out_dir / CSV_NAME)
-    plot(rows, cfg, cfg.out_dir / PNG_NAME)
+    write_csv(study.rows, cfg.out_dir / CSV_NAME)
+    plot(study, cfg.out_dir / PNG_NAME)
     seconds = time.perf_counter() - begun
-    write_markdown(rows, cfg, onset, unit, results, seconds, cfg.out_dir / MD_NAME)
-    print_summary(rows)
+    write_markdown(study, seconds, cfg.out_dir / MD_NAME)
+    print_summary(study)
     print(f"wrote {PNG_NAME}, {CSV_NAME}, {MD_NAME} to {cfg.out_dir} in {seconds:.0f} s",
           file=sys.stderr)
     return 0

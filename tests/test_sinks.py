@@ -88,3 +88,25 @@ def test_http_sink_spools_while_the_service_is_down_and_loses_nothing(tmp_path: 
     finally:
         proc.kill()
         proc.wait(timeout=10)
+
+
+def test_a_failing_sink_loses_nothing() -> None:
+    """The base keeps a batch the sink refused and hands it over again on the next flush."""
+    from adapters.base import AdapterOptions
+    from adapters.simulator import PlantConfig, SimulatorAdapter
+
+    got: list[Reading] = []
+    calls = {"n": 0}
+
+    def flaky(batch: Any) -> None:
+        calls["n"] += 1
+        if calls["n"] <= 2:
+            raise RuntimeError("database unavailable")
+        got.extend(batch)
+
+    adapter = SimulatorAdapter(flaky, AdapterOptions(batch_size=100, backoff_s=(0.0,)),
+                               config=PlantConfig(), scenario="steady", duration_s=30.0, speed=0)
+    counters = adapter.run()
+    assert counters["sink_errors"] == 2
+    assert len(got) == counters["received"] == 30 * 10 * 4
+    assert [r.time for r in got] == sorted(r.time for r in got)

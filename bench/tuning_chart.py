@@ -750,7 +750,7 @@ def plot(study: Study, path: Path) -> None:
                     if d == n_db - 1:
                         ax.annotate(f"{r.on_delay_s:g} s", (r.false_alarms_per_h,
                                                             r.median_delay_s),
-                                    xytext=(7, -3), textcoords="offset points", fontsize=7)
+                                    xytext=(11, -3), textcoords="offset points", fontsize=7)
                     if r.missed_fraction > 0:
                         ax.annotate(f"{r.missed_fraction:.0%} missed",
                                     (r.false_alarms_per_h, r.median_delay_s), fontsize=7,

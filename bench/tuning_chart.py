@@ -976,29 +976,35 @@ def findings(study: Study) -> list[str]:
         parts = []
         for noise in NOISES:
             cells = []
-            for label, on, db in (("default", d.on_delay_s, d.deadband),
+            for label, on, db in (("rule default", d.on_delay_s, d.deadband),
                                   ("no on-delay", cfg.on_delays_s[0], cfg.deadbands[0])):
                 r = study.row(noise.name, case.rule, on, db)
                 if r is not None:
                     cells.append(f"{label} ({on:g} s, {db:g}): {_fmt_delay(r)}, "
                                  f"{_fmt_fa(r)}/h")
-            parts.append(f"{noise.name}: " + "; ".join(cells))
+            parts.append(f"`{noise.name}` noise: " + "; ".join(cells))
         best = study.recommend(case.rule)
+        on_grid = d.on_delay_s in cfg.on_delays_s and d.deadband in cfg.deadbands
         if best is None:
             rec = "no setting tried meets the criterion"
         else:
-            rec = (f"**on-delay {best.on_delay_s:g} s, deadband {best.deadband:g}** (slowest on "
-                   f"`{best.noise}`: {_fmt_delay(best)}, {_fmt_fa(best)} false alarms/h)")
-        on_grid = d.on_delay_s in cfg.on_delays_s and d.deadband in cfg.deadbands
-        default = (f" (default: on-delay {d.on_delay_s:g} s, deadband {d.deadband:g}"
-                   + ("" if on_grid else ", not on this grid") + ")")
+            noisiest = max((r for r in study.rows if r.rule == case.rule
+                            and (r.on_delay_s, r.deadband) == (best.on_delay_s, best.deadband)),
+                           key=lambda r: r.false_alarms_per_h)
+            alarms = (f"most false alarms on `{noisiest.noise}`, {_fmt_fa(noisiest)}/h"
+                      if noisiest.false_alarms else
+                      f"no false alarm on any variant (< {noisiest.fa_upper_per_h:.2f}/h)")
+            rec = (f"**on-delay {best.on_delay_s:g} s, deadband {best.deadband:g}**: slowest on "
+                   f"`{best.noise}`, {_fmt_delay(best)}; {alarms}")
+        rec += (f" (rule default: on-delay {d.on_delay_s:g} s, deadband {d.deadband:g}"
+                + ("" if on_grid else ", not on this grid") + ")")
         free = study.recommend(case.rule, floor_s=-math.inf)
         if free is not None and best is not None and free.on_delay_s < best.on_delay_s:
-            rec += (f"; without the {MIN_ON_DELAY_S:g} s floor the data would pick on-delay "
+            rec += (f". Without the {MIN_ON_DELAY_S:g} s floor the data would pick on-delay "
                     f"{free.on_delay_s:g} s, deadband {free.deadband:g} ({_fmt_delay(free)} on "
                     f"`{free.noise}`), leaving one-sample glitches unguarded")
         out += [f"### `{case.rule}` on `{case.scenario}`", "",
-                f"- Recommended: {rec}{default}.", *(f"- {p}" for p in parts), ""]
+                f"- Recommended: {rec}.", *(f"- {p}" for p in parts), ""]
     return out
 
 

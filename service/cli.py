@@ -89,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     keys.add_argument("--name", default="cli", help="who or what the key is for")
 
     bench = commands.add_parser("bench", help="run a benchmark")
-    bench.add_argument("target", choices=("model",))
+    bench.add_argument("target", choices=tuple(BENCHES))
     bench.add_argument("--quick", action="store_true", help="fewer repeats and settings")
     bench.add_argument("--out", type=Path, help="output directory (default: docs/benchmarks)")
     return parser
@@ -195,8 +195,13 @@ def plot_result(result: ModelResult, scene: Scene, output: Path) -> None:
         plt.close(fig)
 
 
+BENCHES = {"model": "model_bench.py", "ingest": "ingest_bench.py", "can": "can_bench.py",
+           "alarms": "alarm_bench.py", "tuning": "tuning_chart.py"}
+"""``plugwatch bench TARGET`` → the script in bench/ it runs"""
+
+
 def run_bench(args: argparse.Namespace) -> int:
-    script = Path(__file__).resolve().parents[1] / "bench" / "model_bench.py"
+    script = Path(__file__).resolve().parents[1] / "bench" / BENCHES[args.target]
     if not script.is_file():
         raise CliError(f"{script}: benchmark script not found (run from a source checkout)")
     namespace = runpy.run_path(str(script))

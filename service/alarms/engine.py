@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import Connection, select
+from sqlalchemy import Connection, select, update
 from sqlalchemy.orm import Session
 
 from service.alarms import lifecycle
@@ -198,24 +198,35 @@ class AlarmEngine:
 
     def tick(self, session: Session, wall_us: int) -> None:
         """Wall-clock work: stale channels and expired shelves, for every feeder."""
-        for state_row in session.scalars(select(RuleStateRow)):
-            feeder = session.get(FeederRow, state_row.feeder_id)
-            if feeder is None:
-                continue
-            evaluator = Evaluator.load(state_row.state)
-            ctx = feeder_context(session, feeder, evaluator.clock_us or wall_us)
-            alarms = FeederAlarms.load(session, feeder)
-            for outcome in evaluator.check_stale(ctx, wall_us):
-                apply_outcome(alarms, outcome)
-            for rule, row in list(alarms.rows.items()):
-                if row.state == lifecycle.SHELVED and row.shelved_until_us is not None \
-                        and row.shelved_until_us <= wall_us:
-                    row.shelved_until_us = row.shelved_by = row.shelve_reason = None
-                    alarms.apply(rule, lifecycle.unhide(alarms.lifecycle_of(rule),
-                                                        lifecycle.SHELVED, wall_us),
-                                 wall_us, "engine", message="shelve expired")
-            state_row.state, state_row.updated_us = evaluator.dump(), wall_us
+        for feeder_id in list(session.scalars(select(RuleStateRow.feeder_id))):
+            self._tick_feeder(session, feeder_id, wall_us)
         session.flush()
+
+    def _tick_feeder(self, session: Session, feeder_id: int, wall_us: int) -> None:
+        # Take the feeder's state under its lock *before* reading it, as ingest does: a tick
+        # working from a stale copy would overwrite a batch that committed in between. (On
+        # SQLite the no-op UPDATE takes the write lock; on PostgreSQL FOR UPDATE the row's.)
+        session.execute(update(RuleStateRow).where(RuleStateRow.feeder_id == feeder_id)
+                        .values(updated_us=RuleStateRow.updated_us))
+        state_row = _locked_state(session, feeder_id)
+        feeder = session.get(FeederRow, feeder_id)
+        if feeder is None:
+            return
+        evaluator = Evaluator.load(state_row.state)
+        ctx = feeder_context(session, feeder, evaluator.clock_us or wall_us)
+        alarms = FeederAlarms.load(session, feeder)
+        outcomes = evaluator.check_stale(ctx, wall_us)
+        for outcome in outcomes:
+            apply_outcome(alarms, outcome)
+        for rule, row in list(alarms.rows.items()):
+            if row.state == lifecycle.SHELVED and row.shelved_until_us is not None \
+                    and row.shelved_until_us <= wall_us:
+                row.shelved_until_us = row.shelved_by = row.shelve_reason = None
+                alarms.apply(rule, lifecycle.unhide(alarms.lifecycle_of(rule),
+                                                    lifecycle.SHELVED, wall_us),
+                             wall_us, "engine", message="shelve expired")
+        if outcomes:
+            state_row.state = evaluator.dump()
 
 
 def apply_outcome(alarms: FeederAlarms, outcome: Outcome) -> None:
@@ -231,7 +242,8 @@ def apply_outcome(alarms: FeederAlarms, outcome: Outcome) -> None:
 
 def _locked_state(session: Session, feeder_id: int) -> RuleStateRow:
     """The feeder's rule-state row, created if missing, locked FOR UPDATE on PostgreSQL."""
-    query = select(RuleStateRow).where(RuleStateRow.feeder_id == feeder_id).with_for_update()
+    query = (select(RuleStateRow).where(RuleStateRow.feeder_id == feeder_id).with_for_update()
+             .execution_options(populate_existing=True))
     row = session.scalars(query).first()
     if row is None:
         row = RuleStateRow(feeder_id=feeder_id, state={}, updated_us=now_us())

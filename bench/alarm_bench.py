@@ -711,7 +711,7 @@ def print_table(results: list[EngineResult]) -> None:
         r = e.latency
         print(f"{e.engine:<11} {'timed POSTs; webhooks lost; wrong transition':<46} "
               f"{r.posted:>5} {len(r.lost):>8} {len(r.wrong):>8}   p99 with lost as ∞: "
-              f"{r.p_with_lost(99):.1f} ms")
+              f"{ms(r.p_with_lost(99))}")
     print(f"\n{'engine':<11} {'ingest':<14} {'readings':>9} {'s':>7} {'per s':>9} "
           f"{'p50 ms':>8} {'p99 ms':>8} {'on/off':>7}")
     for e in results:
@@ -757,6 +757,11 @@ def write_csv(results: list[EngineResult], path: Path) -> None:
                                   f"{i.ratio:.4f}" if primary else "",
                                   f"ratio>={TARGET_RATIO:g}" if primary else "",
                                   str(i.ratio >= TARGET_RATIO).lower() if primary else ""])
+
+
+def ms(value: float) -> str:
+    """A duration [ms] for people; infinite when more than 1 % of the webhooks were lost."""
+    return f"{value:.1f} ms" if math.isfinite(value) else "∞ (over 1 % lost)"
 
 
 def latency_met(r: LatencyResult) -> bool:
@@ -872,7 +877,7 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
                      f"POST), {len(r.wrong)} with an unexpected transition, {r.retried} needed "
                      f"a retry; {r.webhooks_received:,} webhook requests received in all "
                      "(warm-up included); p99 with the lost ones as infinitely late: "
-                     f"{r.p_with_lost(99):.1f} ms." + (f" Lost (event times): {shown}."
+                     f"{ms(r.p_with_lost(99))}." + (f" Lost (event times): {shown}."
                                                         if r.lost else ""))
     if any(e.latency is not None and e.latency.lost for e in results):
         lines += ["", LOST_NOTE]
@@ -895,7 +900,7 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
             p99 = e.latency.latency.p(99)
             r = e.latency
             lost = (f"; {len(r.lost)} of {r.posted:,} transitions lost, so over all of them "
-                    f"p99 is {r.p_with_lost(99):.1f} ms" if r.lost else "")
+                    f"p99 is {ms(r.p_with_lost(99))}" if r.lost else "")
             lines.append(f"- {e.engine}, committed → webhook sent p99 < {TARGET_P99_MS:g} ms "
                          f"with the default dispatcher: {verdict(latency_met(r))} — p99 "
                          f"{p99:.1f} ms over the {len(r.samples):,} delivered, "

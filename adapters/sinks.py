@@ -42,7 +42,12 @@ class PipelineSink:
 
         try:
             result = self.pipeline.ingest(readings)
-        except InvalidInputError:
+        except InvalidInputError as error:
+            unknown = {p.index for p in error.problems if p.field.endswith(".feeder_id")}
+            if len(unknown) == len(readings):
+                # no reading can ever be stored: the adapter is configured for a missing feeder
+                raise AdapterConfigError(f"feeder_id: {error.problems[0].reason} (create it, "
+                                         "or run `plugwatch serve --demo` once)") from None
             # one bad reading must not sink its batch: store the rest one by one
             for reading in readings:
                 try:

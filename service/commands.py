@@ -86,7 +86,8 @@ def seed_demo(settings: Settings) -> str:
                                   pitch_m=g.pitch_m, flight_thickness_m=g.flight_thickness_m)
             create_feeder(session, FeederCreate(name=DEMO_FEEDER, geometry=geometry,
                                                 drive=DEMO_DRIVE, feedstock_id=feedstock.id,
-                                                max_plug_pressure_pa=5e6))
+                                                max_plug_pressure_pa=5e6,
+                                                bands={"auto_calibrate_s": 120}))
         key = create_key(session, "demo", ["admin"], settings.secret_key)
         session.commit()
     engine.dispose()

@@ -96,3 +96,28 @@ def test_kpis_count_activations_and_chattering(client: TestClient, reader: dict[
     assert top["seizure_torque_high"]["activations"] == 4
     assert top["seizure_torque_high"]["chattering"] is True
     assert kpis["alarms_per_10_min"] == pytest.approx(kpis["activations"] / 6)
+
+
+def test_auto_calibration_learns_from_the_first_healthy_minutes(
+        client: TestClient, admin: dict[str, str], reader: dict[str, str],
+        ingester: dict[str, str], feeder: dict[str, Any], db_url: str) -> None:
+    """bands.auto_calibrate_s: the wall-clock tick calibrates once, over the first minutes."""
+    from sqlalchemy.orm import Session
+
+    from service.alarms.engine import AlarmEngine
+    from service.channels import now_us
+    from service.db import make_engine
+
+    fid = feeder["id"]
+    client.patch(f"/v1/feeders/{fid}", headers=admin, json={"bands": {"auto_calibrate_s": 120}})
+    post(client, ingester, fid, healthy(0, 60))
+    engine = make_engine(db_url)
+    with Session(engine) as session, session.begin():
+        AlarmEngine().tick(session, now_us())
+    assert client.get(f"/v1/feeders/{fid}/calibration", headers=reader).status_code == 404
+    post(client, ingester, fid, healthy(60, 200))
+    with Session(engine) as session, session.begin():
+        AlarmEngine().tick(session, now_us())
+    engine.dispose()
+    cal = client.get(f"/v1/feeders/{fid}/calibration", headers=reader).json()
+    assert cal["k"] == pytest.approx(K, rel=5e-3) and cal["accepted_by"].startswith("auto")

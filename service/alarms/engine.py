@@ -212,6 +212,7 @@ class AlarmEngine:
         feeder = session.get(FeederRow, feeder_id)
         if feeder is None:
             return
+        auto_calibrate(session, feeder)
         evaluator = Evaluator.load(state_row.state)
         ctx = feeder_context(session, feeder, evaluator.clock_us or wall_us)
         alarms = FeederAlarms.load(session, feeder)
@@ -227,6 +228,35 @@ class AlarmEngine:
                              wall_us, "engine", message="shelve expired")
         if outcomes:
             state_row.state = evaluator.dump()
+
+
+def auto_calibrate(session: Session, feeder: FeederRow) -> CalibrationRow | None:
+    """Learn a calibration from the feeder's first ``bands["auto_calibrate_s"]`` seconds of
+    torque, once, if it has none (the first minutes after commissioning are taken as healthy)."""
+    from sqlalchemy import func
+
+    from service.alarms.calibration import MIN_BUCKETS, calibrate
+    from service.channels import BY_NAME
+    from service.errors import InvalidInputError
+    from service.tables import ReadingRow
+
+    window_s = (feeder.bands or {}).get("auto_calibrate_s")
+    if not isinstance(window_s, int | float) or window_s <= 0:
+        return None
+    if latest_calibration(session, feeder.id) is not None:
+        return None
+    first, last = session.execute(
+        select(func.min(ReadingRow.ts_us), func.max(ReadingRow.ts_us)).where(
+            ReadingRow.feeder_id == feeder.id,
+            ReadingRow.channel == BY_NAME["screw_torque_nm"].code)).one()
+    if first is None or last - first < window_s * 1e6:
+        return None
+    bucket_us = max(1, int(window_s * 1e6 / (4 * MIN_BUCKETS)))
+    try:
+        return calibrate(session, feeder.id, first, first + int(window_s * 1e6), bucket_us,
+                         "auto: first healthy minutes")
+    except InvalidInputError:
+        return None
 
 
 def apply_outcome(alarms: FeederAlarms, outcome: Outcome) -> None:

@@ -113,9 +113,13 @@ def _evaluate(scene: Scene) -> ReferenceResult:
             candidates.append(ln_ratio(root))
     ln_peak = max(candidates)
     plug_torque = mp.mpf(0)
+    # mpmath's quadrature judges convergence by absolute error: scale R_s² to order one, or a
+    # near-zero shaft (R_s ~ 1e-30 m) would "converge" before it is accurate
+    scale = max([interp(rss, x, i) for lo, hi, i in spans for x in (lo, hi)] or [mp.mpf(1)])
+    scale = scale if scale > 0 else mp.mpf(1)
     for lo, hi, i in spans:
-        plug_torque += 2 * mp.pi * mu * sigma * mp.quad(
-            lambda x, i=i: interp(rss, x, i) ** 2 * mp.exp(ln_ratio(x)), [lo, hi])
+        plug_torque += 2 * mp.pi * mu * sigma * scale**2 * mp.quad(
+            lambda x, i=i: (interp(rss, x, i) / scale) ** 2 * mp.exp(ln_ratio(x)), [lo, hi])
     k_t = 1 if scene.trailing_flight else 0
     e = mp.mpf(g.flight_thickness_m)
 

@@ -52,5 +52,10 @@ def from_us(ts_us: int) -> datetime:
     return datetime.fromtimestamp(ts_us // 1_000_000, UTC).replace(microsecond=ts_us % 1_000_000)
 
 
+def iso_z(ts_us: int) -> str:
+    """ISO 8601 with a ``Z``, as the journal, the webhooks and the alarm API write times."""
+    return from_us(ts_us).isoformat().replace("+00:00", "Z")
+
+
 def now_us() -> int:
     return to_us(datetime.now(UTC))

@@ -26,7 +26,7 @@ from service.alarms.rules import (
     RuleConfig,
     rule_configs,
 )
-from service.channels import BY_CODE, from_us, now_us
+from service.channels import BY_CODE, iso_z, now_us
 from service.feeders import assignment_at, model_feedstock, model_geometry
 from service.ingest import Reading
 from service.predictions import unit_result
@@ -144,18 +144,14 @@ def alarm_event(feeder: FeederRow, row: AlarmRow, transition: str, actor: str, a
     config = rules.get(row.rule) or DEFAULT_RULES.get(row.rule)
     return {
         "type": "alarm.transition", "event_id": f"evt_{uuid.uuid4().hex}",
-        "time": _iso(at_us), "feeder": {"id": feeder.id, "name": feeder.name},
+        "time": iso_z(at_us), "feeder": {"id": feeder.id, "name": feeder.name},
         "alarm": {"rule": row.rule, "title": config.title if config else row.rule,
                   "category": config.category if config else "data_quality",
                   "priority": row.priority},
         "transition": transition, "state": row.state, "active": row.active,
         "value": row.value, "limit": row.limit_value, "message": row.message,
-        "active_since": _iso(row.activated_us) if row.activated_us else None, "actor": actor,
+        "active_since": iso_z(row.activated_us) if row.activated_us else None, "actor": actor,
     }
-
-
-def _iso(ts_us: int) -> str:
-    return from_us(ts_us).isoformat().replace("+00:00", "Z")
 
 
 def _enqueue(conn: Connection, event: dict[str, Any]) -> None:

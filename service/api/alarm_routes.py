@@ -6,7 +6,7 @@ from collections import Counter
 from datetime import UTC, datetime, timedelta
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, Query
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
 from sqlalchemy import select
 
@@ -15,12 +15,11 @@ from service.alarms.calibration import calibrate
 from service.alarms.engine import latest_calibration
 from service.alarms.rules import DEFAULT_RULES
 from service.api.deps import AdminActor, ReadActor, ReadScope, SessionDep
-from service.channels import from_us, to_us
-from service.errors import FieldProblem, InvalidInputError, NotFoundError
+from service.api.params import PathId, QueryId, time_window
+from service.channels import iso_z, to_us
+from service.errors import NotFoundError
 from service.feeders import get_feeder
 from service.tables import AlarmRow, CalibrationRow, JournalRow
-
-PathId = Annotated[int, Path(ge=1, le=2**31 - 1, description="Row id")]
 
 router = APIRouter(prefix="/v1", tags=["alarms"])
 
@@ -52,7 +51,7 @@ class CalibrationIn(_In):
 
 
 def _iso(ts_us: int | None) -> str | None:
-    return from_us(ts_us).isoformat().replace("+00:00", "Z") if ts_us is not None else None
+    return iso_z(ts_us) if ts_us is not None else None
 
 
 def alarm_public(row: AlarmRow) -> dict[str, Any]:
@@ -66,9 +65,6 @@ def alarm_public(row: AlarmRow) -> dict[str, Any]:
             "acknowledged": _iso(row.acked_us), "shelved_until": _iso(row.shelved_until_us),
             "shelved_by": row.shelved_by, "shelve_reason": row.shelve_reason,
             "out_of_service": row.out_of_service}
-
-
-QueryId = Annotated[int | None, Query(ge=1, le=2**31 - 1)]
 
 
 @router.get("/alarms", dependencies=[ReadScope])
@@ -93,11 +89,7 @@ End = Annotated[AwareDatetime | None, Query(description="To; now if absent")]
 
 
 def _window(start: datetime | None, end: datetime | None) -> tuple[int, int]:
-    end = end or datetime.now(UTC)
-    start = start or end - timedelta(hours=24)
-    if start >= end:
-        raise InvalidInputError([FieldProblem("query.start", "must be before end")])
-    return to_us(start), to_us(end)
+    return time_window(start, end, timedelta(hours=24))
 
 
 @router.get("/alarms/journal", dependencies=[ReadScope])

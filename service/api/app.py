@@ -14,6 +14,7 @@ from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from model import ModelError
+from model.scene_io import field_path
 from service.alarms.engine import AlarmEngine
 from service.api.alarm_routes import router as alarm_router
 from service.api.deps import AppState, ReadScope, State
@@ -71,18 +72,11 @@ def _too_large(limit: int) -> JSONResponse:
                                      f"{limit} bytes"}]}, status_code=413)
 
 
-def _field_path(loc: tuple[Any, ...]) -> str:
-    path = ""
-    for part in loc:
-        path += f"[{part}]" if isinstance(part, int) else (f".{part}" if path else str(part))
-    return path
-
-
 def _validation_items(error: RequestValidationError) -> list[dict[str, Any]]:
     items = []
     for detail in error.errors():
         loc = tuple(detail.get("loc", ()))
-        item: dict[str, Any] = {"field": _field_path(loc), "reason": detail.get("msg", "")}
+        item: dict[str, Any] = {"field": field_path(loc), "reason": detail.get("msg", "")}
         if len(loc) > 2 and loc[:2] == ("body", "readings") and isinstance(loc[2], int):
             item["index"] = loc[2]
         items.append(item)

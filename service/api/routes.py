@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import re
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Path, Query, Response
+from fastapi import APIRouter, Query, Response
 from pydantic import AwareDatetime
 
 from model import ModelError, scene_from_dict
 from model.scene_io import SceneIn
 from service.api.deps import AdminScope, IngestScope, ReadScope, SessionDep, State
+from service.api.params import PathId, time_window
 from service.api.schemas import (
     AssignmentCreate,
     AssignmentPublic,
@@ -48,8 +49,6 @@ from service.feeders import (
 )
 from service.predictions import REACTOR, predict, unit_for
 from service.readings import bucketed, latest_per_channel, raw_points
-
-PathId = Annotated[int, Path(ge=1, le=2**31 - 1, description="Row id")]
 
 router = APIRouter(prefix="/v1")
 
@@ -170,11 +169,7 @@ def parse_bucket_s(text: str) -> float:
 
 
 def _window(start: datetime | None, end: datetime | None) -> tuple[int, int]:
-    end = end or datetime.now(UTC)
-    start = start or end - timedelta(hours=1)
-    if start >= end:
-        raise InvalidInputError([FieldProblem("query.start", "must be before end")])
-    return to_us(start), to_us(end)
+    return time_window(start, end, timedelta(hours=1))
 
 
 def _channel(name: str) -> int:

@@ -11,19 +11,18 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from datetime import datetime
-from typing import ClassVar, Protocol
+from typing import Any, ClassVar, Protocol
+
+from core.channels import NAMES as CHANNELS
+from core.errors import PlugWatchError
+from core.reading import Reading
 
 log = logging.getLogger("plugwatch.adapters")
 
-CHANNELS = frozenset({"screw_torque_nm", "motor_torque_pct", "reactor_pressure_pa",
-                      "screw_speed_rad_s", "motor_current_a", "plug_pressure_pa"})
-"""Channel names the service accepts (the unit is in the name)"""
 
-
-class AdapterError(Exception):
+class AdapterError(PlugWatchError):
     """Root of the adapters' exceptions."""
 
 
@@ -33,19 +32,6 @@ class AdapterConfigError(AdapterError):
 
 class TransportError(AdapterError):
     """The transport failed (bus off, connection lost): the base reconnects with back-off."""
-
-
-@dataclass(frozen=True, slots=True)
-class Reading:
-    """One reading as every adapter produces it (the service's ingest ``RawReading``)."""
-
-    feeder_id: int
-    time: datetime
-    """Measurement time, timezone-aware"""
-    channel: str
-    value: float
-    source: str
-    """http, can, replay or simulator"""
 
 
 class Sink(Protocol):
@@ -80,6 +66,22 @@ class Adapter(ABC):
         self.counters: Counter[str] = Counter()
         self._buffer: list[Reading] = []
         self._first_buffered = 0.0
+
+    # -------------------------------------------------------------- configuration
+
+    @classmethod
+    def check_config(cls, config: Mapping[str, Any]) -> None:
+        """Validate ``config`` as a feeder's JSON holds it (``feeder_id`` included); raise
+        :class:`AdapterConfigError` naming the field. Adapters a feeder cannot run refuse."""
+        raise AdapterConfigError(f"adapter: {cls.name!r} cannot run from a feeder's "
+                                 "configuration")
+
+    @classmethod
+    def from_config(cls, sink: Sink, config: Mapping[str, Any]) -> Adapter:
+        """The adapter a feeder's configuration describes, feeding ``sink``."""
+        cls.check_config(config)
+        raise AdapterConfigError(f"adapter: {cls.name!r} cannot run from a feeder's "
+                                 "configuration")
 
     # ------------------------------------------------------------------ the transport
 

@@ -27,7 +27,6 @@ from cantools.database.can import Message as DbcMessage
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from adapters.base import (
-    CHANNELS,
     Adapter,
     AdapterConfigError,
     AdapterOptions,
@@ -35,7 +34,10 @@ from adapters.base import (
     Sink,
     TransportError,
 )
-from service.channels import BY_NAME, EARLIEST
+from core.channels import BY_NAME
+from core.channels import NAMES as CHANNELS
+from core.clock import EARLIEST
+from core.drive import DEMO_DRIVE, DEMO_RATED_CURRENT_A
 
 log = logging.getLogger("plugwatch.adapters.can")
 
@@ -60,13 +62,10 @@ ERROR_CLASSES: dict[int, str] = {
 
 EARLIEST_S = EARLIEST.timestamp()
 
-DEMO_RATED_CURRENT_A = 28.0
-"""Rated current of the demo drive's 15 kW, 400 V motor [A]"""
-DEMO_GEAR_RATIO = 25.0
 DEMO_SIGNALS: dict[str, dict[str, Any]] = {
     "DRIVE_TPDO1.TorqueActual": {"channel": "motor_torque_pct", "scale": 0.1},
     "DRIVE_TPDO1.VelocityActual": {"channel": "screw_speed_rad_s",
-                                   "scale": 2 * math.pi / 60 / DEMO_GEAR_RATIO},
+                                   "scale": 2 * math.pi / 60 / DEMO_DRIVE.gear_ratio},
     "DRIVE_TPDO2.CurrentActual": {"channel": "motor_current_a",
                                   "scale": DEMO_RATED_CURRENT_A / 1000},
     "PT_REACTOR.Pressure": {"channel": "reactor_pressure_pa", "scale": 1000.0,
@@ -368,6 +367,14 @@ class CanAdapter(Adapter):
         self.decoder = Decoder(self.config, self.counters, self.source)
         self.bus: can.BusABC | None = None
         self._bus_off = False
+
+    @classmethod
+    def check_config(cls, config: Mapping[str, Any]) -> None:
+        CanConfig.from_dict(config)
+
+    @classmethod
+    def from_config(cls, sink: Sink, config: Mapping[str, Any]) -> CanAdapter:
+        return cls(sink, config=CanConfig.from_dict(config))
 
     def open(self) -> None:
         self._bus_off = False

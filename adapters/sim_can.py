@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from itertools import groupby
 from typing import Any
 
@@ -73,3 +73,23 @@ class FrameEncoder:
         payload = message.encode(data, scaling=True, strict=False)
         return can.Message(arbitration_id=message.frame_id, data=payload,
                            is_extended_id=message.is_extended_frame, timestamp=timestamp_s)
+
+
+class CanSendSink:
+    """Send readings as DBC-encoded frames on a bus (the simulator's ``--via can``)."""
+
+    def __init__(self, config: CanConfig) -> None:
+        self.encoder = FrameEncoder(config)
+        kwargs = config.bus_kwargs([])
+        if config.interface == "virtual":
+            # keep the simulated time on the frames: a virtual bus would stamp them on send,
+            # squeezing a faster-than-real-time run into a few wall seconds
+            kwargs.setdefault("preserve_timestamps", True)
+        self.bus = can.Bus(**kwargs)
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+    def __call__(self, readings: Sequence[Reading]) -> None:
+        for frame in self.encoder.frames(readings):
+            self.bus.send(frame)

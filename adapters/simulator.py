@@ -24,6 +24,7 @@ import numpy.typing as npt
 from scipy.signal import lfilter, lfilter_zi
 
 from adapters.base import Adapter, AdapterConfigError, AdapterOptions, Reading, Sink
+from core.drive import DEMO_DRIVE
 from model import Feedstock, Geometry, Scene, demo_feedstock, demo_geometry, evaluate
 
 Array = npt.NDArray[np.float64]
@@ -58,9 +59,9 @@ class PlantConfig:
     feedstock: Feedstock = field(default_factory=demo_feedstock)
     hidden_k: float = 0.3
     """True / model torque: the thesis found the model overpredicts [-]"""
-    rated_screw_torque_nm: float = 2185.0
-    """Motor rated torque × gear ratio × efficiency: 95 N·m × 25 × 0.92, the demo drive [N·m]"""
-    rated_speed_rad_s: float = 6.0
+    rated_screw_torque_nm: float = DEMO_DRIVE.rated_screw_torque_nm
+    """Motor rated torque × gear ratio × efficiency (default: the demo drive) [N·m]"""
+    rated_speed_rad_s: float = DEMO_DRIVE.rated_screw_speed_rad_s
     """Rated screw speed [rad/s]"""
     speed_rad_s: float = 5.0
     """Screw speed setpoint [rad/s]"""

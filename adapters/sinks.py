@@ -1,8 +1,9 @@
-"""Sinks: where adapters put readings. Both end in the service's one ingest pipeline.
+"""The remote sink: adapters that run apart from the service post their readings to it.
 
-``PipelineSink`` calls the pipeline in-process (``plugwatch serve`` running an adapter);
-``HttpSink`` posts to a remote service with an ``ingest`` key and spools to disk while the
-service is unreachable, draining in order afterwards, so a service restart loses nothing.
+``HttpSink`` posts to ``/v1/readings`` with an ``ingest`` key and spools to disk while the
+service is unreachable, draining in order afterwards, so a service restart loses nothing. (The
+in-process sink, for adapters ``plugwatch serve`` runs itself, is the service's own:
+``service.sinks.PipelineSink``. Both end in the one ingest pipeline.)
 """
 
 from __future__ import annotations
@@ -18,48 +19,15 @@ from typing import Any
 import httpx
 
 from adapters.base import AdapterConfigError, Reading
+from core.limits import MAX_BATCH_READINGS
 
 log = logging.getLogger("plugwatch.adapters")
 
-MAX_BATCH = 10_000
-"""The service's largest readings batch"""
 
 
 def reading_json(r: Reading) -> dict[str, Any]:
     return {"feeder_id": r.feeder_id, "time": r.time.isoformat(), "channel": r.channel,
             "value": r.value, "source": r.source}
-
-
-class PipelineSink:
-    """Hand readings to an in-process :class:`service.ingest.IngestPipeline`."""
-
-    def __init__(self, pipeline: Any) -> None:
-        self.pipeline = pipeline
-        self.counters: Counter[str] = Counter()
-
-    def __call__(self, readings: Sequence[Reading]) -> None:
-        from service.errors import InvalidInputError
-
-        try:
-            result = self.pipeline.ingest(readings)
-        except InvalidInputError as error:
-            unknown = {p.index for p in error.problems if p.field.endswith(".feeder_id")}
-            if len(unknown) == len(readings):
-                # no reading can ever be stored: the adapter is configured for a missing feeder
-                raise AdapterConfigError(f"feeder_id: {error.problems[0].reason} (create it, "
-                                         "or run `plugwatch serve --demo` once)") from None
-            # one bad reading must not sink its batch: store the rest one by one
-            for reading in readings:
-                try:
-                    result = self.pipeline.ingest([reading])
-                except InvalidInputError as error:
-                    self.counters["rejected"] += 1
-                    log.warning("reading rejected: %s", error)
-                else:
-                    self.counters["stored"] += result.stored
-            return
-        self.counters["stored"] += result.stored
-        self.counters["duplicates"] += result.duplicates
 
 
 class HttpSink:
@@ -75,8 +43,9 @@ class HttpSink:
         self.counters: Counter[str] = Counter()
 
     def __call__(self, readings: Sequence[Reading]) -> None:
-        for i in range(0, len(readings), MAX_BATCH):
-            body = json.dumps({"readings": [reading_json(r) for r in readings[i:i + MAX_BATCH]]})
+        for i in range(0, len(readings), MAX_BATCH_READINGS):
+            chunk = readings[i:i + MAX_BATCH_READINGS]
+            body = json.dumps({"readings": [reading_json(r) for r in chunk]})
             if not self.drain() or not self._send(body):
                 self._spool(body)
 

@@ -1,7 +1,7 @@
 """Alarm path benchmark: reading committed → webhook sent, and ingest with alarms on against off.
 
 Latency, on SQLite (a file in a temporary directory) and on PostgreSQL (a fresh database): a
-real server is started in a subprocess (``python -m service.cli serve --demo --simulate none``,
+real server is started in a subprocess (``python -m cli serve --demo --simulate none``,
 i.e. ``plugwatch serve --demo`` without its simulated plant, which would otherwise feed the demo
 feeder live readings; default dispatcher settings, so the webhook dispatcher runs in-process and
 polls every 0.2 s), a real HTTP receiver thread on 127.0.0.1 records when each webhook request
@@ -84,10 +84,10 @@ from bench.ingest_bench import (  # noqa: E402
     stop,
     wait_ready,
 )
+from core.clock import from_us, to_us  # noqa: E402
 from service.alarms.rules import DEFAULT_RULES  # noqa: E402
-from service.channels import from_us, to_us  # noqa: E402
-from service.commands import DEMO_FEEDER  # noqa: E402
 from service.db import make_engine, upgrade  # noqa: E402
+from service.demo import DEMO_FEEDER  # noqa: E402
 from service.tables import JournalRow, OutboxRow, ReadingRow, RuleStateRow  # noqa: E402
 from service.webhooks.dispatcher import DispatchConfig  # noqa: E402
 
@@ -440,7 +440,7 @@ def demo_servers(*specs: ServerSpec) -> Iterator[list[Server]]:
                 port = free_port()
                 log_path = spec.data_dir / f"server-{spec.name}.log"
                 log = stack.enter_context(log_path.open("wb"))
-                command = [sys.executable, "-m", "service.cli", "serve", "--demo", "--simulate",
+                command = [sys.executable, "-m", "cli", "serve", "--demo", "--simulate",
                            "none", "--host", "127.0.0.1", "--port", str(port)]
                 process = subprocess.Popen(command, cwd=REPO_ROOT, stdout=log,
                                            stderr=subprocess.STDOUT,
@@ -797,7 +797,7 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
         "",
         "## How it was measured",
         "",
-        "- Servers: subprocesses `python -m service.cli serve --demo --simulate none --host "
+        "- Servers: subprocesses `python -m cli serve --demo --simulate none --host "
         "127.0.0.1 --port <free>` (`plugwatch serve --demo`: seeds the demo feeder and prints "
         "an admin key, which authenticates every request; `--simulate none` leaves out the "
         "simulated plant, whose live readings would move the demo feeder's event clock past "

@@ -4,7 +4,7 @@ A sender thread offers the demo drive's and transducers' frames (TPDO1, TPDO2, r
 pressure in turn: DLC 8, 6, 8, 8) on a python-can ``virtual`` bus at 8,000 frames/s — a
 1 Mbit/s bus at its limit, by the frame-length arithmetic in the report — for 60 s (``--quick``:
 5 s). :class:`adapters.can.CanAdapter` receives them on its own bus instance, decodes them with
-the shipped DBC and hands them through :class:`adapters.sinks.PipelineSink` to the service's
+the shipped DBC and hands them through :class:`service.sinks.PipelineSink` to the service's
 :class:`service.ingest.IngestPipeline` on a temporary SQLite database (migrated, demo feeder
 seeded), once as constructed bare and once with the alarm engine hooked in as ``plugwatch
 serve`` runs it.
@@ -51,13 +51,12 @@ from sqlalchemy import func, select  # noqa: E402
 
 from adapters.base import AdapterOptions, Reading  # noqa: E402
 from adapters.can import DEMO_SIGNALS, CanAdapter  # noqa: E402
-from adapters.sinks import PipelineSink  # noqa: E402
-from service.alarms.engine import AlarmEngine  # noqa: E402
-from service.channels import SOURCE_CODE  # noqa: E402
-from service.commands import DEMO_FEEDER, seed_demo  # noqa: E402
+from core.channels import SOURCE_CODE  # noqa: E402
 from service.db import make_engine, upgrade  # noqa: E402
-from service.ingest import IngestPipeline  # noqa: E402
+from service.demo import DEMO_FEEDER, seed_demo  # noqa: E402
+from service.runtime import build_runtime  # noqa: E402
 from service.settings import Settings  # noqa: E402
+from service.sinks import PipelineSink  # noqa: E402
 from service.tables import FeederRow, ReadingRow  # noqa: E402
 
 DEFAULT_OUT = REPO_ROOT / "docs" / "benchmarks"
@@ -228,7 +227,9 @@ class Result:
 def database(tmp: Path) -> tuple[str, int]:
     url = f"sqlite:///{tmp / 'bench.db'}"
     upgrade(url)
-    seed_demo(Settings(database_url=url, data_dir=tmp))
+    runtime = build_runtime(Settings(database_url=url, data_dir=tmp))
+    seed_demo(runtime)
+    runtime.close()
     with make_engine(url).connect() as conn:
         feeder_id = conn.execute(select(FeederRow.id).where(FeederRow.name == DEMO_FEEDER))
         return url, int(feeder_id.scalar_one())
@@ -244,10 +245,8 @@ def stored(url: str, feeder_id: int, source: str) -> int:
 def run_one(cfg: Config, alarms: bool) -> Result:
     with tempfile.TemporaryDirectory() as folder:
         url, feeder_id = database(Path(folder))
-        pipeline = IngestPipeline(make_engine(url))
-        if alarms:
-            pipeline.hooks.append(AlarmEngine())
-        sink = TimedSink(PipelineSink(pipeline))
+        runtime = build_runtime(Settings(database_url=url, data_dir=Path(folder)), alarms=alarms)
+        sink = TimedSink(runtime.sink())
         channel = f"bench-{uuid4().hex}"
         adapter = CanAdapter(sink, AdapterOptions(), config={
             "feeder_id": feeder_id, "interface": "virtual", "channel": channel,

@@ -2,7 +2,7 @@
 
 For each engine (an SQLite file in a temporary directory; a fresh PostgreSQL database) the
 database is migrated, the demo feeder is seeded and a real server is started in a subprocess
-(``python -m service.cli serve``, i.e. ``plugwatch serve``, one uvicorn worker on 127.0.0.1 at a
+(``python -m cli serve``, i.e. ``plugwatch serve``, one uvicorn worker on 127.0.0.1 at a
 free port). Batches of 5,000 readings, serialised to JSON before timing, are posted with one
 keep-alive ``httpx.Client``; each is validated, stored and committed by the service before it
 answers. Interleaved with them, batch by batch, the same number of rows goes straight into the
@@ -60,13 +60,14 @@ import sqlalchemy  # noqa: E402
 import uvicorn  # noqa: E402
 from sqlalchemy import func, select  # noqa: E402
 
-from model import demo_geometry  # noqa: E402
-from model.scene_io import GeometryIn  # noqa: E402
-from service.api.schemas import FeederCreate  # noqa: E402
-from service.channels import BY_NAME, SOURCE_CODE, to_us  # noqa: E402
-from service.commands import DEMO_DRIVE, DEMO_FEEDER, seed_demo  # noqa: E402
-from service.db import make_engine, session_factory, upgrade  # noqa: E402
+from core.channels import BY_NAME, SOURCE_CODE  # noqa: E402
+from core.clock import to_us  # noqa: E402
+from core.drive import DEMO_DRIVE  # noqa: E402
+from service.db import make_engine, upgrade  # noqa: E402
+from service.demo import DEMO_FEEDER, demo_geometry_in, seed_demo  # noqa: E402
 from service.feeders import create_feeder  # noqa: E402
+from service.runtime import build_runtime  # noqa: E402
+from service.schemas import DriveIn, FeederCreate  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from service.tables import FeederRow, ReadingRow  # noqa: E402
 
@@ -272,22 +273,17 @@ def prepare(settings: Settings) -> tuple[str, int, int]:
     """Migrate, seed the demo feeder and a second one for the raw path: (key, demo, raw id)."""
     url = settings.resolved_database_url
     upgrade(url)
-    key = seed_demo(settings)
-    engine = make_engine(url)
+    runtime = build_runtime(settings)
     try:
-        with session_factory(engine)() as session:
-            g = demo_geometry()
-            geometry = GeometryIn(nodes=[{"x_m": n.x_m, "case_radius_m": n.case_radius_m,
-                                          "shaft_radius_m": n.shaft_radius_m} for n in g.nodes],
-                                  hopper_end_m=g.hopper_end_m, flight_end_m=g.flight_end_m,
-                                  pitch_m=g.pitch_m, flight_thickness_m=g.flight_thickness_m)
-            raw = create_feeder(session, FeederCreate(name=RAW_FEEDER, geometry=geometry,
-                                                      drive=DEMO_DRIVE))
+        key = seed_demo(runtime)
+        with runtime.sessions() as session:
+            raw = create_feeder(session, FeederCreate(name=RAW_FEEDER, geometry=demo_geometry_in(),
+                                                      drive=DriveIn.of(DEMO_DRIVE)))
             session.commit()
             demo = session.scalars(select(FeederRow.id).where(FeederRow.name == DEMO_FEEDER)).one()
             return key, demo, raw.id
     finally:
-        engine.dispose()
+        runtime.close()
 
 
 def count_readings(url: str, feeder_id: int) -> int:
@@ -359,7 +355,7 @@ def server(settings: Settings, log_path: Path, extra_env: dict[str, str]) -> Ite
                PLUGWATCH_DATA_DIR=str(settings.data_dir),
                PYTHONPATH=os.pathsep.join(p for p in (str(REPO_ROOT), env.get("PYTHONPATH"))
                                           if p), **extra_env)
-    command = [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1",
+    command = [sys.executable, "-m", "cli", "serve", "--host", "127.0.0.1",
                "--port", str(port)]
     base = f"http://127.0.0.1:{port}"
     with log_path.open("wb") as log:
@@ -587,7 +583,7 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
         "",
         "## How it was measured",
         "",
-        "- Server: a subprocess `python -m service.cli serve --host 127.0.0.1 --port <free>` "
+        "- Server: a subprocess `python -m cli serve --host 127.0.0.1 --port <free>` "
         "(what `plugwatch serve` runs: `create_app(settings)` under `uvicorn.run`, one worker, "
         "log level info with the access log to a file), configured through "
         "`PLUGWATCH_DATABASE_URL` / `PLUGWATCH_DATA_DIR`. SQLite: a file in a temporary "

@@ -60,6 +60,7 @@ from adapters.simulator import (  # noqa: E402
     ramp,
     simulate,
 )
+from core.clock import to_us  # noqa: E402
 from model import Scene, evaluate  # noqa: E402
 from service.alarms.rules import (  # noqa: E402
     DEFAULT_RULES,
@@ -72,7 +73,6 @@ from service.alarms.rules import (  # noqa: E402
     FeederContext,
     rule_configs,
 )
-from service.channels import to_us  # noqa: E402
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]

@@ -15,7 +15,7 @@ from collections.abc import Iterable
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.channels import now_us
+from core.clock import now_us
 from service.tables import ApiKeyRow
 
 SCOPES = ("read", "ingest", "admin")

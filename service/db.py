@@ -14,9 +14,10 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 import migrations
+from core.errors import PlugWatchError
 
 
-class SchemaNotAtHeadError(RuntimeError):
+class SchemaNotAtHeadError(PlugWatchError):
     """The database schema is missing or behind the code's migrations."""
 
 

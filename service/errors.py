@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from core.errors import PlugWatchError
+
 
 @dataclass(frozen=True, slots=True)
 class FieldProblem:
@@ -20,7 +22,9 @@ class FieldProblem:
         return out
 
 
-class ServiceError(Exception):
+class ServiceError(PlugWatchError):
+    """Root of the service's exceptions; ``status`` is the HTTP status it maps to."""
+
     status = 400
 
 

@@ -8,12 +8,16 @@ from sqlalchemy import delete, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from adapters import AdapterConfigError, adapter_class
+from core.clock import from_us, now_us
+from core.drive import Drive
 from model import Feedstock, Geometry, ModelInputError
 from model.scene_io import GeometryIn
-from service.api.schemas import (
+from service.errors import ConflictError, FieldProblem, InvalidInputError, NotFoundError
+from service.schemas import (
     AdapterSpec,
     AssignmentPublic,
-    Drive,
+    DriveIn,
     FeederCreate,
     FeederPublic,
     FeederUpdate,
@@ -21,8 +25,6 @@ from service.api.schemas import (
     FeedstockPublic,
     FeedstockUpdate,
 )
-from service.channels import from_us, now_us
-from service.errors import ConflictError, FieldProblem, InvalidInputError, NotFoundError
 from service.tables import FeederRow, FeedstockAssignmentRow, FeedstockRow, ReadingRow
 
 FEEDSTOCK_FIELDS = ("wall_friction_angle_deg", "internal_friction_angle_deg", "walker_case",
@@ -32,6 +34,12 @@ FEEDSTOCK_FIELDS = ("wall_friction_angle_deg", "internal_friction_angle_deg", "w
 def model_feedstock(row: FeedstockRow) -> Feedstock:
     return Feedstock(row.wall_friction_angle_deg, row.internal_friction_angle_deg,
                      row.walker_case, row.walker_shaft, row.name)
+
+
+def drive_of(row: FeederRow) -> Drive:
+    """The feeder's drive (motor, gearbox) as the rules and the pipeline use it."""
+    return Drive(row.motor_rated_torque_nm, row.gear_ratio, row.drive_efficiency,
+                 row.rated_screw_speed_rad_s)
 
 
 def model_geometry(row: FeederRow) -> Geometry:
@@ -54,12 +62,9 @@ def _check_geometry(geometry: GeometryIn) -> None:
 
 
 def _check_adapters(specs: list[AdapterSpec] | None, feeder_id: int) -> None:
-    from adapters.base import AdapterConfigError
-    from adapters.can import CanConfig
-
     for i, spec in enumerate(specs or []):
         try:
-            CanConfig.from_dict({**spec.config, "feeder_id": feeder_id})
+            adapter_class(spec.type).check_config({**spec.config, "feeder_id": feeder_id})
         except AdapterConfigError as error:
             raise InvalidInputError([FieldProblem(f"body.adapters[{i}].config",
                                                   str(error))]) from None
@@ -137,11 +142,9 @@ def list_feeders(session: Session) -> list[FeederRow]:
 
 
 def feeder_public(session: Session, row: FeederRow) -> FeederPublic:
-    drive = Drive(motor_rated_torque_nm=row.motor_rated_torque_nm, gear_ratio=row.gear_ratio,
-                  drive_efficiency=row.drive_efficiency,
-                  rated_screw_speed_rad_s=row.rated_screw_speed_rad_s)
+    drive = drive_of(row)
     current = assignment_at(session, row.id, now_us())
-    return FeederPublic(id=row.id, name=row.name, geometry=row.geometry, drive=drive,
+    return FeederPublic(id=row.id, name=row.name, geometry=row.geometry, drive=DriveIn.of(drive),
                         rated_screw_torque_nm=drive.rated_screw_torque_nm,
                         trailing_flight=row.trailing_flight,
                         max_plug_pressure_pa=row.max_plug_pressure_pa, bands=row.bands,

@@ -14,25 +14,38 @@ from datetime import datetime
 from typing import Any, NamedTuple, Protocol
 
 from sqlalchemy import Connection, Engine, select
+from sqlalchemy.orm import Session
 
-from service.channels import BY_NAME, EARLIEST, EPOCH, SOURCE_CODE, SOURCES, now_us, to_us
+from core.channels import (
+    BY_NAME,
+    CLIENT_SOURCES,
+    DRIVE_SOURCE,
+    MOTOR_TORQUE,
+    SCREW_TORQUE,
+    SOURCE_CODE,
+)
+from core.clock import EARLIEST_US, EPOCH, now_us, to_us
+from core.drive import Drive
+from core.limits import MAX_BATCH_READINGS
 from service.errors import FieldProblem, InvalidInputError
+from service.feeders import drive_of
 from service.tables import FeederRow
-
-SCREW_TORQUE = BY_NAME["screw_torque_nm"]
-MOTOR_TORQUE = BY_NAME["motor_torque_pct"]
-DRIVE_SOURCE = SOURCE_CODE["drive"]
-EARLIEST_US = to_us(EARLIEST)
 
 
 class RawReading(Protocol):
-    """What an adapter hands the pipeline (``ReadingIn`` from HTTP is one)."""
+    """What a source hands the pipeline: ``ReadingIn`` from HTTP, ``core.reading.Reading``
+    from an adapter."""
 
-    feeder_id: int
-    time: datetime
-    channel: str
-    value: float
-    source: str
+    @property
+    def feeder_id(self) -> int: ...
+    @property
+    def time(self) -> datetime: ...
+    @property
+    def channel(self) -> str: ...
+    @property
+    def value(self) -> float: ...
+    @property
+    def source(self) -> str: ...
 
 
 class Reading(NamedTuple):
@@ -58,15 +71,10 @@ Hook = Callable[[Connection, Sequence[Reading]], None]
 """Runs inside the batch's transaction after the readings are stored (the alarm engine)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Drive:
-    screw_torque_per_pct_nm: float
-
-
 class IngestPipeline:
     """Validates, converts and stores batches of readings on one engine."""
 
-    def __init__(self, engine: Engine, *, max_batch: int = 10_000,
+    def __init__(self, engine: Engine, *, max_batch: int = MAX_BATCH_READINGS,
                  future_tolerance_s: float = 300.0) -> None:
         self.engine = engine
         self.max_batch = max_batch
@@ -94,11 +102,8 @@ class IngestPipeline:
                             tuple(readings))
 
     def _drives(self, conn: Connection, feeder_ids: set[int]) -> dict[int, Drive]:
-        rows = conn.execute(select(FeederRow.id, FeederRow.motor_rated_torque_nm,
-                                   FeederRow.gear_ratio, FeederRow.drive_efficiency)
-                            .where(FeederRow.id.in_(feeder_ids)))
-        return {r.id: Drive(r.motor_rated_torque_nm * r.gear_ratio * r.drive_efficiency / 100.0)
-                for r in rows}
+        rows = Session(bind=conn).scalars(select(FeederRow).where(FeederRow.id.in_(feeder_ids)))
+        return {row.id: drive_of(row) for row in rows}
 
     def _validate(self, items: Sequence[RawReading], drives: dict[int, Drive],
                   field: str) -> list[Reading]:
@@ -136,7 +141,7 @@ class IngestPipeline:
             if source is None or source == DRIVE_SOURCE:
                 problems.append(FieldProblem(f"{path}.source", f"unknown source "
                                              f"{item.source!r}; known: "
-                                             f"{', '.join(SOURCES[:-1])}", i))
+                                             f"{', '.join(CLIENT_SOURCES)}", i))
             if ts is None or ts < EARLIEST_US or ts > latest:
                 problems.append(FieldProblem(f"{path}.time", "must be timezone-aware, after "
                                              "2000-01-01 and at most "

@@ -14,8 +14,9 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
+from core.channels import BY_NAME
+from core.clock import from_us
 from model import Feedstock, Geometry, ModelResult, Scene, evaluate
-from service.channels import BY_NAME, from_us
 from service.errors import MissingInputError
 from service.feeders import (
     assignment_at,

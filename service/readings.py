@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from sqlalchemy import Connection, text
 
-from service.channels import BY_CODE
+from core.channels import BY_CODE
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,8 +9,11 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationError, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from core.errors import PlugWatchError
+from core.limits import MAX_BATCH_READINGS
 
 DEV_SECRET = "plugwatch-development-secret-do-not-use-in-production"
 
@@ -30,7 +33,8 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="Address plugwatch serve binds")
     port: int = Field(8000, ge=1, le=65535, description="Port plugwatch serve binds")
     max_body_bytes: int = Field(16 * 1024 * 1024, gt=0, description="Largest request body [B]")
-    max_batch_readings: int = Field(10_000, gt=0, description="Largest readings batch")
+    max_batch_readings: int = Field(MAX_BATCH_READINGS, gt=0, le=MAX_BATCH_READINGS,
+                                    description="Largest readings batch")
     future_tolerance_s: float = Field(300.0, ge=0, description="How far ahead of the server "
                                       "clock a reading's time may be [s]")
     sqlite_busy_timeout_s: float = Field(10.0, gt=0, description="SQLite busy timeout [s]")
@@ -77,3 +81,17 @@ class Settings(BaseSettings):
 def get_settings() -> Settings:
     """The process's settings (cached)."""
     return Settings()
+
+
+class SettingsError(PlugWatchError):
+    """``PLUGWATCH_*`` settings that cannot be used (names the setting and the reason)."""
+
+
+def load_settings() -> Settings:
+    """:func:`get_settings`, with a bad variable reported as one :class:`SettingsError` line."""
+    try:
+        return get_settings()
+    except ValidationError as error:
+        detail = error.errors()[0]
+        field = ".".join(str(p) for p in detail["loc"]) or "settings"
+        raise SettingsError(f"settings: {field}: {detail['msg']}") from None

@@ -161,11 +161,12 @@ def settings(db_url: str, tmp_path: Path) -> object:
 @pytest.fixture
 def client(settings: object) -> Iterator[TestClient]:
     from service.api.app import create_app
+    from service.runtime import build_runtime
 
-    app = create_app(settings)  # type: ignore[arg-type]
-    with TestClient(app) as test_client:
+    runtime = build_runtime(settings)  # type: ignore[arg-type]
+    with TestClient(create_app(runtime)) as test_client:
         yield test_client
-    app.state.plugwatch.engine.dispose()
+    runtime.close()
 
 
 def make_key(settings: object, *scopes: str) -> dict[str, str]:

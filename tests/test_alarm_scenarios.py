@@ -104,8 +104,8 @@ def test_auto_calibration_learns_from_the_first_healthy_minutes(
     """bands.auto_calibrate_s: the wall-clock tick calibrates once, over the first minutes."""
     from sqlalchemy.orm import Session
 
+    from core.clock import now_us
     from service.alarms.engine import AlarmEngine
-    from service.channels import now_us
     from service.db import make_engine
 
     fid = feeder["id"]

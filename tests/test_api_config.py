@@ -98,7 +98,7 @@ def test_feeder_adapters_are_validated_and_run_with_counters_in_status(
     import can
 
     from adapters.sim_can import demo_can_config
-    from service.background import feeder_adapters
+    from service.runtime import start_feeder_adapters
 
     config = {k: v for k, v in demo_can_config(feeder["id"], "virtual", "status-test").items()
               if k != "feeder_id"}
@@ -109,7 +109,7 @@ def test_feeder_adapters_are_validated_and_run_with_counters_in_status(
                       json={"adapters": [{"type": "can", "config": config}]})
     assert ok.status_code == 200 and ok.json()["adapters"][0]["type"] == "can"
     state = client.app.state.plugwatch  # type: ignore[attr-defined]
-    (adapter,) = feeder_adapters(state)
+    (adapter,) = start_feeder_adapters(state)
     adapter.open()
     with can.Bus(interface="virtual", channel="status-test") as bus:
         bus.send(can.Message(arbitration_id=0x7FF, data=b"\x00"))  # an unknown frame

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from cli import main
 from model import demo_scene, evaluate
-from service.cli import main
 
 DEMO_JSON = {
     "geometry": {"nodes": [{"x_m": 0.0, "case_radius_m": 0.038, "shaft_radius_m": 0.016},

@@ -13,12 +13,12 @@ from fastapi.testclient import TestClient
 from standardwebhooks.webhooks import Webhook
 
 from adapters.can import CanAdapter
-from adapters.sim_can import demo_can_config
+from adapters.sim_can import CanSendSink, demo_can_config
 from adapters.simulator import PlantConfig, SimulatorAdapter
-from adapters.sinks import HttpSink, PipelineSink
+from adapters.sinks import HttpSink
 from receiver import Receiver
-from service.adapter_commands import CanSendSink
 from service.db import make_engine
+from service.sinks import PipelineSink
 from service.webhooks.dispatcher import DispatchConfig, Dispatcher
 
 

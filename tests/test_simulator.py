@@ -28,9 +28,9 @@ from adapters.simulator import (
     ramp,
     simulate,
 )
+from core.clock import to_us
 from model import Feedstock, Scene, demo_scene, evaluate
 from service.alarms.rules import Evaluator, FeederContext, Outcome, rule_configs
-from service.channels import to_us
 
 T0 = datetime(2024, 1, 1, tzinfo=UTC)
 CONFIG = PlantConfig()

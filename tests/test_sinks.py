@@ -13,10 +13,10 @@ from typing import Any
 import httpx
 
 from adapters.base import Reading
-from adapters.sinks import HttpSink, PipelineSink
-from service.commands import seed_demo
-from service.db import make_engine, upgrade
-from service.ingest import IngestPipeline
+from adapters.sinks import HttpSink
+from service.db import upgrade
+from service.demo import seed_demo
+from service.runtime import build_runtime
 from service.settings import Settings
 from test_serve import env_for, free_port
 
@@ -30,10 +30,12 @@ def readings(n: int, offset_s: float = 0.0, feeder_id: int = 1) -> list[Reading]
 
 
 def test_pipeline_sink_keeps_the_good_readings_of_a_bad_batch(db_url: str, tmp_path: Path) -> None:
-    seed_demo(Settings(database_url=db_url, data_dir=tmp_path))
-    sink = PipelineSink(IngestPipeline(make_engine(db_url)))
+    runtime = build_runtime(Settings(database_url=db_url, data_dir=tmp_path), alarms=False)
+    seed_demo(runtime)
+    sink = runtime.sink()
     sink([*readings(3), Reading(999, T0, "reactor_pressure_pa", 1.0, "simulator")])
     assert sink.counters["stored"] == 3 and sink.counters["rejected"] == 1
+    runtime.close()
 
 
 def start_service(data_dir: Path, port: int) -> tuple[subprocess.Popen[str], str]:

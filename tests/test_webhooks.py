@@ -25,9 +25,9 @@ from fastapi.testclient import TestClient
 from sqlalchemy import Engine, func, select, update
 from standardwebhooks.webhooks import Webhook
 
+from core.clock import now_us
 from receiver import Answer, Received, Receiver
 from service.api.webhook_routes import router
-from service.channels import now_us
 from service.db import make_engine, session_factory
 from service.tables import DeliveryAttemptRow, OutboxRow, SubscriptionRow
 from service.webhooks.dispatcher import (
@@ -495,7 +495,7 @@ def start_worker(db_url: str, log_path: Path) -> subprocess.Popen[bytes]:
     args = ["--lease-s", "1.5", "--timeout-s", "20", "--schedule-s", "0.05,0.05,0.05",
             "--poll-interval-s", "0.05"]
     with log_path.open("ab") as log:
-        return subprocess.Popen([sys.executable, "-m", "service.webhooks.worker", *args],
+        return subprocess.Popen([sys.executable, "-m", "cli", "dispatch", *args],
                                 cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from sqlalchemy.orm import Session
 
+from core.clock import now_us
 from service.alarms import lifecycle
 from service.alarms.engine import FeederAlarms
 from service.alarms.rules import DEFAULT_RULES
-from service.channels import now_us
 from service.errors import ConflictError, NotFoundError
 from service.feeders import get_feeder
 

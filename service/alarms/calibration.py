@@ -12,7 +12,8 @@ import statistics
 
 from sqlalchemy.orm import Session
 
-from service.channels import BY_NAME, now_us
+from core.channels import BY_NAME
+from core.clock import now_us
 from service.errors import FieldProblem, InvalidInputError, MissingInputError
 from service.feeders import get_feeder
 from service.predictions import unit_for

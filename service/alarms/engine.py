@@ -14,10 +14,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import Connection, select, update
+from sqlalchemy import Connection, func, select, update
 from sqlalchemy.orm import Session
 
+from core.channels import BY_CODE, SCREW_TORQUE
+from core.clock import iso_z, now_us
 from service.alarms import lifecycle
+from service.alarms.calibration import MIN_BUCKETS, calibrate
 from service.alarms.rules import (
     DEFAULT_RULES,
     Evaluator,
@@ -26,8 +29,8 @@ from service.alarms.rules import (
     RuleConfig,
     rule_configs,
 )
-from service.channels import BY_CODE, iso_z, now_us
-from service.feeders import assignment_at, model_feedstock, model_geometry
+from service.errors import InvalidInputError
+from service.feeders import assignment_at, drive_of, model_feedstock, model_geometry
 from service.ingest import Reading
 from service.predictions import unit_result
 from service.tables import (
@@ -36,8 +39,10 @@ from service.tables import (
     FeederRow,
     FeedstockRow,
     JournalRow,
+    ReadingRow,
     RuleStateRow,
 )
+from service.webhooks.outbox import enqueue
 
 CHATTER_COUNT = 3
 """Activations within :data:`CHATTER_WINDOW_US` that make an alarm chattering"""
@@ -46,7 +51,7 @@ CHATTER_WINDOW_US = 60_000_000
 
 def feeder_context(session: Session, feeder: FeederRow, at_us: int) -> FeederContext:
     """Drive rating, limits, model (per Pa, for the feedstock at ``at_us``) and calibration."""
-    rated = feeder.motor_rated_torque_nm * feeder.gear_ratio * feeder.drive_efficiency
+    rated = drive_of(feeder).rated_screw_torque_nm
     torque_per_pa = peak_ratio = None
     assignment = assignment_at(session, feeder.id, at_us)
     if assignment is not None:
@@ -117,7 +122,7 @@ class FeederAlarms:
             self._count_activation(row, rule, at_us)
         if notify and event != "condition_changed_hidden":
             self.session.flush()
-            _enqueue(self.session.connection(), alarm_event(self.feeder, row, event, actor,
+            enqueue(self.session.connection(), alarm_event(self.feeder, row, event, actor,
                                                              at_us, self.rules))
 
     def _count_activation(self, row: AlarmRow, rule: str, at_us: int) -> None:
@@ -152,12 +157,6 @@ def alarm_event(feeder: FeederRow, row: AlarmRow, transition: str, actor: str, a
         "value": row.value, "limit": row.limit_value, "message": row.message,
         "active_since": iso_z(row.activated_us) if row.activated_us else None, "actor": actor,
     }
-
-
-def _enqueue(conn: Connection, event: dict[str, Any]) -> None:
-    from service.webhooks.outbox import enqueue
-
-    enqueue(conn, event)
 
 
 class AlarmEngine:
@@ -229,13 +228,6 @@ class AlarmEngine:
 def auto_calibrate(session: Session, feeder: FeederRow) -> CalibrationRow | None:
     """Learn a calibration from the feeder's first ``bands["auto_calibrate_s"]`` seconds of
     torque, once, if it has none (the first minutes after commissioning are taken as healthy)."""
-    from sqlalchemy import func
-
-    from service.alarms.calibration import MIN_BUCKETS, calibrate
-    from service.channels import BY_NAME
-    from service.errors import InvalidInputError
-    from service.tables import ReadingRow
-
     window_s = (feeder.bands or {}).get("auto_calibrate_s")
     if not isinstance(window_s, int | float) or window_s <= 0:
         return None
@@ -244,7 +236,7 @@ def auto_calibrate(session: Session, feeder: FeederRow) -> CalibrationRow | None
     first, last = session.execute(
         select(func.min(ReadingRow.ts_us), func.max(ReadingRow.ts_us)).where(
             ReadingRow.feeder_id == feeder.id,
-            ReadingRow.channel == BY_NAME["screw_torque_nm"].code)).one()
+            ReadingRow.channel == SCREW_TORQUE.code)).one()
     if first is None or last - first < window_s * 1e6:
         return None
     bucket_us = max(1, int(window_s * 1e6 / (4 * MIN_BUCKETS)))

@@ -10,13 +10,13 @@ from fastapi import APIRouter, Query
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
 from sqlalchemy import select
 
+from core.clock import iso_z, to_us
 from service.alarms import actions, lifecycle
 from service.alarms.calibration import calibrate
 from service.alarms.engine import latest_calibration
 from service.alarms.rules import DEFAULT_RULES
 from service.api.deps import AdminActor, ReadActor, ReadScope, SessionDep
 from service.api.params import PathId, QueryId, time_window
-from service.channels import iso_z, to_us
 from service.errors import NotFoundError
 from service.feeders import get_feeder
 from service.tables import AlarmRow, CalibrationRow, JournalRow

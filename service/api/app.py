@@ -15,15 +15,13 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from model import ModelError
 from model.scene_io import field_path
-from service.alarms.engine import AlarmEngine
 from service.api.alarm_routes import router as alarm_router
-from service.api.deps import AppState, ReadScope, State
+from service.api.deps import ReadScope, State
 from service.api.routes import router
 from service.api.webhook_routes import router as webhook_router
-from service.db import SchemaNotAtHeadError, check_schema, make_engine, session_factory
+from service.db import SchemaNotAtHeadError, check_schema
 from service.errors import InvalidInputError, ServiceError
-from service.ingest import IngestPipeline
-from service.settings import Settings
+from service.runtime import Runtime
 
 API_DESCRIPTION = """PlugWatch: compression screw feeder monitoring.
 
@@ -83,16 +81,11 @@ def _validation_items(error: RequestValidationError) -> list[dict[str, Any]]:
     return items
 
 
-def create_app(settings: Settings) -> FastAPI:
-    """The PlugWatch API on the database ``settings`` name (schema must be at head)."""
-    engine = make_engine(settings.resolved_database_url, settings.sqlite_busy_timeout_s)
-    check_schema(engine)
+def create_app(runtime: Runtime) -> FastAPI:
+    """The PlugWatch API over ``runtime`` (see :func:`service.runtime.build_runtime`)."""
+    settings = runtime.settings
     app = FastAPI(title="PlugWatch", version="1.0", description=API_DESCRIPTION)
-    pipeline = IngestPipeline(engine, max_batch=settings.max_batch_readings,
-                              future_tolerance_s=settings.future_tolerance_s)
-    if settings.alarms_enabled:
-        pipeline.hooks.append(AlarmEngine())
-    app.state.plugwatch = AppState(settings, engine, session_factory(engine), pipeline)
+    app.state.plugwatch = runtime
     app.state.metrics = CollectorRegistry()
     app.include_router(router)
     app.include_router(alarm_router)

@@ -4,41 +4,27 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
-from typing import Annotated, Any
+from dataclasses import dataclass
+from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
-from sqlalchemy import Engine
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import Session
 
 from service.auth import hash_key, verify_key
-from service.ingest import IngestPipeline
-from service.settings import Settings
+from service.runtime import Runtime
 
 
-@dataclass
-class AppState:
-    """What the app holds for its lifetime."""
-
-    settings: Settings
-    engine: Engine
-    sessions: sessionmaker[Session]
-    pipeline: IngestPipeline
-    adapters: dict[int, list[Any]] = field(default_factory=dict)
-    """Adapters serve runs, by feeder id (their counters show in the feeder status)"""
+def app_runtime(request: Request) -> Runtime:
+    runtime: Runtime = request.app.state.plugwatch
+    return runtime
 
 
-def app_state(request: Request) -> AppState:
-    state: AppState = request.app.state.plugwatch
-    return state
-
-
-def db_session(state: Annotated[AppState, Depends(app_state)]) -> Iterator[Session]:
-    with state.sessions() as session:
+def db_session(runtime: Annotated[Runtime, Depends(app_runtime)]) -> Iterator[Session]:
+    with runtime.sessions() as session:
         yield session
 
 
-State = Annotated[AppState, Depends(app_state)]
+State = Annotated[Runtime, Depends(app_runtime)]
 SessionDep = Annotated[Session, Depends(db_session)]
 
 
@@ -83,7 +69,7 @@ class _Key:
 _verified: dict[str, _Key] = {}
 
 
-def _known_key(state: AppState, presented: str) -> _Key | None:
+def _known_key(state: Runtime, presented: str) -> _Key | None:
     digest = hash_key(presented, state.settings.secret_key)
     cached = _verified.get(digest)
     if cached is not None and cached.expires > time.monotonic():

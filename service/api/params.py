@@ -7,9 +7,9 @@ from typing import Annotated
 
 from fastapi import Path, Query
 
-from service.api.schemas import MAX_ID
-from service.channels import to_us
+from core.clock import to_us
 from service.errors import FieldProblem, InvalidInputError
+from service.schemas import MAX_ID
 
 PathId = Annotated[int, Path(ge=1, le=MAX_ID, description="Row id")]
 QueryId = Annotated[int | None, Query(ge=1, le=MAX_ID)]

@@ -9,26 +9,12 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query, Response
 from pydantic import AwareDatetime
 
+from core.channels import BY_CODE, BY_NAME, SOURCES
+from core.clock import from_us, now_us, to_us
 from model import ModelError, scene_from_dict
 from model.scene_io import SceneIn
 from service.api.deps import AdminScope, IngestScope, ReadScope, SessionDep, State
 from service.api.params import PathId, time_window
-from service.api.schemas import (
-    AssignmentCreate,
-    AssignmentPublic,
-    Bucket,
-    FeederCreate,
-    FeederPublic,
-    FeederUpdate,
-    FeedstockCreate,
-    FeedstockPublic,
-    FeedstockUpdate,
-    IngestPublic,
-    Point,
-    ReadingsBatch,
-    ReadingsPublic,
-)
-from service.channels import BY_CODE, BY_NAME, SOURCES, from_us, now_us, to_us
 from service.errors import FieldProblem, InvalidInputError, MissingInputError
 from service.feeders import (
     assign_feedstock,
@@ -49,6 +35,21 @@ from service.feeders import (
 )
 from service.predictions import REACTOR, predict, unit_for
 from service.readings import bucketed, latest_per_channel, raw_points
+from service.schemas import (
+    AssignmentCreate,
+    AssignmentPublic,
+    Bucket,
+    FeederCreate,
+    FeederPublic,
+    FeederUpdate,
+    FeedstockCreate,
+    FeedstockPublic,
+    FeedstockUpdate,
+    IngestPublic,
+    Point,
+    ReadingsBatch,
+    ReadingsPublic,
+)
 
 router = APIRouter(prefix="/v1")
 

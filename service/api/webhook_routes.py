@@ -14,8 +14,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from core.clock import from_us, now_us
 from service.api.deps import AdminScope, ReadScope, SessionDep
-from service.channels import from_us, now_us
 from service.errors import NotFoundError
 from service.tables import DeliveryAttemptRow, OutboxRow, SubscriptionRow
 from service.webhooks.outbox import replay

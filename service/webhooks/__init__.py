@@ -3,5 +3,5 @@ dispatcher (at-least-once delivery, in order per alarm, retries with back-off, d
 
 The alarm engine calls :func:`service.webhooks.outbox.enqueue` inside the transition's own
 transaction, so a message exists exactly when its transition was committed; dispatchers
-(``python -m service.webhooks.worker``) deliver the outbox.
+(``plugwatch serve`` itself, or ``plugwatch dispatch`` workers) deliver the outbox.
 """

@@ -28,7 +28,7 @@ import httpx
 from sqlalchemy import Connection, Engine, Select, insert, select, update
 from sqlalchemy.orm import aliased
 
-from service.channels import from_us, now_us
+from core.clock import from_us, now_us
 from service.tables import DeliveryAttemptRow, OutboxRow, SubscriptionRow
 from service.webhooks import signing
 from service.webhooks.outbox import UNDELIVERED

@@ -12,7 +12,7 @@ from typing import Any
 
 from sqlalchemy import Connection, insert, select, update
 
-from service.channels import now_us
+from core.clock import now_us
 from service.errors import ConflictError, NotFoundError
 from service.tables import OutboxRow, SubscriptionRow
 from service.webhooks.payloads import render

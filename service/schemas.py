@@ -7,6 +7,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
 
+from core.drive import Drive
+from core.limits import MAX_BATCH_READINGS, MAX_ID
 from model.scene_io import GeometryIn
 
 
@@ -14,7 +16,6 @@ class _In(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
-MAX_ID = 2**31 - 1
 RowId = Annotated[int, Field(ge=1, le=MAX_ID, description="Row id")]
 
 
@@ -50,16 +51,23 @@ class FeedstockPublic(BaseModel):
     created_at: datetime
 
 
-class Drive(_In):
+class DriveIn(_In):
+    """The feeder's motor and gearbox (:class:`core.drive.Drive`)."""
+
     motor_rated_torque_nm: float = Field(gt=0, description="Motor rated torque [N·m]")
     gear_ratio: float = Field(gt=0, description="Motor turns per screw turn [-]")
     drive_efficiency: float = Field(gt=0, le=1, description="Gearbox efficiency [-]")
     rated_screw_speed_rad_s: float = Field(gt=0, description="Rated screw speed [rad/s]")
 
-    @property
-    def rated_screw_torque_nm(self) -> float:
-        """Screw torque at rated motor torque [N·m]"""
-        return self.motor_rated_torque_nm * self.gear_ratio * self.drive_efficiency
+    def to_drive(self) -> Drive:
+        return Drive(self.motor_rated_torque_nm, self.gear_ratio, self.drive_efficiency,
+                     self.rated_screw_speed_rad_s)
+
+    @classmethod
+    def of(cls, drive: Drive) -> DriveIn:
+        return cls(motor_rated_torque_nm=drive.motor_rated_torque_nm,
+                   gear_ratio=drive.gear_ratio, drive_efficiency=drive.drive_efficiency,
+                   rated_screw_speed_rad_s=drive.rated_screw_speed_rad_s)
 
 
 class AdapterSpec(_In):
@@ -72,7 +80,7 @@ class AdapterSpec(_In):
 class FeederCreate(_In):
     name: str = Field(min_length=1, max_length=200, description="Unique name")
     geometry: GeometryIn
-    drive: Drive
+    drive: DriveIn
     trailing_flight: bool = Field(True, description="Thesis model (True) or Fig. 7.12 (False)")
     feedstock_id: RowId | None = Field(None, description="Feedstock loaded now")
     max_plug_pressure_pa: float | None = Field(None, gt=0, description="Plug pressure limit [Pa]")
@@ -84,7 +92,7 @@ class FeederCreate(_In):
 class FeederUpdate(_In):
     name: str | None = Field(None, min_length=1, max_length=200)
     geometry: GeometryIn | None = None
-    drive: Drive | None = None
+    drive: DriveIn | None = None
     trailing_flight: bool | None = None
     max_plug_pressure_pa: float | None = Field(None, gt=0)
     bands: dict[str, Any] | None = None
@@ -95,7 +103,7 @@ class FeederPublic(BaseModel):
     id: int
     name: str
     geometry: dict[str, Any]
-    drive: Drive
+    drive: DriveIn
     rated_screw_torque_nm: float = Field(description="Motor rated torque × gear × efficiency [N·m]")
     trailing_flight: bool
     max_plug_pressure_pa: float | None
@@ -127,7 +135,8 @@ class ReadingIn(_In):
 
 
 class ReadingsBatch(_In):
-    readings: list[ReadingIn] = Field(min_length=1, description="Up to 10,000 readings")
+    readings: list[ReadingIn] = Field(min_length=1, max_length=MAX_BATCH_READINGS,
+                                      description=f"Up to {MAX_BATCH_READINGS:,} readings")
 
 
 class IngestPublic(BaseModel):

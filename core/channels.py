@@ -1,9 +1,14 @@
-"""Reading channels (the unit is part of the name) and reading sources, with their codes."""
+"""Reading channels (the unit is part of the name) and reading sources, with their stored codes.
+
+>>> BY_NAME["screw_torque_nm"].code
+1
+>>> SOURCE_CODE["can"]
+1
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import UTC, datetime
 
 
 @dataclass(frozen=True, slots=True)
@@ -11,10 +16,15 @@ class Channel:
     """A measured quantity: its stored code and the physical range a reading must lie in."""
 
     name: str
+    """Channel name, the unit included (``screw_torque_nm``)"""
     code: int
+    """Stored code (``readings.channel``)"""
     low: float
+    """Smallest accepted value, in the channel's unit"""
     high: float
+    """Largest accepted value, in the channel's unit"""
     description: str
+    """What it measures, with its unit in brackets"""
 
 
 CHANNELS: tuple[Channel, ...] = (
@@ -27,35 +37,19 @@ CHANNELS: tuple[Channel, ...] = (
     Channel("motor_current_a", 5, 0.0, 1e5, "Motor current [A]"),
     Channel("plug_pressure_pa", 6, -101_325.0, 1e9, "Measured plug pressure [Pa]"),
 )
-BY_NAME = {c.name: c for c in CHANNELS}
-BY_CODE = {c.code: c for c in CHANNELS}
+BY_NAME: dict[str, Channel] = {c.name: c for c in CHANNELS}
+BY_CODE: dict[int, Channel] = {c.code: c for c in CHANNELS}
+NAMES: frozenset[str] = frozenset(BY_NAME)
+"""Channel names the service accepts"""
+
+SCREW_TORQUE = BY_NAME["screw_torque_nm"]
+MOTOR_TORQUE = BY_NAME["motor_torque_pct"]
+REACTOR_PRESSURE = BY_NAME["reactor_pressure_pa"]
+SCREW_SPEED = BY_NAME["screw_speed_rad_s"]
 
 SOURCES: tuple[str, ...] = ("http", "can", "replay", "simulator", "drive")
 """Where a reading came from; ``drive`` marks screw torque derived from motor torque"""
-SOURCE_CODE = {name: i for i, name in enumerate(SOURCES)}
-
-EARLIEST = datetime(2000, 1, 1, tzinfo=UTC)
-"""Readings before this are refused as clock errors"""
-
-
-EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
-
-
-def to_us(moment: datetime) -> int:
-    """Microseconds since the Unix epoch (UTC) of a timezone-aware datetime."""
-    delta = moment - EPOCH
-    return (delta.days * 86_400 + delta.seconds) * 1_000_000 + delta.microseconds
-
-
-def from_us(ts_us: int) -> datetime:
-    """The UTC datetime of microseconds since the epoch."""
-    return datetime.fromtimestamp(ts_us // 1_000_000, UTC).replace(microsecond=ts_us % 1_000_000)
-
-
-def iso_z(ts_us: int) -> str:
-    """ISO 8601 with a ``Z``, as the journal, the webhooks and the alarm API write times."""
-    return from_us(ts_us).isoformat().replace("+00:00", "Z")
-
-
-def now_us() -> int:
-    return to_us(datetime.now(UTC))
+SOURCE_CODE: dict[str, int] = {name: i for i, name in enumerate(SOURCES)}
+DRIVE_SOURCE = SOURCE_CODE["drive"]
+CLIENT_SOURCES: tuple[str, ...] = SOURCES[:-1]
+"""Sources a client may name (``drive`` is the service's own)"""

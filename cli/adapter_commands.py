@@ -1,0 +1,79 @@
+"""CLI commands that run adapters: ``simulate``, ``replay``, ``ingest can``.
+
+Each adapter feeds either the local database's ingest pipeline (no ``--url``) or a remote
+service over HTTP (``--url`` and an ``ingest`` key), spooling while it is unreachable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+
+from adapters.base import Adapter, AdapterConfigError, Sink
+from adapters.can import CanAdapter, CanConfig
+from adapters.replay import ReplayAdapter
+from adapters.sim_can import CanSendSink, demo_can_config
+from adapters.simulator import PlantConfig, SimulatorAdapter
+from adapters.sinks import HttpSink
+from service.runtime import build_runtime
+
+
+def can_config(args: argparse.Namespace, feeder_id: int = 1) -> CanConfig:
+    """The CAN configuration the command line names (default: the demo drive on the DBC)."""
+    if args.can_config:
+        try:
+            data = json.loads(args.can_config.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as error:
+            raise AdapterConfigError(f"{args.can_config}: cannot read CAN config ({error})") \
+                from None
+    else:
+        data = demo_can_config(feeder_id)
+    if args.can_interface:
+        data["interface"] = args.can_interface
+    if args.can_channel:
+        data["channel"] = args.can_channel
+    return CanConfig.from_dict(data)
+
+
+def make_sink(args: argparse.Namespace) -> Sink:
+    """HTTP with a spool when ``--url`` is given; the local database's pipeline otherwise."""
+    if args.url:
+        if not args.key:
+            raise AdapterConfigError("--key: an API key with the ingest scope is required "
+                                     "with --url")
+        return HttpSink(args.url, args.key, args.spool)
+    return build_runtime().sink()
+
+
+def run(args: argparse.Namespace) -> int:
+    stop = threading.Event()
+    adapter: Adapter
+    if args.command == "simulate":
+        adapter = _simulator(args)
+    elif args.command == "replay":
+        if not args.file.is_file():
+            raise AdapterConfigError(f"{args.file}: no such file")
+        adapter = ReplayAdapter(make_sink(args), path=args.file, can_config=can_config(args),
+                                speed=args.speed, progress=True)
+    else:
+        adapter = CanAdapter(make_sink(args), config=can_config(args))
+    try:
+        counters = adapter.run(stop)
+    except KeyboardInterrupt:
+        stop.set()
+        counters = adapter.counters
+    finally:
+        close = getattr(adapter.sink, "close", None)
+        if close is not None:
+            close()
+    print(json.dumps({k: v for k, v in sorted(counters.items())}))
+    return 0
+
+
+def _simulator(args: argparse.Namespace) -> SimulatorAdapter:
+    config = PlantConfig(feeder_id=args.feeder_id, seed=args.seed)
+    sink: Sink = (CanSendSink(can_config(args, args.feeder_id)) if args.via == "can"
+                  else make_sink(args))
+    return SimulatorAdapter(sink, config=config, scenario=args.scenario,
+                            duration_s=args.duration_s, speed=args.speed)

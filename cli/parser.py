@@ -1,0 +1,136 @@
+"""The ``plugwatch`` argument parser: every command and its options, nothing that runs them."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import fields
+from pathlib import Path
+from typing import Any, NoReturn
+
+from cli.errors import EXIT_USAGE
+from model import METHODS, OdeOptions
+from service.auth import SCOPES
+from service.webhooks.dispatcher import DispatchConfig
+
+BENCHES: dict[str, str] = {"model": "model_bench.py", "ingest": "ingest_bench.py",
+                           "can": "can_bench.py", "alarms": "alarm_bench.py",
+                           "tuning": "tuning_chart.py"}
+"""``plugwatch bench TARGET`` → the script in bench/ it runs"""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"plugwatch: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="plugwatch", description="PlugWatch: compression screw feeder model "
+                     "and monitoring service.")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _model_parsers(commands)
+    _service_parsers(commands)
+    _adapter_parsers(commands)
+    bench = commands.add_parser("bench", help="run a benchmark")
+    bench.add_argument("target", choices=tuple(BENCHES))
+    bench.add_argument("--quick", action="store_true", help="fewer repeats and settings")
+    bench.add_argument("--out", type=Path, help="output directory (default: docs/benchmarks)")
+    return parser
+
+
+def _model_parsers(commands: Any) -> None:
+    predict = commands.add_parser("predict", help="evaluate the model for a scene")
+    _scene_arguments(predict)
+    predict.add_argument("--format", choices=("json", "table"), default="json")
+    predict.add_argument("--method", choices=METHODS, default="closed_form")
+    predict.add_argument("--rtol", type=float, default=OdeOptions.rtol,
+                         help="relative tolerance of the ode method [-]")
+
+    plot = commands.add_parser("plot", help="draw pressure and torque per length along x")
+    _scene_arguments(plot)
+    plot.add_argument("-o", "--output", required=True, type=Path, help="PNG file to write")
+
+    sweep = commands.add_parser("sweep", help="the thesis' 27-case sensitivity sweep")
+    sweep.add_argument("--format", choices=("table", "json", "csv"), default="table")
+
+
+def _scene_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("scene", nargs="?", type=Path, help="scene JSON file (SI units)")
+    group.add_argument("--demo", action="store_true", help="use the shipped demo feeder")
+
+
+def _service_parsers(commands: Any) -> None:
+    serve = commands.add_parser("serve", help="run the REST service (uvicorn)")
+    serve.add_argument("--host", help="bind address (default PLUGWATCH_HOST or 127.0.0.1)")
+    serve.add_argument("--port", type=int, help="port (default PLUGWATCH_PORT or 8000)")
+    serve.add_argument("--demo", action="store_true",
+                       help="seed the demo feeder and feedstock, print a fresh admin key and "
+                       "feed the demo feeder from the simulated plant")
+    serve.add_argument("--simulate", default="steady", metavar="SCENARIO",
+                       help="with --demo: the simulator's scenario (default steady; 'none': "
+                       "no simulator)")
+
+    db = commands.add_parser("db", help="database schema (Alembic)")
+    db.add_argument("action", choices=("upgrade", "downgrade", "current"))
+    db.add_argument("revision", nargs="?", help="target revision (head / base by default)")
+
+    dispatch = commands.add_parser("dispatch", help="deliver webhooks (a worker beside "
+                                   "plugwatch serve); options override the PLUGWATCH_WEBHOOK_* "
+                                   "settings")
+    for item in fields(DispatchConfig):
+        kind = _seconds_list if item.name == "schedule_s" else type(item.default)
+        dispatch.add_argument("--" + item.name.replace("_", "-"), type=kind, dest=item.name,
+                              help=f"default: from settings, else {item.default}")
+
+    keys = commands.add_parser("keys", help="API keys")
+    keys.add_argument("action", choices=("create",))
+    keys.add_argument("--scope", action="append", required=True, choices=SCOPES,
+                      help="read, ingest or admin; repeat for several")
+    keys.add_argument("--name", default="cli", help="who or what the key is for")
+
+
+def _seconds_list(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: not comma-separated seconds") from None
+
+
+def _adapter_parsers(commands: Any) -> None:
+    simulate = commands.add_parser("simulate", help="run the simulated plant feed")
+    simulate.add_argument("--scenario", default="steady", help="see docs/simulator.md")
+    simulate.add_argument("--via", choices=("http", "can", "local"), default="local",
+                          help="post over HTTP, send CAN frames, or write the local database")
+    simulate.add_argument("--duration-s", type=float, default=600.0, help="simulated time [s]")
+    simulate.add_argument("--speed", type=float, default=1.0,
+                          help="simulated seconds per wall second (0: as fast as possible)")
+    simulate.add_argument("--seed", type=int, default=0)
+    simulate.add_argument("--feeder-id", type=int, default=1)
+    _target_arguments(simulate)
+    _can_arguments(simulate)
+
+    replay = commands.add_parser("replay", help="replay a recorded CAN log")
+    replay.add_argument("file", type=Path, help=".log .asc .blf .csv .trc (optionally .gz)")
+    replay.add_argument("--speed", type=float, default=1.0,
+                        help="1: recorded pace; 10: ten times faster; 0: as fast as possible")
+    _target_arguments(replay)
+    _can_arguments(replay)
+
+    ingest = commands.add_parser("ingest", help="run an adapter against a service")
+    ingest.add_argument("adapter", choices=("can",))
+    _target_arguments(ingest)
+    _can_arguments(ingest)
+
+
+def _target_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--url", help="remote service, e.g. http://127.0.0.1:8000")
+    parser.add_argument("--key", help="API key with the ingest scope (with --url)")
+    parser.add_argument("--spool", type=Path, default=Path("spool"),
+                        help="where readings wait while the service is unreachable")
+
+
+def _can_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--can-config", type=Path, help="CAN config JSON (docs/can.md); "
+                        "default: the demo feeder's drive on the DBC")
+    parser.add_argument("--can-interface", help="override: virtual, socketcan, udp_multicast")
+    parser.add_argument("--can-channel", help="override: can0, a virtual bus, 239.x group")

@@ -1,0 +1,119 @@
+"""The service's commands: ``serve``, ``db``, ``keys``, ``dispatch``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import gc
+import signal
+import threading
+from collections.abc import Callable
+
+import uvicorn
+from sqlalchemy.engine import make_url
+
+from adapters.simulator import PlantConfig, SimulatorAdapter, scenario_named
+from service.api.app import create_app
+from service.auth import create_key
+from service.background import Background
+from service.db import current_revision, downgrade, upgrade
+from service.demo import seed_demo
+from service.runtime import Runtime, build_runtime, dispatch_config, start_feeder_adapters
+from service.settings import Settings, load_settings
+from service.webhooks.worker import run_dispatch
+
+DEMO_SEGMENT_S = 3600.0
+"""The demo simulator runs its scenario in one-hour segments, one after another [s]"""
+
+
+def run(args: argparse.Namespace) -> int:
+    """Carry out ``serve``, ``db``, ``keys`` or ``dispatch``."""
+    settings = load_settings()
+    if args.command == "db":
+        return database(settings, args)
+    runtime = build_runtime(settings)
+    try:
+        if args.command == "keys":
+            return keys(runtime, args)
+        if args.command == "dispatch":
+            return dispatch(runtime, args)
+        return serve(runtime, args)
+    finally:
+        runtime.close()
+
+
+def database(settings: Settings, args: argparse.Namespace) -> int:
+    url = settings.resolved_database_url
+    if args.action == "upgrade":
+        upgrade(url, args.revision or "head")
+    elif args.action == "downgrade":
+        downgrade(url, args.revision or "base")
+    runtime = build_runtime(settings, require_schema=False)
+    try:
+        revision = current_revision(runtime.engine)
+    finally:
+        runtime.close()
+    print(f"database schema at {revision or 'base'} "
+          f"({make_url(url).render_as_string(hide_password=True)})")
+    return 0
+
+
+def keys(runtime: Runtime, args: argparse.Namespace) -> int:
+    with runtime.sessions() as session:
+        key = create_key(session, args.name, args.scope, runtime.settings.secret_key)
+        session.commit()
+    print(key)
+    return 0
+
+
+def serve(runtime: Runtime, args: argparse.Namespace) -> int:
+    settings = runtime.settings
+    host, port = args.host or settings.host, args.port or settings.port
+    app = create_app(runtime)
+    extra: list[Callable[[threading.Event], object]] = []
+    if args.demo:
+        key = seed_demo(runtime)
+        print(f"PlugWatch on http://{host}:{port}  (API docs: http://{host}:{port}/docs)")
+        print(f"admin API key (shown once): {key}")
+        print(f"try: curl -H 'Authorization: Bearer {key}' http://{host}:{port}/v1/feeders")
+        if args.simulate != "none":
+            extra.append(demo_simulator(runtime, args.simulate))
+    extra += [adapter.run for adapter in start_feeder_adapters(runtime)]
+    background = Background(runtime)
+    background.start(extra)
+    gc.collect()
+    gc.freeze()  # long-lived start-up objects out of the collector: shorter ingest pauses
+    try:
+        uvicorn.run(app, host=host, port=port, log_level="info")
+    finally:
+        background.stop()
+    return 0
+
+
+def demo_simulator(runtime: Runtime, scenario: str) -> Callable[[threading.Event], object]:
+    """The simulated plant feeding the demo feeder in-process, in real time, until stopped."""
+    scenario_named(scenario)  # a bad name fails now, with the known names
+    sink = runtime.sink()
+
+    def run_segments(stop: threading.Event) -> None:
+        segment = 0
+        while not stop.is_set():
+            SimulatorAdapter(sink, config=PlantConfig(seed=segment), scenario=scenario,
+                             duration_s=DEMO_SEGMENT_S, speed=1.0).run(stop)
+            segment += 1
+
+    print(f"simulated plant: scenario {scenario!r} feeding the demo feeder in real time")
+    return run_segments
+
+
+def dispatch(runtime: Runtime, args: argparse.Namespace) -> int:
+    """A standalone webhook dispatcher until SIGTERM / SIGINT."""
+    config = dispatch_config(runtime.settings)
+    overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(config)
+                 if getattr(args, f.name, None) is not None}
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    run_dispatch(runtime.engine, dataclasses.replace(config, **overrides), stop)
+    return 0
+

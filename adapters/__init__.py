@@ -11,12 +11,16 @@ to a :class:`~adapters.base.Sink` — the service's one ingest pipeline, locally
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING
 
-from adapters.base import AdapterConfigError, AdapterError, Reading, Sink, TransportError
-
-if TYPE_CHECKING:
-    from adapters.base import Adapter
+from adapters.base import (
+    Adapter,
+    AdapterConfigError,
+    AdapterError,
+    AdapterOptions,
+    Reading,
+    Sink,
+    TransportError,
+)
 
 ADAPTERS: dict[str, str] = {
     "can": "adapters.can:CanAdapter",
@@ -41,5 +45,5 @@ def adapter_class(name: str) -> type[Adapter]:
     return loaded
 
 
-__all__ = ["ADAPTERS", "AdapterConfigError", "AdapterError", "Reading", "Sink",
-           "TransportError", "adapter_class"]
+__all__ = ["ADAPTERS", "Adapter", "AdapterConfigError", "AdapterError", "AdapterOptions",
+           "Reading", "Sink", "TransportError", "adapter_class"]

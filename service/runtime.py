@@ -13,8 +13,7 @@ from dataclasses import dataclass, field
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from adapters import AdapterError, adapter_class
-from adapters.base import Adapter
+from adapters import Adapter, AdapterError, adapter_class
 from service.alarms.engine import AlarmEngine
 from service.db import check_schema, make_engine, session_factory
 from service.ingest import IngestPipeline

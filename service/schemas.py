@@ -1,11 +1,17 @@
-"""Request and response schemas: Create / Update / Public per resource. SI units in names."""
+"""Request and response schemas of the service: Create / Update / Public per resource.
+
+They live at service level (not in the HTTP layer) because the domain functions build the
+Public models the routes return; a route only translates HTTP to a domain call. SI units are in
+every field name; descriptions carry the unit in brackets.
+"""
 
 from __future__ import annotations
 
 from datetime import datetime
 from typing import Annotated, Any, Literal
+from urllib.parse import urlsplit
 
-from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
+from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, field_validator
 
 from core.drive import Drive
 from core.limits import MAX_BATCH_READINGS, MAX_ID
@@ -172,3 +178,329 @@ class ErrorItem(BaseModel):
     field: str
     reason: str
     index: int | None = None
+
+
+# ------------------------------------------------------------------------------- the model
+
+
+class TorquePublic(BaseModel):
+    plug: float = Field(description="Plug-section torque [N·m]")
+    screw: float = Field(description="Screw-section torque, all faces [N·m]")
+    total: float = Field(description="Total screw torque [N·m]")
+
+
+class TorqueBreakdownPublic(BaseModel):
+    plug_shaft: float = Field(description="Shaft under the plug, Eqs. 66-68 [N·m]")
+    screw_shaft: float = Field(description="Shaft in the flighted section, Eq. 73 [N·m]")
+    screw_leading_flight: float = Field(description="Leading flight faces, Eq. 73 [N·m]")
+    screw_trailing_flight: float = Field(description="Trailing flight faces, Eq. 73 [N·m]")
+
+
+class PerUnitPublic(BaseModel):
+    peak_pressure_ratio: float = Field(description="Peak pressure / backpressure [-]")
+    flight_end_pressure_ratio: float = Field(description="Flight-end pressure / backpressure [-]")
+    torque_nm_per_pa: TorquePublic = Field(description="Torque per pascal of backpressure "
+                                           "[N·m/Pa]")
+
+
+class PlugPiecePublic(BaseModel):
+    x_up_m: float = Field(description="Upstream end [m]")
+    x_down_m: float = Field(description="Downstream end [m]")
+    taper_half_angle_deg: float = Field(description="Case half-angle α [deg]")
+    growth_down_per_m: float = Field(description="g = d ln σ̄/dz at the downstream end [1/m]")
+    growth_up_per_m: float = Field(description="g at the upstream end [1/m]")
+    pressure_ratio: float = Field(description="σ̄(upstream) / σ̄(downstream) [-]")
+
+
+class ProfilePublic(BaseModel):
+    x_m: list[float] = Field(description="Axial position from the hopper inlet [m]")
+    pressure_pa: list[float] = Field(description="Solid pressure (Eq. 60) [Pa]")
+    torque_per_length_nm_per_m: list[float] = Field(description="dT/dx [N·m/m]")
+    section: list[str] = Field(description="hopper, screw or plug at each point")
+
+
+class WarningPublic(BaseModel):
+    code: str = Field(description="Stable warning code (docs/model.md)")
+    message: str
+
+
+class ModelResultPublic(BaseModel):
+    """What the model predicts for one scene (``plugwatch predict``'s JSON)."""
+
+    method: str = Field(description="closed_form or ode")
+    backpressure_pa: float = Field(description="Backpressure at the plug outlet [Pa]")
+    peak_pressure_pa: float = Field(description="Largest solid pressure [Pa]")
+    peak_x_m: float = Field(description="Where the peak sits [m]")
+    flight_end_pressure_pa: float = Field(description="Pressure at the end of the flights [Pa]")
+    torque_nm: TorquePublic
+    torque_breakdown_nm: TorqueBreakdownPublic
+    power_w: float | None = Field(description="Torque × screw speed [W]")
+    per_unit_backpressure: PerUnitPublic
+    effective_wall_friction_angle_deg: float = Field(description="min(φ_w, φ_i) [deg]")
+    psi_w: float = Field(description="Wall stress ratio ψ_w, Eq. 33 [-]")
+    plug_pieces: list[PlugPiecePublic]
+    profile: ProfilePublic
+    warnings: list[WarningPublic]
+
+
+class ScaledResultPublic(BaseModel):
+    """The model for a feeder at one reactor pressure (scaled from its per-pascal result)."""
+
+    backpressure_pa: float = Field(description="Reactor pressure used, ≥ 0 [Pa]")
+    peak_pressure_pa: float = Field(description="Largest solid pressure [Pa]")
+    peak_x_m: float = Field(description="Where the peak sits [m]")
+    flight_end_pressure_pa: float = Field(description="Pressure at the end of the flights [Pa]")
+    torque_nm: TorquePublic
+    torque_breakdown_nm: TorqueBreakdownPublic
+    torque_nm_per_pa: float = Field(description="Raw model torque per pascal [N·m/Pa]")
+    peak_pressure_ratio: float = Field(description="Peak pressure / reactor pressure [-]")
+    profile: ProfilePublic
+    warnings: list[WarningPublic]
+
+
+class FeedstockRef(BaseModel):
+    id: int
+    name: str
+
+
+class PredictionPublic(BaseModel):
+    """The raw model for a feeder at a time: its feedstock and reactor pressure then."""
+
+    feeder_id: int
+    at: datetime = Field(description="When the prediction is for")
+    feedstock: FeedstockRef
+    reactor_pressure_pa: float = Field(description="Latest reactor pressure at ``at`` [Pa]")
+    reactor_pressure_time: datetime = Field(description="When that pressure was read")
+    result: ScaledResultPublic
+
+
+class HistoryPoint(BaseModel):
+    start: datetime = Field(description="Bucket start")
+    measured_torque_nm: float = Field(description="Mean measured screw torque [N·m]")
+    count: int = Field(description="Torque readings in the bucket")
+    reactor_pressure_pa: float | None = Field(description="Mean reactor pressure [Pa]")
+    predicted_torque_nm: float | None = Field(description="Raw model torque at that pressure "
+                                              "[N·m]")
+    ratio: float | None = Field(description="Measured / predicted [-]")
+
+
+class PredictionHistoryPublic(BaseModel):
+    feeder_id: int
+    bucket_s: float = Field(description="Bucket width [s]")
+    points: list[HistoryPoint]
+
+
+class ChannelStatus(BaseModel):
+    value: float = Field(description="Latest value, in the channel's unit")
+    time: datetime = Field(description="When it was measured")
+    age_s: float = Field(description="Its age by the server clock [s]")
+    source: str
+
+
+class AdapterStatus(BaseModel):
+    name: str
+    counters: dict[str, int] = Field(description="Frames, readings and errors counted")
+
+
+class FeederStatusPublic(BaseModel):
+    """Latest value and age of every channel and the current prediction, in one call."""
+
+    feeder_id: int
+    name: str
+    time: datetime = Field(description="Server time of the status")
+    channels: dict[str, ChannelStatus] = Field(description="By channel name")
+    adapters: list[AdapterStatus]
+    prediction: PredictionPublic | None
+    prediction_unavailable: str | None = Field(description="Why there is no prediction")
+
+
+# ---------------------------------------------------------------------------------- alarms
+
+
+class AckIn(_In):
+    comment: str = Field("", max_length=2000)
+
+
+class ShelveIn(_In):
+    reason: str = Field(min_length=1, max_length=2000, description="Why it is shelved")
+    duration_s: float = Field(gt=0, le=7 * 86400, description="How long [s] (≤ 7 days)")
+
+
+class ServiceIn(_In):
+    reason: str = Field("", max_length=2000)
+
+
+class CalibrationIn(_In):
+    start: AwareDatetime | None = Field(None, description="Healthy window start; end − 10 min")
+    end: AwareDatetime | None = Field(None, description="Healthy window end; now if absent")
+    bucket_s: float = Field(10.0, gt=0, le=3600, description="Averaging bucket [s]")
+
+
+class AlarmPublic(BaseModel):
+    """The current ISA-18.2 state of one rule on one feeder."""
+
+    feeder_id: int
+    rule: str
+    title: str
+    category: str | None = Field(description="seizure, blowback or data_quality")
+    priority: str = Field(description="critical, high, medium or low")
+    state: str = Field(description="normal, unacknowledged, acknowledged, rtn_unacknowledged, "
+                       "shelved, suppressed or out_of_service")
+    active: bool = Field(description="The condition holds (after on/off delays)")
+    value: float | None = Field(description="Value at the last transition, in the rule's unit")
+    limit: float | None = Field(description="Limit at the last transition, in the rule's unit")
+    message: str
+    active_since: datetime | None
+    changed: datetime | None
+    acknowledged: datetime | None
+    shelved_until: datetime | None
+    shelved_by: str | None
+    shelve_reason: str | None
+    out_of_service: bool
+
+
+class JournalEntryPublic(BaseModel):
+    """One line of the append-only journal: a transition or an operator action."""
+
+    id: int
+    feeder_id: int
+    rule: str
+    event: str
+    state: str
+    priority: str
+    value: float | None
+    limit: float | None
+    actor: str = Field(description="engine, or the key that acted")
+    message: str
+    time: datetime = Field(description="When it happened (event time)")
+    recorded: datetime = Field(description="When it was written")
+
+
+class TopAlarm(BaseModel):
+    feeder_id: int
+    rule: str
+    activations: int
+    chattering: bool
+
+
+class KpisPublic(BaseModel):
+    """EEMUA 191 figures over a window."""
+
+    start: datetime
+    end: datetime
+    activations: int
+    alarms_per_10_min: float = Field(description="Mean activations per 10 minutes")
+    peak_per_10_min: int = Field(description="Most activations in one 10-minute interval")
+    flood_intervals: int = Field(description="10-minute intervals above the flood threshold")
+    flood_threshold_per_10_min: int
+    standing_alarms: int = Field(description="Alarms annunciated now")
+    top: list[TopAlarm] = Field(description="The ten most frequent alarms")
+
+
+class CalibrationPublic(BaseModel):
+    """k = median(measured / model torque) over a healthy window, with its spread."""
+
+    feeder_id: int
+    k: float = Field(description="Measured / model torque [-]")
+    spread: float = Field(description="1.4826 × MAD of the ratio, relative to k [-]")
+    samples: int = Field(description="Buckets the median was taken over")
+    start: datetime
+    end: datetime
+    accepted_by: str
+    created: datetime
+
+
+# -------------------------------------------------------------------------------- health
+
+
+class HealthPublic(BaseModel):
+    status: Literal["alive"]
+
+
+class ReadinessPublic(BaseModel):
+    status: Literal["ready", "not ready"]
+    reason: str | None = None
+
+
+# -------------------------------------------------------------------------------- webhooks
+
+Format = Literal["plugwatch", "alertmanager"]
+Priority = Literal["critical", "high", "medium", "low"]
+Transition = Literal["activated", "returned_to_normal", "acknowledged", "cleared", "re_alarm",
+                     "shelved", "unshelved", "suppressed", "unsuppressed", "out_of_service",
+                     "in_service"]
+
+
+class Filters(_In):
+    """Which transitions to send; an empty list admits every value."""
+
+    feeder_ids: list[int] = Field(default_factory=list)
+    rules: list[str] = Field(default_factory=list)
+    priorities: list[Priority] = Field(default_factory=list)
+    transitions: list[Transition] = Field(default_factory=list)
+
+
+def _http_url(url: str) -> str:
+    parts = urlsplit(url)
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise ValueError("must be an absolute http:// or https:// URL")
+    return url
+
+
+class WebhookCreate(_In):
+    url: str = Field(max_length=2000, description="Receiver, http(s)")
+    format: Format = Field("plugwatch", description="plugwatch (the event) or alertmanager (v4)")
+    filters: Filters = Field(default_factory=Filters)
+
+    @field_validator("url")
+    @classmethod
+    def _check_url(cls, url: str) -> str:
+        return _http_url(url)
+
+
+class WebhookUpdate(_In):
+    url: str | None = Field(None, max_length=2000)
+    format: Format | None = None
+    filters: Filters | None = None
+    enabled: bool | None = Field(None, description="true re-enables a disabled subscription")
+
+    @field_validator("url")
+    @classmethod
+    def _check_url(cls, url: str | None) -> str | None:
+        return None if url is None else _http_url(url)
+
+
+class WebhookPublic(BaseModel):
+    id: int
+    url: str
+    format: str
+    filters: Filters
+    enabled: bool
+    disabled_reason: str | None
+    created_at: datetime
+
+
+class WebhookCreated(WebhookPublic):
+    secret: str = Field(description="Standard Webhooks signing secret; shown only now")
+
+
+class AttemptPublic(BaseModel):
+    attempt: int
+    sent_at: datetime
+    duration_ms: float
+    status_code: int | None
+    error: str | None
+
+
+class DeliveryPublic(BaseModel):
+    id: int
+    message_id: str = Field(description="The webhook-id header of every attempt")
+    ordering_key: str
+    status: str = Field(description="pending, sending, delivered, dead or disabled")
+    attempts: int
+    next_attempt_at: datetime | None
+    created_at: datetime
+    delivered_at: datetime | None
+    last_status: int | None
+    last_error: str | None
+    attempt_log: list[AttemptPublic]

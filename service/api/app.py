@@ -22,6 +22,7 @@ from service.api.webhook_routes import router as webhook_router
 from service.db import SchemaNotAtHeadError, check_schema
 from service.errors import InvalidInputError, ServiceError
 from service.runtime import Runtime
+from service.schemas import HealthPublic, ReadinessPublic
 
 API_DESCRIPTION = """PlugWatch: compression screw feeder monitoring.
 
@@ -98,23 +99,25 @@ def create_app(runtime: Runtime) -> FastAPI:
 
 def _add_health(app: FastAPI) -> None:
     @app.get("/healthz", tags=["health"])
-    def healthz() -> dict[str, str]:
+    def healthz() -> HealthPublic:
         """The process is alive."""
-        return {"status": "alive"}
+        return HealthPublic(status="alive")
 
-    @app.get("/readyz", tags=["health"])
-    def readyz(state: State) -> JSONResponse:
+    @app.get("/readyz", tags=["health"], responses={503: {"model": ReadinessPublic}},
+             response_model_exclude_none=True)
+    def readyz(state: State, response: Response) -> ReadinessPublic:
         """The database answers and its schema is at the code's head."""
         try:
             with state.engine.connect() as conn:
                 conn.execute(text("SELECT 1"))
             check_schema(state.engine)
         except SchemaNotAtHeadError as error:
-            return JSONResponse({"status": "not ready", "reason": str(error)}, status_code=503)
+            response.status_code = 503
+            return ReadinessPublic(status="not ready", reason=str(error))
         except Exception as error:
-            return JSONResponse({"status": "not ready", "reason": f"database: {error}"},
-                                status_code=503)
-        return JSONResponse({"status": "ready"})
+            response.status_code = 503
+            return ReadinessPublic(status="not ready", reason=f"database: {error}")
+        return ReadinessPublic(status="ready")
 
     @app.get("/metrics", tags=["health"], dependencies=[ReadScope])
     def metrics(request: Request) -> Response:

@@ -4,18 +4,17 @@ from __future__ import annotations
 
 import re
 from datetime import datetime, timedelta
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
 from pydantic import AwareDatetime
 
-from core.channels import BY_CODE, BY_NAME, SOURCES
+from core.channels import BY_NAME, SOURCES
 from core.clock import from_us, now_us, to_us
-from model import ModelError, scene_from_dict
 from model.scene_io import SceneIn
 from service.api.deps import AdminScope, IngestScope, ReadScope, SessionDep, State
 from service.api.params import PathId, time_window
-from service.errors import FieldProblem, InvalidInputError, MissingInputError
+from service.errors import FieldProblem, InvalidInputError
 from service.feeders import (
     assign_feedstock,
     assignment_public,
@@ -33,23 +32,29 @@ from service.feeders import (
     update_feeder,
     update_feedstock,
 )
-from service.predictions import REACTOR, predict, unit_for
-from service.readings import bucketed, latest_per_channel, raw_points
+from service.modelling import evaluate_scene
+from service.predictions import predict, prediction_history
+from service.readings import bucketed, raw_points
 from service.schemas import (
     AssignmentCreate,
     AssignmentPublic,
     Bucket,
     FeederCreate,
     FeederPublic,
+    FeederStatusPublic,
     FeederUpdate,
     FeedstockCreate,
     FeedstockPublic,
     FeedstockUpdate,
     IngestPublic,
+    ModelResultPublic,
     Point,
+    PredictionHistoryPublic,
+    PredictionPublic,
     ReadingsBatch,
     ReadingsPublic,
 )
+from service.status import feeder_status
 
 router = APIRouter(prefix="/v1")
 
@@ -160,6 +165,11 @@ _DURATION = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ms|s|m|h|d)?\s*$")
 _UNIT_S = {"ms": 1e-3, "s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0, None: 1.0}
 
 
+def bucket_us(text: str) -> int:
+    """A bucket width [µs] from ``10s``, ``5m`` ... (at least 1 µs)."""
+    return max(1, round(parse_bucket_s(text) * 1e6))
+
+
 def parse_bucket_s(text: str) -> float:
     """A bucket width: seconds, or a number with ms, s, m, h or d (``10s``, ``5m``)."""
     match = _DURATION.match(text)
@@ -197,86 +207,41 @@ def readings_query(
         points = [Point(time=from_us(p.ts_us), value=p.value, source=SOURCES[p.source])
                   for p in raw_points(conn, feeder_id, code, start_us, end_us, limit)]
         return ReadingsPublic(feeder_id=feeder_id, channel=channel, points=points)
-    bucket_s = parse_bucket_s(bucket)
-    rows = bucketed(conn, feeder_id, code, start_us, end_us, max(1, round(bucket_s * 1e6)))
+    width_us = bucket_us(bucket)
+    rows = bucketed(conn, feeder_id, code, start_us, end_us, width_us)
     buckets = [Bucket(start=from_us(b.start_us), min=b.min, max=b.max, mean=b.mean,
                       count=b.count) for b in rows]
     return ReadingsPublic(feeder_id=feeder_id, channel=channel, buckets=buckets,
-                          bucket_s=bucket_s)
+                          bucket_s=width_us / 1e6)
 
 
 # -------------------------------------------------------------------------- predictions
 
 
 @router.get("/feeders/{feeder_id}/prediction", dependencies=[ReadScope], tags=["model"])
-def prediction_now(feeder_id: PathId, session: SessionDep, at: At = None) -> dict[str, Any]:
+def prediction_now(feeder_id: PathId, session: SessionDep, at: At = None) -> PredictionPublic:
     """The model for the feeder's feedstock and latest reactor pressure at ``at``."""
-    return predict(session, feeder_id, to_us(at) if at else now_us()).as_dict()
+    return predict(session, feeder_id, to_us(at) if at else now_us()).public()
 
 
 @router.get("/feeders/{feeder_id}/prediction/history", dependencies=[ReadScope],
             tags=["model"])
-def prediction_history(
+def prediction_history_get(
     feeder_id: PathId, session: SessionDep, start: Start = None, end: End = None,
     bucket: Annotated[str, Query(description="Bucket width: 10s, 1m, 1h")] = "1m",
-) -> dict[str, Any]:
+) -> PredictionHistoryPublic:
     """Measured against predicted screw torque, bucket by bucket."""
-    get_feeder(session, feeder_id)
     start_us, end_us = _window(start, end)
-    bucket_us = max(1, round(parse_bucket_s(bucket) * 1e6))
-    conn = session.connection()
-    torque = bucketed(conn, feeder_id, BY_NAME["screw_torque_nm"].code, start_us, end_us,
-                      bucket_us)
-    pressure = {b.start_us: b.mean for b in bucketed(conn, feeder_id, REACTOR.code, start_us,
-                                                     end_us, bucket_us)}
-    points = []
-    for b in torque:
-        point: dict[str, Any] = {"start": from_us(b.start_us).isoformat(),
-                                 "measured_torque_nm": b.mean, "count": b.count,
-                                 "reactor_pressure_pa": pressure.get(b.start_us),
-                                 "predicted_torque_nm": None, "ratio": None}
-        if point["reactor_pressure_pa"] is not None:
-            try:
-                unit, _, _ = unit_for(session, feeder_id, b.start_us)
-            except MissingInputError:
-                points.append(point)
-                continue
-            predicted = unit.torque.total_nm * max(point["reactor_pressure_pa"], 0.0)
-            point["predicted_torque_nm"] = predicted
-            point["ratio"] = b.mean / predicted if predicted > 0 else None
-        points.append(point)
-    return {"feeder_id": feeder_id, "bucket_s": bucket_us / 1e6, "points": points}
+    return prediction_history(session, feeder_id, start_us, end_us, bucket_us(bucket))
 
 
 @router.post("/model/evaluate", dependencies=[ReadScope], tags=["model"])
-def model_evaluate(body: SceneIn) -> dict[str, Any]:
+def model_evaluate(body: SceneIn) -> ModelResultPublic:
     """Evaluate any scene (stateless); same JSON as ``plugwatch predict``."""
-    from model import evaluate
-
-    try:
-        return evaluate(scene_from_dict(body.model_dump())).as_dict()
-    except ModelError as error:
-        field = getattr(error, "field", "body")
-        raise InvalidInputError([FieldProblem(f"body.{field}", getattr(error, "reason",
-                                                                       str(error)))]) from None
+    return evaluate_scene(body)
 
 
 @router.get("/feeders/{feeder_id}/status", dependencies=[ReadScope], tags=["feeders"])
-def feeder_status(feeder_id: PathId, session: SessionDep, state: State) -> dict[str, Any]:
+def feeders_status(feeder_id: PathId, session: SessionDep, state: State) -> FeederStatusPublic:
     """Latest value and age of every channel, and the current prediction, in one call."""
-    feeder = get_feeder(session, feeder_id)
-    now = now_us()
-    latest = latest_per_channel(session.connection(), feeder_id, now)
-    channels = {BY_CODE[c].name: {"value": p.value, "time": from_us(p.ts_us).isoformat(),
-                                  "age_s": (now - p.ts_us) / 1e6, "source": SOURCES[p.source]}
-                for c, p in latest.items()}
-    try:
-        prediction: dict[str, Any] | None = predict(session, feeder_id, now).as_dict()
-        reason = None
-    except MissingInputError as error:
-        prediction, reason = None, str(error)
-    adapters = [{"name": a.name, "counters": dict(a.counters)}
-                for a in state.adapters.get(feeder_id, [])]
-    return {"feeder_id": feeder_id, "name": feeder.name, "time": from_us(now).isoformat(),
-            "channels": channels, "adapters": adapters, "prediction": prediction,
-            "prediction_unavailable": reason}
+    return feeder_status(session, feeder_id, state.adapters.get(feeder_id, []))

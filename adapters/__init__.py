@@ -17,10 +17,10 @@ from adapters.base import (
     AdapterConfigError,
     AdapterError,
     AdapterOptions,
-    Reading,
     Sink,
     TransportError,
 )
+from core.reading import Reading
 
 ADAPTERS: dict[str, str] = {
     "can": "adapters.can:CanAdapter",

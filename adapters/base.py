@@ -37,7 +37,7 @@ class TransportError(AdapterError):
 class Sink(Protocol):
     """Where readings go: the local ingest pipeline, or the HTTP client with its spool."""
 
-    def __call__(self, readings: Sequence[Reading]) -> None: ...
+    def __call__(self, readings: Sequence[Reading], /) -> None: ...
 
 
 @dataclass

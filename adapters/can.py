@@ -24,13 +24,13 @@ import can
 import cantools
 from cantools.database.can import Database
 from cantools.database.can import Message as DbcMessage
+from cantools.database.errors import UnsupportedDatabaseFormatError
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from adapters.base import (
     Adapter,
     AdapterConfigError,
     AdapterOptions,
-    Reading,
     Sink,
     TransportError,
 )
@@ -38,6 +38,7 @@ from core.channels import BY_NAME
 from core.channels import NAMES as CHANNELS
 from core.clock import EARLIEST
 from core.drive import DEMO_DRIVE, DEMO_RATED_CURRENT_A
+from core.reading import Reading
 
 log = logging.getLogger("plugwatch.adapters.can")
 
@@ -314,7 +315,7 @@ def load_dbc(path: Path) -> Database:
     """Load a DBC strictly (overlapping signals refused); raise AdapterConfigError."""
     try:
         db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
-    except (OSError, cantools.database.UnsupportedDatabaseFormatError, ValueError) as error:
+    except (OSError, UnsupportedDatabaseFormatError, ValueError) as error:
         raise AdapterConfigError(f"can config: dbc: cannot load {path}: {error}") from None
     if not isinstance(db, Database):
         raise AdapterConfigError(f"can config: dbc: {path} is not a CAN database")

@@ -20,8 +20,9 @@ import can
 from can.io.generic import BinaryIOMessageReader, MessageReader, TextIOMessageReader
 from tqdm import tqdm
 
-from adapters.base import Adapter, AdapterConfigError, AdapterOptions, Reading, Sink
+from adapters.base import Adapter, AdapterConfigError, AdapterOptions, Sink
 from adapters.can import CanConfig, Decoder
+from core.reading import Reading
 
 log = logging.getLogger("plugwatch.adapters.replay")
 

@@ -10,8 +10,8 @@ from typing import Any
 
 import can
 
-from adapters.base import Reading
 from adapters.can import DEMO_SIGNALS, CanConfig, load_dbc
+from core.reading import Reading
 
 STATUS_OPERATION_ENABLED = 0x0637
 """CiA 402 statusword: ready, switched on, operation enabled, voltage enabled"""

@@ -23,8 +23,9 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import lfilter, lfilter_zi
 
-from adapters.base import Adapter, AdapterConfigError, AdapterOptions, Reading, Sink
+from adapters.base import Adapter, AdapterConfigError, AdapterOptions, Sink
 from core.drive import DEMO_DRIVE
+from core.reading import Reading
 from model import Feedstock, Geometry, Scene, demo_feedstock, demo_geometry, evaluate
 
 Array = npt.NDArray[np.float64]

@@ -18,8 +18,9 @@ from typing import Any
 
 import httpx
 
-from adapters.base import AdapterConfigError, Reading
+from adapters.base import AdapterConfigError
 from core.limits import MAX_BATCH_READINGS
+from core.reading import Reading
 
 log = logging.getLogger("plugwatch.adapters")
 

@@ -49,7 +49,7 @@ import can  # noqa: E402
 import cantools  # noqa: E402
 from sqlalchemy import func, select  # noqa: E402
 
-from adapters.base import AdapterOptions, Reading  # noqa: E402
+from adapters import AdapterOptions, Reading  # noqa: E402
 from adapters.can import DEMO_SIGNALS, CanAdapter  # noqa: E402
 from core.channels import SOURCE_CODE  # noqa: E402
 from service.db import make_engine, upgrade  # noqa: E402

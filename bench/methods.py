@@ -144,8 +144,9 @@ def screw_factor_m2(terms: SceneTerms, case_m: Array, shaft_m: Array, pitch_m: A
     phi = np.arctan(pitch_m / (2.0 * np.pi * mean))  # Eq. 76
     cos_phi = np.cos(phi)
     width = pitch_m * cos_phi - terms.flight_thickness_m
-    return (terms.flight_faces * (case_m - shaft_m) * cos_phi * mean
-            + width * cos_phi**2 * shaft_m) / np.sin(phi)
+    factor: Array = (terms.flight_faces * (case_m - shaft_m) * cos_phi * mean
+                     + width * cos_phi**2 * shaft_m) / np.sin(phi)
+    return factor
 
 
 def pressure_shape(terms: SceneTerms, x_m: Array) -> Array:

@@ -448,7 +448,7 @@ def score(first_alarm: Array, downs: Array, start_us: float, onset_s: float) -> 
         return (start_us - T0_US) / 1e6 - onset_s
     if before == len(first_alarm):
         return math.nan
-    return (first_alarm[before] - T0_US) / 1e6 - onset_s
+    return float(first_alarm[before] - T0_US) / 1e6 - onset_s
 
 
 def run_seed(noise: Noise, seed: int, cfg: Config, unit: Unit, onset: Mapping[str, float],

@@ -5,6 +5,7 @@ from __future__ import annotations
 from alembic import context
 from sqlalchemy import engine_from_config, pool
 
+from service.settings import get_settings
 from service.tables import Base
 
 config = context.config
@@ -14,8 +15,6 @@ def _url() -> str:
     url = config.get_main_option("sqlalchemy.url")
     if url:
         return url
-    from service.settings import get_settings
-
     return get_settings().resolved_database_url
 
 

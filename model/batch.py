@@ -64,7 +64,8 @@ class BatchResult:
 
     def has_warning(self, code: str) -> npt.NDArray[np.bool_]:
         """Which scenes carry the warning ``code``."""
-        return (self.warning_flags & warning_bit(code)) != 0
+        flagged: npt.NDArray[np.bool_] = (self.warning_flags & warning_bit(code)) != 0
+        return flagged
 
 
 def evaluate_batch(

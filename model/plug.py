@@ -108,7 +108,8 @@ class PlugKernel:
     @cached_property
     def min_annulus_m2(self) -> Array:
         """Smallest R_c² − R_s² on each piece (at an end: it has no interior minimum) [m²]"""
-        return self.annulus_ends_m2.min(axis=1)
+        smallest: Array = self.annulus_ends_m2.min(axis=1)
+        return smallest
 
     @cached_property
     def straight_weight_m3(self) -> Array:
@@ -142,7 +143,7 @@ class PlugKernel:
     @cached_property
     def alpha_deg(self) -> list[float]:
         """Case half-angle of each piece, as floats [deg]"""
-        return np.degrees(self.alpha_rad).tolist()
+        return [float(a) for a in np.degrees(self.alpha_rad)]
 
     @property
     def count(self) -> int:

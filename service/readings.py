@@ -5,8 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from sqlalchemy import Connection, text
+from sqlalchemy.orm import Session
 
-from core.channels import BY_CODE
+from core.channels import BY_CODE, BY_NAME, SOURCES
+from core.clock import from_us
+from service.errors import FieldProblem, InvalidInputError
+from service.feeders import get_feeder
+from service.schemas import Bucket, Point, ReadingsPublic
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,3 +68,29 @@ def latest_per_channel(conn: Connection, feeder_id: int, at_us: int) -> dict[int
         if point is not None:
             found[code] = point
     return found
+
+
+def channel_code(name: str, field: str = "query.channel") -> int:
+    """The stored code of channel ``name``; a 422 naming ``field`` for an unknown one."""
+    channel = BY_NAME.get(name)
+    if channel is None:
+        raise InvalidInputError([FieldProblem(field, f"unknown channel {name!r}; "
+                                              f"known: {', '.join(BY_NAME)}")])
+    return channel.code
+
+
+def query_readings(session: Session, feeder_id: int, channel: str, start_us: int, end_us: int,
+                   bucket_us: int | None, limit: int) -> ReadingsPublic:
+    """A channel's raw points over [start, end), or its buckets of ``bucket_us`` [µs]."""
+    get_feeder(session, feeder_id)
+    code = channel_code(channel)
+    conn = session.connection()
+    if bucket_us is None:
+        points = [Point(time=from_us(p.ts_us), value=p.value, source=SOURCES[p.source])
+                  for p in raw_points(conn, feeder_id, code, start_us, end_us, limit)]
+        return ReadingsPublic(feeder_id=feeder_id, channel=channel, points=points)
+    buckets = [Bucket(start=from_us(b.start_us), min=b.min, max=b.max, mean=b.mean,
+                      count=b.count)
+               for b in bucketed(conn, feeder_id, code, start_us, end_us, bucket_us)]
+    return ReadingsPublic(feeder_id=feeder_id, channel=channel, buckets=buckets,
+                          bucket_s=bucket_us / 1e6)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from datetime import UTC, datetime, timedelta
 
 from fastapi.testclient import TestClient
@@ -24,7 +25,7 @@ def iso(seconds: float) -> str:
 
 
 def post(client: TestClient, headers: dict[str, str], fid: int,
-         rows: list[tuple[float, str, float]]) -> None:
+         rows: Sequence[tuple[float, str, float]]) -> None:
     for i in range(0, len(rows), 5000):
         r = client.post("/v1/readings", headers=headers, json={"readings": [
             {"feeder_id": fid, "time": iso(t), "channel": c, "value": v}

@@ -1,17 +1,32 @@
-"""Shared scene builders and Hypothesis strategies for the model tests."""
+"""Shared fixtures: scene builders and Hypothesis strategies for the model tests; databases on
+both engines, the app and API keys for the service tests."""
 
 from __future__ import annotations
 
 import math
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
 
-from hypothesis import HealthCheck, settings
+import hypothesis
+import psycopg
+import pytest
+from fastapi.testclient import TestClient
+from hypothesis import HealthCheck, reject
 from hypothesis import strategies as st
+from sqlalchemy import text
 
 from model import Feedstock, Geometry, ModelInputError, Node, Scene
+from service.api.app import create_app
+from service.auth import create_key
+from service.db import make_engine, session_factory, upgrade
+from service.runtime import build_runtime
+from service.settings import Settings
 
-settings.register_profile("ci", deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                       HealthCheck.filter_too_much])
-settings.load_profile("ci")
+hypothesis.settings.register_profile("ci", deadline=None, suppress_health_check=[
+    HealthCheck.too_slow, HealthCheck.filter_too_much])
+hypothesis.settings.load_profile("ci")
 
 
 def straight_geometry(case_m: float = 0.0381, shaft_m: float = 0.0159, plug_m: float = 0.17,
@@ -67,8 +82,6 @@ def geometries(draw: st.DrawFn) -> Geometry:
     try:
         return Geometry(nodes, hopper, flight, pitch, draw(st.floats(0.0, 0.008)))
     except ModelInputError:
-        from hypothesis import reject
-
         reject()
 
 
@@ -83,15 +96,6 @@ backpressures = st.floats(1e3, 2e6)
 
 
 # ------------------------------------------------------------------ storage and service
-
-import uuid  # noqa: E402
-from collections.abc import Iterator  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import psycopg  # noqa: E402
-import pytest  # noqa: E402
-from fastapi.testclient import TestClient  # noqa: E402
-from sqlalchemy import text  # noqa: E402
 
 PG_ADMIN_DSN = "host=127.0.0.1 port=5432 user=postgres dbname=test"
 
@@ -123,8 +127,6 @@ def sqlite_url(tmp_path_factory: pytest.TempPathFactory) -> str:
 @pytest.fixture(scope="session", params=["sqlite", "postgresql"])
 def migrated_url(request: pytest.FixtureRequest) -> str:
     """A database URL on each engine, migrated to head once per session."""
-    from service.db import upgrade
-
     url: str = request.getfixturevalue(f"{request.param}_url")
     upgrade(url)
     return url
@@ -139,8 +141,6 @@ TABLES = ("delivery_attempts", "outbox", "webhook_subscriptions", "rule_state", 
 def db_url(migrated_url: str) -> Iterator[str]:
     """The migrated database, emptied after each test."""
     yield migrated_url
-    from service.db import make_engine
-
     engine = make_engine(migrated_url)
     with engine.begin() as conn:
         if engine.dialect.name == "postgresql":
@@ -152,52 +152,44 @@ def db_url(migrated_url: str) -> Iterator[str]:
 
 
 @pytest.fixture
-def settings(db_url: str, tmp_path: Path) -> object:
-    from service.settings import Settings
-
+def settings(db_url: str, tmp_path: Path) -> Settings:
     return Settings(database_url=db_url, data_dir=tmp_path, max_body_bytes=4 * 1024 * 1024)
 
 
 @pytest.fixture
-def client(settings: object) -> Iterator[TestClient]:
-    from service.api.app import create_app
-    from service.runtime import build_runtime
-
-    runtime = build_runtime(settings)  # type: ignore[arg-type]
+def client(settings: Settings) -> Iterator[TestClient]:
+    runtime = build_runtime(settings)
     with TestClient(create_app(runtime)) as test_client:
         yield test_client
     runtime.close()
 
 
-def make_key(settings: object, *scopes: str) -> dict[str, str]:
+def make_key(settings: Settings, *scopes: str) -> dict[str, str]:
     """Authorization headers for a fresh key with ``scopes``."""
-    from service.auth import create_key
-    from service.db import make_engine, session_factory
-
-    engine = make_engine(settings.resolved_database_url)  # type: ignore[attr-defined]
+    engine = make_engine(settings.resolved_database_url)
     with session_factory(engine)() as session:
-        key = create_key(session, "test", scopes, settings.secret_key)  # type: ignore[attr-defined]
+        key = create_key(session, "test", scopes, settings.secret_key)
         session.commit()
     engine.dispose()
     return {"Authorization": f"Bearer {key}"}
 
 
 @pytest.fixture
-def admin(settings: object) -> dict[str, str]:
+def admin(settings: Settings) -> dict[str, str]:
     return make_key(settings, "admin")
 
 
 @pytest.fixture
-def reader(settings: object) -> dict[str, str]:
+def reader(settings: Settings) -> dict[str, str]:
     return make_key(settings, "read")
 
 
 @pytest.fixture
-def ingester(settings: object) -> dict[str, str]:
+def ingester(settings: Settings) -> dict[str, str]:
     return make_key(settings, "ingest")
 
 
-DEMO_GEOMETRY_JSON = {
+DEMO_GEOMETRY_JSON: dict[str, Any] = {
     "nodes": [{"x_m": 0.0, "case_radius_m": 0.0381, "shaft_radius_m": 0.0159},
               {"x_m": 0.25, "case_radius_m": 0.0381, "shaft_radius_m": 0.0159},
               {"x_m": 0.33, "case_radius_m": 0.0245, "shaft_radius_m": 0.0159},
@@ -211,7 +203,7 @@ FEEDSTOCK_JSON = {"name": "corn stover", "wall_friction_angle_deg": 21.8,
 
 
 @pytest.fixture
-def feeder(client: TestClient, admin: dict[str, str]) -> dict[str, object]:
+def feeder(client: TestClient, admin: dict[str, str]) -> dict[str, Any]:
     """A feeder with a feedstock, created through the API."""
     fs = client.post("/v1/feedstocks", json=FEEDSTOCK_JSON, headers=admin)
     assert fs.status_code == 201, fs.text
@@ -219,17 +211,17 @@ def feeder(client: TestClient, admin: dict[str, str]) -> dict[str, object]:
             "feedstock_id": fs.json()["id"], "max_plug_pressure_pa": 5e6}
     made = client.post("/v1/feeders", json=body, headers=admin)
     assert made.status_code == 201, made.text
-    result: dict[str, object] = made.json()
+    result: dict[str, Any] = made.json()
     return result
 
 
 @pytest.fixture
 def calibrated(client: TestClient, admin: dict[str, str], ingester: dict[str, str],
-               feeder: dict[str, object]) -> dict[str, object]:
+               feeder: dict[str, Any]) -> dict[str, Any]:
     """The feeder after 10 healthy minutes and a calibration over them."""
     from alarm_fixtures import healthy, iso, post
 
-    fid = int(feeder["id"])  # type: ignore[call-overload]
+    fid = int(feeder["id"])
     post(client, ingester, fid, healthy(0, 600))
     r = client.post(f"/v1/feeders/{fid}/calibration", headers=admin,
                     json={"start": iso(0), "end": iso(600)})

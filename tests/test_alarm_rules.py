@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import pytest
 
 from service.alarms import lifecycle
@@ -24,7 +26,8 @@ def context(k: float | None = 0.25, spread: float | None = 0.02,
                          k=k, spread=spread, rules=rule_configs(overrides))
 
 
-def feed(ev: Evaluator, ctx: FeederContext, rows: list[tuple[float, str, float]]) -> list[Outcome]:
+def feed(ev: Evaluator, ctx: FeederContext,
+         rows: Sequence[tuple[float, str, float]]) -> list[Outcome]:
     out: list[Outcome] = []
     for t_s, channel, value in rows:
         out += ev.step(ctx, channel, int(t_s * S), value, wall_us=int(t_s * S))
@@ -38,7 +41,7 @@ def conditions(outcomes: list[Outcome], rule: str) -> list[tuple[float, bool]]:
 def test_torque_high_obeys_on_delay_off_delay_and_deadband() -> None:
     """Limit 0.8 × 2000 = 1600 N·m; on-delay 2 s, off-delay 5 s, deadband 5 % (clear < 1520)."""
     ev, ctx = Evaluator(), context(k=None)
-    rows = [(0, "reactor_pressure_pa", 2e5)]
+    rows: list[tuple[float, str, float]] = [(0, "reactor_pressure_pa", 2e5)]
     rows += [(t, "screw_torque_nm", 1700.0) for t in (1.0, 2.0, 2.9)]   # 1.9 s: not yet
     rows += [(t, "screw_torque_nm", 1500.0) for t in (3.0,)]          # a dip resets the delay
     rows += [(t, "screw_torque_nm", 1700.0) for t in (4.0, 5.0, 6.0)]  # ≥ 2 s: activates at 6

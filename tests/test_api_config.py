@@ -70,7 +70,7 @@ def test_feeder_crud_and_feedstock_history(client: TestClient, admin: dict[str, 
 
 def test_invalid_geometry_is_a_422_with_the_field_path(client: TestClient,
                                                        admin: dict[str, str]) -> None:
-    nodes = [dict(n) for n in DEMO_GEOMETRY_JSON["nodes"]]  # type: ignore[call-overload]
+    nodes = [dict(n) for n in DEMO_GEOMETRY_JSON["nodes"]]
     nodes[2]["x_m"] = 0.1
     body = {"name": "bad", "geometry": {**DEMO_GEOMETRY_JSON, "nodes": nodes},
             "drive": DRIVE_JSON}

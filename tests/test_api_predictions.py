@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -19,7 +20,7 @@ def at(seconds: float) -> str:
 
 
 def post(client: TestClient, headers: dict[str, str], fid: int,
-         rows: list[tuple[float, str, float]]) -> None:
+         rows: Sequence[tuple[float, str, float]]) -> None:
     r = client.post("/v1/readings", json={"readings": [
         {"feeder_id": fid, "time": at(s), "channel": c, "value": v} for s, c, v in rows]},
         headers=headers)

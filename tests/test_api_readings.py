@@ -32,7 +32,9 @@ def raw(client: TestClient, headers: dict[str, str], fid: int, channel: str,
     r = client.get(f"/v1/feeders/{fid}/readings", params=query, headers=headers)
     assert r.status_code == 200, r.text
     body: dict[str, Any] = r.json()
-    return body["points"] if body["points"] is not None else body["buckets"]
+    rows: list[dict[str, Any]] = body["points"] if body["points"] is not None \
+        else body["buckets"]
+    return rows
 
 
 def test_batch_is_stored_and_resends_are_duplicates(client: TestClient, ingester: dict[str, str],

@@ -23,8 +23,7 @@ from uuid import uuid4
 import can
 import pytest
 
-from adapters import adapter_class
-from adapters.base import AdapterConfigError, AdapterOptions, Reading, TransportError
+from adapters import AdapterConfigError, AdapterOptions, Reading, TransportError, adapter_class
 from adapters.can import (
     DEFAULT_DBC,
     DEMO_SIGNALS,
@@ -77,8 +76,8 @@ def physical(message: str, signal: str, raw: int) -> float:
     """What the DBC makes of a raw value, then the demo mapping's scale and offset."""
     dbc = DB.get_message_by_name(message).get_signal_by_name(signal)
     mapping = {**DEMO_SIGNALS, **EEC1_SIGNALS}[f"{message}.{signal}"]
-    return ((raw * dbc.scale + dbc.offset) * mapping.get("scale", 1.0)
-            + mapping.get("offset", 0.0))
+    return float((raw * dbc.scale + dbc.offset) * mapping.get("scale", 1.0)
+                 + mapping.get("offset", 0.0))
 
 
 def decoder(**overrides: Any) -> Decoder:

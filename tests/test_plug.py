@@ -42,7 +42,8 @@ def eq59_growth(phi_w: float, phi_i: float, alpha: float, rc: float, rs: float) 
     """Eq. 59's g written out in the test, D_c = D_s = 1."""
     a, b = taper_coefficients(phi_w, phi_i, alpha)
     t = math.tan(alpha)
-    return 2 * (a * rc * t + b * rc + psi_w(phi_w, phi_i) * rs - rc * t) / (rc**2 - rs**2)
+    return float(2 * (a * rc * t + b * rc + psi_w(phi_w, phi_i) * rs - rc * t)
+                 / (rc**2 - rs**2))
 
 
 @pytest.mark.parametrize(("phi_w", "phi_i"), [(0.291, 1.134), (0.381, 0.873), (0.381, 1.134)])

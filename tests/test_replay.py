@@ -20,8 +20,7 @@ from uuid import uuid4
 import can
 import pytest
 
-from adapters import adapter_class
-from adapters.base import AdapterConfigError, AdapterOptions, Reading
+from adapters import AdapterConfigError, AdapterOptions, Reading, adapter_class
 from adapters.can import DEMO_SIGNALS, CanAdapter
 from adapters.replay import MAX_GAP_S, ReplayAdapter, open_log
 

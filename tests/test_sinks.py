@@ -6,13 +6,14 @@ import re
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
 import httpx
 
-from adapters.base import Reading
+from adapters import Reading
 from adapters.sinks import HttpSink
 from service.db import upgrade
 from service.demo import seed_demo
@@ -100,7 +101,7 @@ def test_a_failing_sink_loses_nothing() -> None:
     got: list[Reading] = []
     calls = {"n": 0}
 
-    def flaky(batch: Any) -> None:
+    def flaky(batch: Sequence[Reading]) -> None:
         calls["n"] += 1
         if calls["n"] <= 2:
             raise RuntimeError("database unavailable")

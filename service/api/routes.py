@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import re
 from datetime import datetime, timedelta
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
 from pydantic import AwareDatetime
 
-from core.channels import BY_NAME, SOURCES
-from core.clock import from_us, now_us, to_us
+from core.clock import now_us, to_us
 from model.scene_io import SceneIn
 from service.api.deps import AdminScope, IngestScope, ReadScope, SessionDep, State
-from service.api.params import PathId, time_window
-from service.errors import FieldProblem, InvalidInputError
+from service.api.params import PathId, bucket_us, time_window
 from service.feeders import (
     assign_feedstock,
     assignment_public,
@@ -34,11 +31,10 @@ from service.feeders import (
 )
 from service.modelling import evaluate_scene
 from service.predictions import predict, prediction_history
-from service.readings import bucketed, raw_points
+from service.readings import query_readings
 from service.schemas import (
     AssignmentCreate,
     AssignmentPublic,
-    Bucket,
     FeederCreate,
     FeederPublic,
     FeederStatusPublic,
@@ -48,7 +44,6 @@ from service.schemas import (
     FeedstockUpdate,
     IngestPublic,
     ModelResultPublic,
-    Point,
     PredictionHistoryPublic,
     PredictionPublic,
     ReadingsBatch,
@@ -161,34 +156,8 @@ def readings_ingest(body: ReadingsBatch, state: State) -> IngestPublic:
                         duplicates=result.duplicates, derived=result.derived)
 
 
-_DURATION = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ms|s|m|h|d)?\s*$")
-_UNIT_S = {"ms": 1e-3, "s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0, None: 1.0}
-
-
-def bucket_us(text: str) -> int:
-    """A bucket width [µs] from ``10s``, ``5m`` ... (at least 1 µs)."""
-    return max(1, round(parse_bucket_s(text) * 1e6))
-
-
-def parse_bucket_s(text: str) -> float:
-    """A bucket width: seconds, or a number with ms, s, m, h or d (``10s``, ``5m``)."""
-    match = _DURATION.match(text)
-    if not match or float(match.group(1)) <= 0:
-        raise InvalidInputError([FieldProblem("query.bucket", f"{text!r} is not a positive "
-                                              "duration like 500ms, 10s, 5m, 1h")])
-    return float(match.group(1)) * _UNIT_S[match.group(2)]
-
-
 def _window(start: datetime | None, end: datetime | None) -> tuple[int, int]:
     return time_window(start, end, timedelta(hours=1))
-
-
-def _channel(name: str) -> int:
-    channel = BY_NAME.get(name)
-    if channel is None:
-        raise InvalidInputError([FieldProblem("query.channel", f"unknown channel {name!r}; "
-                                              f"known: {', '.join(BY_NAME)}")])
-    return channel.code
 
 
 @router.get("/feeders/{feeder_id}/readings", dependencies=[ReadScope], tags=["readings"])
@@ -199,20 +168,10 @@ def readings_query(
     bucket: Annotated[str | None, Query(description="Downsample: 500ms, 10s, 5m, 1h")] = None,
     limit: Annotated[int, Query(ge=1, le=100_000, description="Most raw points")] = 10_000,
 ) -> ReadingsPublic:
-    get_feeder(session, feeder_id)
-    code = _channel(channel)
+    """Raw readings, or min/max/mean/count per bucket computed in the database."""
     start_us, end_us = _window(start, end)
-    conn = session.connection()
-    if bucket is None:
-        points = [Point(time=from_us(p.ts_us), value=p.value, source=SOURCES[p.source])
-                  for p in raw_points(conn, feeder_id, code, start_us, end_us, limit)]
-        return ReadingsPublic(feeder_id=feeder_id, channel=channel, points=points)
-    width_us = bucket_us(bucket)
-    rows = bucketed(conn, feeder_id, code, start_us, end_us, width_us)
-    buckets = [Bucket(start=from_us(b.start_us), min=b.min, max=b.max, mean=b.mean,
-                      count=b.count) for b in rows]
-    return ReadingsPublic(feeder_id=feeder_id, channel=channel, buckets=buckets,
-                          bucket_s=width_us / 1e6)
+    width_us = bucket_us(bucket) if bucket is not None else None
+    return query_readings(session, feeder_id, channel, start_us, end_us, width_us, limit)
 
 
 # -------------------------------------------------------------------------- predictions

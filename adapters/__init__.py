@@ -13,10 +13,12 @@ from __future__ import annotations
 import importlib
 
 from adapters.base import (
+    DEFAULT_POLICY,
     Adapter,
     AdapterConfigError,
     AdapterError,
     AdapterOptions,
+    AdapterPolicy,
     Sink,
     TransportError,
 )
@@ -45,5 +47,5 @@ def adapter_class(name: str) -> type[Adapter]:
     return loaded
 
 
-__all__ = ["ADAPTERS", "Adapter", "AdapterConfigError", "AdapterError", "AdapterOptions",
-           "Reading", "Sink", "TransportError", "adapter_class"]
+__all__ = ["ADAPTERS", "DEFAULT_POLICY", "Adapter", "AdapterConfigError", "AdapterError",
+           "AdapterOptions", "AdapterPolicy", "Reading", "Sink", "TransportError", "adapter_class"]

@@ -13,6 +13,7 @@ from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar, Protocol
 
 from core.channels import NAMES as CHANNELS
@@ -38,6 +39,18 @@ class Sink(Protocol):
     """Where readings go: the local ingest pipeline, or the HTTP client with its spool."""
 
     def __call__(self, readings: Sequence[Reading], /) -> None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class AdapterPolicy:
+    """What the host lets an adapter's configuration reach (a feeder's configuration comes
+    over the API from an admin key: it must not name any file on the server)."""
+
+    dbc_dir: Path | None = None
+    """The directory a CAN DBC must lie in; None: the shipped ``adapters/dbc``"""
+
+
+DEFAULT_POLICY = AdapterPolicy()
 
 
 @dataclass
@@ -70,16 +83,19 @@ class Adapter(ABC):
     # -------------------------------------------------------------- configuration
 
     @classmethod
-    def check_config(cls, config: Mapping[str, Any]) -> None:
-        """Validate ``config`` as a feeder's JSON holds it (``feeder_id`` included); raise
-        :class:`AdapterConfigError` naming the field. Adapters a feeder cannot run refuse."""
+    def check_config(cls, config: Mapping[str, Any],
+                     policy: AdapterPolicy = DEFAULT_POLICY) -> None:
+        """Validate ``config`` as a feeder's JSON holds it (``feeder_id`` included) within
+        ``policy``; raise :class:`AdapterConfigError` naming the field. Adapters a feeder
+        cannot run refuse."""
         raise AdapterConfigError(f"adapter: {cls.name!r} cannot run from a feeder's "
                                  "configuration")
 
     @classmethod
-    def from_config(cls, sink: Sink, config: Mapping[str, Any]) -> Adapter:
+    def from_config(cls, sink: Sink, config: Mapping[str, Any],
+                    policy: AdapterPolicy = DEFAULT_POLICY) -> Adapter:
         """The adapter a feeder's configuration describes, feeding ``sink``."""
-        cls.check_config(config)
+        cls.check_config(config, policy)
         raise AdapterConfigError(f"adapter: {cls.name!r} cannot run from a feeder's "
                                  "configuration")
 

@@ -25,12 +25,21 @@ import cantools
 from cantools.database.can import Database
 from cantools.database.can import Message as DbcMessage
 from cantools.database.errors import UnsupportedDatabaseFormatError
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+)
 
 from adapters.base import (
+    DEFAULT_POLICY,
     Adapter,
     AdapterConfigError,
     AdapterOptions,
+    AdapterPolicy,
     Sink,
     TransportError,
 )
@@ -38,6 +47,7 @@ from core.channels import BY_NAME
 from core.channels import NAMES as CHANNELS
 from core.clock import EARLIEST
 from core.drive import DEMO_DRIVE, DEMO_RATED_CURRENT_A
+from core.limits import FUTURE_TOLERANCE_S
 from core.reading import Reading
 
 log = logging.getLogger("plugwatch.adapters.can")
@@ -50,6 +60,14 @@ DEFAULT_CHANNEL: dict[str, str] = {"virtual": "plugwatch", "socketcan": "can0",
                                    "udp_multicast": "239.74.163.2"}
 """python-can's own udp_multicast default is an IPv6 group, which loses every frame on a
 loopback-only host without a word; its IPv4 group works once the interface is set up"""
+BUS_OPTIONS: dict[str, frozenset[str]] = {
+    "virtual": frozenset({"receive_own_messages", "rx_queue_size", "preserve_timestamps"}),
+    "socketcan": frozenset({"receive_own_messages", "local_loopback", "fd",
+                            "ignore_rx_error_frames"}),
+    "udp_multicast": frozenset({"port", "hop_limit", "fd"}),
+}
+"""The ``can.Bus`` keyword arguments each interface's python-can class knows (4.x); anything
+else a configuration passes is refused, as are values that are not booleans or integers"""
 HARDWARE_FILTERING: frozenset[str] = frozenset({"socketcan"})
 """Interfaces that filter in the kernel; elsewhere python-can filters in Python, which is slower
 than the decoder's own lookup and would also drop error frames"""
@@ -119,18 +137,47 @@ class CanConfig(BaseModel):
     channel: str | None = Field(None, description="can0; a virtual bus name; an IPv4 group")
     bitrate: int = Field(1_000_000, gt=0, description="[bit/s]; socketcan takes it from "
                          "`ip link`, not from here")
-    dbc: Path | None = Field(None, description="DBC file; default the shipped plugwatch.dbc")
+    dbc: Path | None = Field(None, description="DBC file, inside the DBC directory (relative "
+                             "to it, or absolute); default the shipped plugwatch.dbc")
     signals: dict[str, SignalMap] = Field(min_length=1, description='"MESSAGE.SIGNAL" → map')
     hardware_filters: bool | None = Field(None, description="default: where the kernel "
                                           "filters (socketcan)")
-    bus_options: dict[str, Any] = Field(default_factory=dict,
-                                        description="More keyword arguments for can.Bus")
+    bus_options: dict[str, Any] = Field(
+        default_factory=dict, description="More keyword arguments for can.Bus, among those the "
+        "interface knows (BUS_OPTIONS)")
+
+    @field_validator("dbc")
+    @classmethod
+    def _inside_dbc_dir(cls, dbc: Path | None, info: ValidationInfo) -> Path | None:
+        if dbc is None:
+            return None
+        policy = (info.context or {}).get("policy", DEFAULT_POLICY)
+        folder = (policy.dbc_dir or DEFAULT_DBC.parent).resolve()
+        resolved = (folder / dbc).resolve()
+        if not resolved.is_relative_to(folder):
+            raise ValueError(f"must lie in the DBC directory {folder} (PLUGWATCH_CAN_DBC_DIR)")
+        return resolved
+
+    @field_validator("bus_options")
+    @classmethod
+    def _known_options(cls, options: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        known = BUS_OPTIONS.get(info.data.get("interface", ""), frozenset())
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ValueError(f"{', '.join(unknown)}: not an option of this interface; known: "
+                             f"{', '.join(sorted(known)) or 'none'}")
+        odd = sorted(k for k, v in options.items() if not isinstance(v, bool | int))
+        if odd:
+            raise ValueError(f"{', '.join(odd)}: must be a boolean or an integer")
+        return options
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> CanConfig:
-        """Validate ``data``; a bad field raises :class:`AdapterConfigError` naming it."""
+    def from_dict(cls, data: Mapping[str, Any], policy: AdapterPolicy = DEFAULT_POLICY
+                  ) -> CanConfig:
+        """Validate ``data`` within ``policy``; a bad field raises :class:`AdapterConfigError`
+        naming it."""
         try:
-            config = cls.model_validate(dict(data))
+            config = cls.model_validate(dict(data), context={"policy": policy})
         except ValidationError as error:
             detail = error.errors()[0]
             field = ".".join(str(p) for p in detail["loc"]) or "config"
@@ -279,8 +326,11 @@ class Decoder:
         return value
 
     def _time(self, msg: can.Message) -> datetime | None:
-        if not msg.timestamp >= EARLIEST_S:  # also NaN
-            self._count("bad_timestamp", msg, f"timestamp {msg.timestamp!r} before 2000")
+        """The frame's time, if the service would take it: after 2000, and not further ahead
+        of this machine's clock than the service's default tolerance."""
+        if not EARLIEST_S <= msg.timestamp <= time.time() + FUTURE_TOLERANCE_S:  # also NaN
+            self._count("bad_timestamp", msg, f"timestamp {msg.timestamp!r} before 2000 or "
+                        f"more than {FUTURE_TOLERANCE_S:g} s ahead of the clock")
             return None
         return datetime.fromtimestamp(msg.timestamp, UTC)
 
@@ -370,12 +420,14 @@ class CanAdapter(Adapter):
         self._bus_off = False
 
     @classmethod
-    def check_config(cls, config: Mapping[str, Any]) -> None:
-        CanConfig.from_dict(config)
+    def check_config(cls, config: Mapping[str, Any],
+                     policy: AdapterPolicy = DEFAULT_POLICY) -> None:
+        CanConfig.from_dict(config, policy)
 
     @classmethod
-    def from_config(cls, sink: Sink, config: Mapping[str, Any]) -> CanAdapter:
-        return cls(sink, config=CanConfig.from_dict(config))
+    def from_config(cls, sink: Sink, config: Mapping[str, Any],
+                    policy: AdapterPolicy = DEFAULT_POLICY) -> CanAdapter:
+        return cls(sink, config=CanConfig.from_dict(config, policy))
 
     def open(self) -> None:
         self._bus_off = False

@@ -1,22 +1,34 @@
 """CLI commands that run adapters: ``simulate``, ``replay``, ``ingest can``.
 
 Each adapter feeds either the local database's ingest pipeline (no ``--url``) or a remote
-service over HTTP (``--url`` and an ``ingest`` key), spooling while it is unreachable.
+service over HTTP (``--url`` and an ``ingest`` key), spooling while it is unreachable. At the
+end each prints what the adapter saw and what became of its readings (the sink's ``stored``,
+``duplicates``, ``conflicts``, ``rejected``, ``spooled``), and exits 1 when any reading was
+rejected, still waits in the spool, or the log could not be read to its end.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import threading
+from collections import Counter
 
-from adapters.base import Adapter, AdapterConfigError, Sink
+from adapters.base import Adapter, AdapterConfigError, AdapterPolicy, Sink
 from adapters.can import CanAdapter, CanConfig
 from adapters.replay import ReplayAdapter
 from adapters.sim_can import CanSendSink, demo_can_config
 from adapters.simulator import PlantConfig, SimulatorAdapter
-from adapters.sinks import HttpSink
+from adapters.sinks import SUMMARY, HttpSink
 from service.runtime import build_runtime
+from service.settings import load_settings
+from service.sinks import PipelineSink
+
+EXIT_INCOMPLETE = 1
+"""Exit code when readings were rejected, left in the spool, or left unread in the log"""
+UNREAD = ("log_read_errors",)
+"""Adapter counters that mean the input was not read to its end"""
 
 
 def can_config(args: argparse.Namespace, feeder_id: int = 1) -> CanConfig:
@@ -33,7 +45,7 @@ def can_config(args: argparse.Namespace, feeder_id: int = 1) -> CanConfig:
         data["interface"] = args.can_interface
     if args.can_channel:
         data["channel"] = args.can_channel
-    return CanConfig.from_dict(data)
+    return CanConfig.from_dict(data, AdapterPolicy(dbc_dir=load_settings().can_dbc_dir))
 
 
 def make_sink(args: argparse.Namespace) -> Sink:
@@ -67,7 +79,22 @@ def run(args: argparse.Namespace) -> int:
         close = getattr(adapter.sink, "close", None)
         if close is not None:
             close()
-    print(json.dumps({k: v for k, v in sorted(counters.items())}))
+    return report(counters, adapter.sink)
+
+
+def report(counters: Counter[str], sink: Sink) -> int:
+    """Print the adapter's and the sink's counters; the exit code says whether every reading
+    read reached the service."""
+    summary = sink.summary() if isinstance(sink, HttpSink | PipelineSink) else {}
+    outcome = {name: summary.get(name, 0) for name in SUMMARY} if summary else {}
+    print(json.dumps({"adapter": dict(sorted(counters.items())), "sink": outcome}))
+    missing = {name: n for name, n in (("rejected", outcome.get("rejected", 0)),
+                                       ("spooled", outcome.get("spooled", 0)),
+                                       *((k, counters[k]) for k in UNREAD)) if n}
+    if missing:
+        print("plugwatch: incomplete: " + ", ".join(f"{n} {name}" for name, n in
+                                                   missing.items()), file=sys.stderr)
+        return EXIT_INCOMPLETE
     return 0
 
 

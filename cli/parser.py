@@ -78,15 +78,35 @@ def _service_parsers(commands: Any) -> None:
                                    "plugwatch serve); options override the PLUGWATCH_WEBHOOK_* "
                                    "settings")
     for item in fields(DispatchConfig):
+        if item.name == "destinations":
+            continue  # a policy, not a number: PLUGWATCH_WEBHOOK_ALLOW_PRIVATE sets it
         kind = _seconds_list if item.name == "schedule_s" else type(item.default)
         dispatch.add_argument("--" + item.name.replace("_", "-"), type=kind, dest=item.name,
                               help=f"default: from settings, else {item.default}")
 
-    keys = commands.add_parser("keys", help="API keys")
-    keys.add_argument("action", choices=("create",))
-    keys.add_argument("--scope", action="append", required=True, choices=SCOPES,
-                      help="read, ingest or admin; repeat for several")
-    keys.add_argument("--name", default="cli", help="who or what the key is for")
+    keys = commands.add_parser("keys", help="API keys: create, list, revoke")
+    actions = keys.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    create = actions.add_parser("create", help="a new key, printed once")
+    create.add_argument("--scope", action="append", required=True, choices=SCOPES,
+                        help="read, operate, ingest or admin; repeat for several")
+    create.add_argument("--name", default="cli", help="who or what the key is for")
+    create.add_argument("--expires-in-days", type=_positive_days, metavar="DAYS",
+                        help="the key stops working after this many days [d]; never if absent")
+    listing = actions.add_parser("list", help="every key: prefix, name, scopes, created, "
+                                 "last used, expiry, revocation (never a secret)")
+    listing.add_argument("--json", action="store_true", help="JSON instead of a table")
+    revoke = actions.add_parser("revoke", help="revoke a key at once")
+    revoke.add_argument("key", help="its prefix (pw_<prefix>_...), the whole key, or its id")
+
+
+def _positive_days(text: str) -> float:
+    try:
+        days = float(text)
+    except ValueError:
+        days = float("nan")
+    if not days > 0 or days == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: a positive number of days")
+    return days
 
 
 def _seconds_list(text: str) -> tuple[float, ...]:

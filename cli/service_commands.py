@@ -5,21 +5,25 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import gc
+import json
 import signal
 import threading
 from collections.abc import Callable
+from datetime import datetime
 
 import uvicorn
 from sqlalchemy.engine import make_url
 
 from adapters.simulator import PlantConfig, SimulatorAdapter, scenario_named
+from core.clock import now_us
 from service.api.app import create_app
-from service.auth import create_key
+from service.auth import create_key, find_key, list_keys, revoke
 from service.background import Background
 from service.db import current_revision, downgrade, upgrade
 from service.demo import seed_demo
 from service.runtime import Runtime, build_runtime, dispatch_config, start_feeder_adapters
-from service.settings import Settings, load_settings
+from service.schemas import KeyPublic
+from service.settings import Settings, check_bind, load_settings
 from service.webhooks.worker import run_dispatch
 
 DEMO_SEGMENT_S = 3600.0
@@ -59,16 +63,44 @@ def database(settings: Settings, args: argparse.Namespace) -> int:
 
 
 def keys(runtime: Runtime, args: argparse.Namespace) -> int:
+    """``keys create`` prints the new key (once); ``list`` every key without its secret;
+    ``revoke`` stops one at once."""
     with runtime.sessions() as session:
-        key = create_key(session, args.name, args.scope, runtime.settings.secret_key)
+        if args.action == "create":
+            expires_us = (now_us() + round(args.expires_in_days * 86_400e6)
+                          if args.expires_in_days else None)
+            print(create_key(session, args.name, args.scope, runtime.settings.secret_key,
+                             expires_us))
+        elif args.action == "list":
+            listed = list_keys(session)
+            print(json.dumps([k.model_dump(mode="json") for k in listed], indent=2)
+                  if args.json else key_table(listed))
+        else:
+            revoked = revoke(session, find_key(session, args.key))
+            print(f"revoked {revoked.prefix} ({revoked.name}) at {revoked.revoked_at}")
         session.commit()
-    print(key)
     return 0
+
+
+def key_table(listed: list[KeyPublic]) -> str:
+    """Keys as a table for people (times in UTC, to the minute)."""
+    def at(moment: datetime | None) -> str:
+        return moment.strftime("%Y-%m-%d %H:%M") if moment is not None else "-"
+
+    rows = [("id", "prefix", "name", "scopes", "created", "last used", "expires", "status")]
+    rows += [(str(k.id), k.prefix, k.name, ",".join(k.scopes), at(k.created_at),
+              at(k.last_used_at), at(k.expires_at),
+              "active" if k.active else ("revoked" if k.revoked_at else "expired"))
+             for k in listed]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip()
+                     for r in rows)
 
 
 def serve(runtime: Runtime, args: argparse.Namespace) -> int:
     settings = runtime.settings
     host, port = args.host or settings.host, args.port or settings.port
+    check_bind(settings, host)
     app = create_app(runtime)
     extra: list[Callable[[threading.Event], object]] = []
     if args.demo:

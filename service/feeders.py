@@ -8,7 +8,7 @@ from sqlalchemy import delete, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from adapters import AdapterConfigError, adapter_class
+from adapters import DEFAULT_POLICY, AdapterConfigError, AdapterPolicy, adapter_class
 from core.clock import from_us, now_us
 from core.drive import Drive
 from model import Feedstock, Geometry, ModelInputError
@@ -50,7 +50,7 @@ def _check_feedstock(values: dict[str, Any]) -> None:
     try:
         Feedstock(*(values[f] for f in FEEDSTOCK_FIELDS))
     except ModelInputError as error:
-        raise InvalidInputError([FieldProblem(error.field.removeprefix("feedstock."),
+        raise InvalidInputError([FieldProblem("body." + error.field.removeprefix("feedstock."),
                                               error.reason)]) from None
 
 
@@ -58,13 +58,15 @@ def _check_geometry(geometry: GeometryIn) -> None:
     try:
         geometry.to_model()
     except ModelInputError as error:
-        raise InvalidInputError([FieldProblem(error.field, error.reason)]) from None
+        raise InvalidInputError([FieldProblem(f"body.{error.field}", error.reason)]) from None
 
 
-def _check_adapters(specs: list[AdapterSpec] | None, feeder_id: int) -> None:
+def _check_adapters(specs: list[AdapterSpec] | None, feeder_id: int,
+                    policy: AdapterPolicy) -> None:
     for i, spec in enumerate(specs or []):
         try:
-            adapter_class(spec.type).check_config({**spec.config, "feeder_id": feeder_id})
+            adapter_class(spec.type).check_config({**spec.config, "feeder_id": feeder_id},
+                                                  policy)
         except AdapterConfigError as error:
             raise InvalidInputError([FieldProblem(f"body.adapters[{i}].config",
                                                   str(error))]) from None
@@ -154,7 +156,8 @@ def feeder_public(session: Session, row: FeederRow) -> FeederPublic:
                         created_at=from_us(row.created_us))
 
 
-def create_feeder(session: Session, data: FeederCreate) -> FeederRow:
+def create_feeder(session: Session, data: FeederCreate,
+                  policy: AdapterPolicy = DEFAULT_POLICY) -> FeederRow:
     _check_geometry(data.geometry)
     row = FeederRow(name=data.name, geometry=data.geometry.model_dump(mode="json"),
                     trailing_flight=data.trailing_flight,
@@ -163,14 +166,15 @@ def create_feeder(session: Session, data: FeederCreate) -> FeederRow:
                     created_us=now_us(), **data.drive.model_dump())
     session.add(row)
     _flush_unique(session, f"feeder named {data.name!r}")
-    _check_adapters(data.adapters, row.id)
+    _check_adapters(data.adapters, row.id, policy)
     if data.feedstock_id is not None:
         # the feedstock a feeder is configured with also covers data older than the config
         assign_feedstock(session, row.id, data.feedstock_id, 0, "initial")
     return row
 
 
-def update_feeder(session: Session, feeder_id: int, data: FeederUpdate) -> FeederRow:
+def update_feeder(session: Session, feeder_id: int, data: FeederUpdate,
+                  policy: AdapterPolicy = DEFAULT_POLICY) -> FeederRow:
     row = get_feeder(session, feeder_id)
     if data.geometry is not None:
         _check_geometry(data.geometry)
@@ -182,7 +186,7 @@ def update_feeder(session: Session, feeder_id: int, data: FeederUpdate) -> Feede
         if key in data.model_fields_set:
             setattr(row, key, getattr(data, key))
     if "adapters" in data.model_fields_set:
-        _check_adapters(data.adapters, row.id)
+        _check_adapters(data.adapters, row.id, policy)
         row.adapters = [a.model_dump() for a in data.adapters] if data.adapters else None
     _flush_unique(session, f"feeder named {data.name!r}")
     return row

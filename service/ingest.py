@@ -1,12 +1,16 @@
 """The one ingest pipeline every reading takes (HTTP, CAN, replay, simulator).
 
 validate → drive conversion → bulk store → hooks (the alarm engine) — one transaction per batch:
-either every reading of a batch is stored, or none is. A re-sent reading (same feeder, channel
-and time) is a no-op, counted as a duplicate.
+either every reading of a batch is stored, or none is. Stored readings are never overwritten: a
+re-sent reading (same feeder, channel and time) with the same value is a harmless retry, counted
+as a duplicate; with another value it is a conflict, reported with the value that stands. Both
+are found only when the bulk insert stored fewer rows than it was given, so a batch without
+re-sends pays nothing for it.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -23,10 +27,11 @@ from core.channels import (
     MOTOR_TORQUE,
     SCREW_TORQUE,
     SOURCE_CODE,
+    SOURCES,
 )
 from core.clock import EARLIEST_US, EPOCH, now_us, to_us
 from core.drive import Drive
-from core.limits import MAX_BATCH_READINGS
+from core.limits import FUTURE_TOLERANCE_S, MAX_BATCH_READINGS
 from service.errors import FieldProblem, InvalidInputError
 from service.feeders import drive_of
 from service.tables import FeederRow
@@ -58,12 +63,36 @@ class Reading(NamedTuple):
     source: int
 
 
+Key = tuple[int, int, int]
+"""(feeder_id, channel code, ts_us): what makes a reading unique"""
+
+
+@dataclass(frozen=True, slots=True)
+class Conflict:
+    """A reading not stored because its key holds another value (which stands)."""
+
+    index: int
+    reading: Reading
+    stored_value: float
+
+
+@dataclass(frozen=True, slots=True)
+class NotDerived:
+    """A motor_torque_pct reading whose screw_torque_nm was not stored, and why."""
+
+    index: int
+    reason: str
+
+
 @dataclass(frozen=True, slots=True)
 class IngestResult:
     received: int
     stored: int
     duplicates: int
+    """Re-sends with the value already stored (harmless retries)"""
+    conflicts: tuple[Conflict, ...]
     derived: int
+    not_derived: tuple[NotDerived, ...]
     readings: tuple[Reading, ...]
 
 
@@ -75,7 +104,7 @@ class IngestPipeline:
     """Validates, converts and stores batches of readings on one engine."""
 
     def __init__(self, engine: Engine, *, max_batch: int = MAX_BATCH_READINGS,
-                 future_tolerance_s: float = 300.0) -> None:
+                 future_tolerance_s: float = FUTURE_TOLERANCE_S) -> None:
         self.engine = engine
         self.max_batch = max_batch
         self.future_tolerance_us = int(future_tolerance_s * 1e6)
@@ -90,16 +119,61 @@ class IngestPipeline:
         with self.engine.begin() as conn:
             drives = self._drives(conn, {item.feeder_id for item in items})
             readings = self._validate(items, drives, field)
-            derived = [Reading(r.feeder_id, SCREW_TORQUE.code, r.ts_us,
-                               r.value * drives[r.feeder_id].screw_torque_per_pct_nm,
-                               DRIVE_SOURCE)
-                       for r in readings if r.channel == MOTOR_TORQUE.code]
+            motor, derived = _derive(readings, drives)
             stored = self._store(conn, readings)
+            conflicts = self._conflicts(conn, readings) if stored < len(readings) else []
             stored_derived = self._store(conn, derived) if derived else 0
+            not_derived = (self._not_derived(conn, derived, motor)
+                           if stored_derived < len(derived) else [])
             for hook in self.hooks:
-                hook(conn, readings + derived)
-        return IngestResult(len(items), stored, len(items) - stored, stored_derived,
+                hook(conn, _accepted(readings, conflicts, derived, motor, not_derived))
+        return IngestResult(len(items), stored, len(items) - stored - len(conflicts),
+                            tuple(conflicts), stored_derived, tuple(not_derived),
                             tuple(readings))
+
+    def _conflicts(self, conn: Connection, readings: list[Reading]) -> list[Conflict]:
+        """Readings whose key already holds another value (the slow path: some were not new)."""
+        stored = self._stored(conn, readings)
+        return [Conflict(i, r, stored[key][0]) for i, r in enumerate(readings)
+                if (key := (r.feeder_id, r.channel, r.ts_us)) in stored
+                and stored[key][0] != r.value]
+
+    def _not_derived(self, conn: Connection, derived: list[Reading],
+                     motor: list[int]) -> list[NotDerived]:
+        """Derived screw torque not stored: measured screw torque holds its key, or torque
+        derived from another motor_torque_pct value (a conflict). A retry says nothing."""
+        stored = self._stored(conn, derived)
+        out = []
+        for index, r in zip(motor, derived, strict=True):
+            value, source = stored.get((r.feeder_id, r.channel, r.ts_us), (r.value, DRIVE_SOURCE))
+            if source != DRIVE_SOURCE:
+                out.append(NotDerived(index, f"screw_torque_nm measured ({SOURCES[source]}) is "
+                                      "stored for this time; the measured value is kept"))
+            elif value != r.value:
+                out.append(NotDerived(index, "screw_torque_nm derived from another "
+                                      "motor_torque_pct value is stored for this time"))
+        return out
+
+    def _stored(self, conn: Connection, readings: Sequence[Reading]) -> dict[Key, tuple[float,
+                                                                                        int]]:
+        """The stored (value, source) of each key the readings name, in one query."""
+        raw: Any = conn.connection.dbapi_connection
+        if self._postgres:
+            with raw.cursor() as cur:
+                cur.execute("SELECT r.feeder_id, r.channel, r.ts_us, r.value, r.source FROM "
+                            "unnest(%s::integer[], %s::smallint[], %s::bigint[]) AS b(f, c, t) "
+                            "JOIN readings r ON r.feeder_id = b.f AND r.channel = b.c "
+                            "AND r.ts_us = b.t", ([r.feeder_id for r in readings],
+                                                  [r.channel for r in readings],
+                                                  [r.ts_us for r in readings]))
+                rows = cur.fetchall()
+        else:
+            keys = json.dumps([(r.feeder_id, r.channel, r.ts_us) for r in readings])
+            rows = raw.execute(
+                "SELECT r.feeder_id, r.channel, r.ts_us, r.value, r.source FROM json_each(?) b "
+                "JOIN readings r ON r.feeder_id = b.value ->> 0 AND r.channel = b.value ->> 1 "
+                "AND r.ts_us = b.value ->> 2", (keys,)).fetchall()
+        return {(f, c, t): (v, src) for f, c, t, v, src in rows}
 
     def _drives(self, conn: Connection, feeder_ids: set[int]) -> dict[int, Drive]:
         rows = Session(bind=conn).scalars(select(FeederRow).where(FeederRow.id.in_(feeder_ids)))
@@ -167,6 +241,27 @@ class IngestPipeline:
 
 class _Invalid(Exception):
     pass
+
+
+def _derive(readings: list[Reading], drives: dict[int, Drive]) -> tuple[list[int],
+                                                                        list[Reading]]:
+    """screw_torque_nm from every motor_torque_pct reading, with the batch indices of those."""
+    motor = [i for i, r in enumerate(readings) if r.channel == MOTOR_TORQUE.code]
+    return motor, [Reading(r.feeder_id, SCREW_TORQUE.code, r.ts_us,
+                           r.value * drives[r.feeder_id].screw_torque_per_pct_nm, DRIVE_SOURCE)
+                   for r in (readings[i] for i in motor)]
+
+
+def _accepted(readings: list[Reading], conflicts: list[Conflict], derived: list[Reading],
+              motor: list[int], not_derived: list[NotDerived]) -> list[Reading]:
+    """What the hooks see: the batch as it stands in the database (no value that was not
+    stored, whether sent or derived)."""
+    if not conflicts and not not_derived:
+        return readings + derived
+    refused = {c.index for c in conflicts}
+    underived = {n.index for n in not_derived}
+    return ([r for i, r in enumerate(readings) if i not in refused]
+            + [d for i, d in zip(motor, derived, strict=True) if i not in underived])
 
 
 def _all_valid(items: Sequence[RawReading], drives: dict[int, Drive], latest: int) -> list[Reading]:

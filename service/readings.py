@@ -11,7 +11,18 @@ from core.channels import BY_CODE, BY_NAME, SOURCES
 from core.clock import from_us
 from service.errors import FieldProblem, InvalidInputError
 from service.feeders import get_feeder
-from service.schemas import Bucket, Point, ReadingsPublic
+from service.ingest import IngestResult
+from service.schemas import (
+    Bucket,
+    ConflictPublic,
+    IngestPublic,
+    NotDerivedPublic,
+    Point,
+    ReadingsPublic,
+)
+
+ITEMS_SHOWN = 10
+"""Conflicts and underived readings listed in an ingest answer (all are counted)"""
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,3 +105,19 @@ def query_readings(session: Session, feeder_id: int, channel: str, start_us: int
                for b in bucketed(conn, feeder_id, code, start_us, end_us, bucket_us)]
     return ReadingsPublic(feeder_id=feeder_id, channel=channel, buckets=buckets,
                           bucket_s=bucket_us / 1e6)
+
+
+def ingest_public(result: IngestResult) -> IngestPublic:
+    """What the API answers for a stored batch: counts, and the first conflicts and underived
+    readings by their index in the batch."""
+    return IngestPublic(
+        received=result.received, stored=result.stored, duplicates=result.duplicates,
+        conflicts=len(result.conflicts),
+        conflict_items=[ConflictPublic(
+            index=c.index, field=f"body.readings[{c.index}].value", feeder_id=c.reading.feeder_id,
+            channel=BY_CODE[c.reading.channel].name, time=from_us(c.reading.ts_us),
+            value=c.reading.value, stored_value=c.stored_value)
+            for c in result.conflicts[:ITEMS_SHOWN]],
+        derived=result.derived, not_derived=len(result.not_derived),
+        not_derived_items=[NotDerivedPublic(index=n.index, reason=n.reason)
+                           for n in result.not_derived[:ITEMS_SHOWN]])

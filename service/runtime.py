@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from adapters import Adapter, AdapterError, adapter_class
+from adapters import Adapter, AdapterError, AdapterPolicy, adapter_class
 from service.alarms.engine import AlarmEngine
 from service.db import check_schema, make_engine, session_factory
 from service.ingest import IngestPipeline
@@ -40,6 +40,11 @@ class Runtime:
         """An in-process sink into this runtime's pipeline, for an adapter to feed."""
         return PipelineSink(self.pipeline)
 
+    @property
+    def adapter_policy(self) -> AdapterPolicy:
+        """What a feeder's adapter configuration may reach (the DBC directory)."""
+        return AdapterPolicy(dbc_dir=self.settings.can_dbc_dir)
+
     def close(self) -> None:
         self.engine.dispose()
 
@@ -52,7 +57,8 @@ def build_runtime(settings: Settings | None = None, *, require_schema: bool = Tr
     commands turn it off); ``alarms`` overrides ``settings.alarms_enabled``.
     """
     settings = settings or load_settings()
-    engine = make_engine(settings.resolved_database_url, settings.sqlite_busy_timeout_s)
+    engine = make_engine(settings.resolved_database_url, settings.sqlite_busy_timeout_s,
+                         settings.sqlite_synchronous)
     if require_schema:
         try:
             check_schema(engine)
@@ -70,7 +76,8 @@ def dispatch_config(settings: Settings) -> DispatchConfig:
     """The webhook dispatcher's configuration from the ``PLUGWATCH_WEBHOOK_*`` settings."""
     return DispatchConfig(timeout_s=settings.webhook_timeout_s,
                           schedule_s=settings.webhook_schedule,
-                          jitter_fraction=settings.webhook_jitter_fraction)
+                          jitter_fraction=settings.webhook_jitter_fraction,
+                          destinations=settings.webhook_destinations)
 
 
 def start_feeder_adapters(runtime: Runtime) -> list[Adapter]:
@@ -84,7 +91,8 @@ def start_feeder_adapters(runtime: Runtime) -> list[Adapter]:
         for spec in feeder.adapters or []:
             try:
                 adapter = adapter_class(spec["type"]).from_config(
-                    runtime.sink(), {**spec["config"], "feeder_id": feeder.id})
+                    runtime.sink(), {**spec["config"], "feeder_id": feeder.id},
+                    runtime.adapter_policy)
             except (AdapterError, KeyError, TypeError) as error:
                 log.error("feeder %s: adapter %s not started: %s", feeder.id, spec, error)
                 continue

@@ -7,7 +7,7 @@ every field name; descriptions carry the unit in brackets.
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 from urllib.parse import urlsplit
 
@@ -17,9 +17,30 @@ from core.drive import Drive
 from core.limits import MAX_BATCH_READINGS, MAX_ID
 from model.scene_io import GeometryIn
 
+TIME_MIN = datetime(1970, 1, 1, tzinfo=UTC)
+"""The earliest time a request may name (a query window, a feedstock change, an expiry)"""
+TIME_MAX = datetime(9999, 1, 1, tzinfo=UTC)
+"""... and the latest: beyond it a window's arithmetic would leave what a datetime holds"""
+TIME_RANGE = "between 1970-01-01 and 9999-01-01"
 
-class _In(BaseModel):
+
+class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class _In(_Strict):
+    """A request body: unknown fields refused, no NaN or infinity, no NUL characters (which
+    PostgreSQL cannot store), every time within :data:`TIME_MIN` .. :data:`TIME_MAX`."""
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _storable(cls, value: Any) -> Any:
+        for item in value if isinstance(value, list) else (value,):
+            if isinstance(item, str) and "\x00" in item:
+                raise ValueError("must not contain NUL (U+0000) characters")
+            if isinstance(item, datetime) and not TIME_MIN <= item < TIME_MAX:
+                raise ValueError(f"must lie {TIME_RANGE}")
+        return value
 
 
 RowId = Annotated[int, Field(ge=1, le=MAX_ID, description="Row id")]
@@ -132,24 +153,58 @@ class AssignmentPublic(BaseModel):
     note: str
 
 
-class ReadingIn(_In):
-    feeder_id: int = Field(ge=1, le=MAX_ID, description="Feeder the reading belongs to")
+class ReadingIn(_Strict):
+    """One reading as a client sends it. Numbers only (no ``"12.5"``, no ``true``): nothing a
+    client sends is silently converted. Its strings are looked up, never stored, so the
+    per-field checks of :class:`_In` are left out of the ingest hot path."""
+
+    feeder_id: int = Field(ge=1, le=MAX_ID, strict=True,
+                           description="Feeder the reading belongs to")
     time: AwareDatetime = Field(description="Measurement time, timezone-aware (UTC stored)")
     channel: str = Field(description="Channel name, unit included, e.g. screw_torque_nm")
-    value: float = Field(description="Value in the channel's unit")
+    value: float = Field(strict=True, description="Value in the channel's unit (a JSON number)")
     source: str = Field("http", description="http, can, replay, simulator")
 
 
-class ReadingsBatch(_In):
+class ReadingsBatch(_Strict):
     readings: list[ReadingIn] = Field(min_length=1, max_length=MAX_BATCH_READINGS,
                                       description=f"Up to {MAX_BATCH_READINGS:,} readings")
 
 
+class ConflictPublic(BaseModel):
+    """A reading whose feeder, channel and time were already stored with another value: the
+    stored value stands (stored readings are never overwritten)."""
+
+    index: int = Field(description="Its position in the batch")
+    field: str = Field(description="body.readings[index].value")
+    feeder_id: int
+    channel: str
+    time: datetime
+    value: float = Field(description="The value sent, in the channel's unit")
+    stored_value: float = Field(description="The value kept, in the channel's unit")
+
+
+class NotDerivedPublic(BaseModel):
+    """A motor_torque_pct reading whose screw_torque_nm could not be stored."""
+
+    index: int = Field(description="Its position in the batch")
+    reason: str
+
+
 class IngestPublic(BaseModel):
+    """What became of a batch: received = stored + duplicates + conflicts."""
+
     received: int = Field(description="Readings in the request")
     stored: int = Field(description="Readings newly stored")
-    duplicates: int = Field(description="Readings already stored (same feeder, channel, time)")
+    duplicates: int = Field(description="Harmless retries: already stored with the same value")
+    conflicts: int = Field(description="Already stored (same feeder, channel, time) with "
+                           "another value: not stored, the first value stands")
+    conflict_items: list[ConflictPublic] = Field(description="The first ten conflicts")
     derived: int = Field(description="screw_torque_nm readings derived from motor_torque_pct")
+    not_derived: int = Field(description="motor_torque_pct readings whose screw_torque_nm "
+                             "was not stored (not counting retries)")
+    not_derived_items: list[NotDerivedPublic] = Field(description="The first ten, each with "
+                                                      "why")
 
 
 class Point(BaseModel):
@@ -175,9 +230,56 @@ class ReadingsPublic(BaseModel):
 
 
 class ErrorItem(BaseModel):
-    field: str
-    reason: str
-    index: int | None = None
+    """One problem with a request."""
+
+    field: str = Field(description="Where: body.readings[3].value, query.start, path.feeder_id")
+    reason: str = Field(description="What is wrong, and what would be right")
+    index: int | None = Field(None, description="The batch item's index (readings)")
+
+
+class ProblemsPublic(BaseModel):
+    """Bad input (422) or a body too large (413): every problem found."""
+
+    detail: list[ErrorItem]
+
+
+class MessagePublic(BaseModel):
+    """An error that concerns no field: no key (401), a scope missing (403), nothing there
+    (404), a state that forbids the action (409)."""
+
+    detail: str
+
+
+# ------------------------------------------------------------------------------- API keys
+
+Scope = Literal["read", "operate", "ingest", "admin"]
+
+
+class KeyCreate(_In):
+    name: str = Field(min_length=1, max_length=200, description="Who or what the key is for")
+    scopes: list[Scope] = Field(min_length=1, max_length=4, description="read, operate, ingest, "
+                                "admin (docs/security.md)")
+    expires_at: AwareDatetime | None = Field(None, description="From then on the key no longer "
+                                             "works; never if absent")
+
+
+class KeyPublic(BaseModel):
+    """An API key without its secret."""
+
+    id: int
+    prefix: str = Field(description="The key starts pw_<prefix>_: recognise it by this")
+    name: str
+    scopes: list[str]
+    created_at: datetime
+    last_used_at: datetime | None = Field(description="When it last authenticated a request, "
+                                          "to the minute")
+    expires_at: datetime | None
+    revoked_at: datetime | None
+    active: bool = Field(description="Neither revoked nor expired")
+
+
+class KeyCreated(KeyPublic):
+    key: str = Field(description="The API key (Authorization: Bearer <key>); shown only now")
 
 
 # ------------------------------------------------------------------------------- the model
@@ -441,9 +543,16 @@ class Filters(_In):
 
 
 def _http_url(url: str) -> str:
-    parts = urlsplit(url)
+    try:
+        parts = urlsplit(url)
+        parts.port  # noqa: B018 - a bad port raises here
+    except ValueError:
+        raise ValueError("must be an absolute http:// or https:// URL") from None
     if parts.scheme not in ("http", "https") or not parts.hostname:
         raise ValueError("must be an absolute http:// or https:// URL")
+    if parts.username is not None or parts.password is not None:
+        raise ValueError("must not carry credentials (user:password@); the receiver checks "
+                         "the signature instead")
     return url
 
 

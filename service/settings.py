@@ -5,6 +5,7 @@ Read once through the cached :func:`get_settings`; tests build :class:`Settings`
 
 from __future__ import annotations
 
+import ipaddress
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
@@ -13,7 +14,8 @@ from pydantic import Field, ValidationError, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from core.errors import PlugWatchError
-from core.limits import MAX_BATCH_READINGS
+from core.limits import FUTURE_TOLERANCE_S, MAX_BATCH_READINGS
+from service.webhooks.destinations import DestinationPolicy
 
 DEV_SECRET = "plugwatch-development-secret-do-not-use-in-production"
 
@@ -35,15 +37,36 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(16 * 1024 * 1024, gt=0, description="Largest request body [B]")
     max_batch_readings: int = Field(MAX_BATCH_READINGS, gt=0, le=MAX_BATCH_READINGS,
                                     description="Largest readings batch")
-    future_tolerance_s: float = Field(300.0, ge=0, description="How far ahead of the server "
-                                      "clock a reading's time may be [s]")
+    future_tolerance_s: float = Field(FUTURE_TOLERANCE_S, ge=0, description="How far ahead of "
+                                      "the server clock a reading's time may be [s]")
     sqlite_busy_timeout_s: float = Field(10.0, gt=0, description="SQLite busy timeout [s]")
+    sqlite_synchronous: Literal["OFF", "NORMAL", "FULL", "EXTRA"] = Field(
+        "FULL", description="SQLite's synchronous pragma: FULL makes every acknowledged batch "
+        "survive a power loss (docs/storage.md); NORMAL survives a crash of the process only")
     alarms_enabled: bool = Field(True, description="Evaluate alarm rules as readings arrive")
     dispatch_in_serve: bool = Field(True, description="plugwatch serve delivers webhooks too")
     webhook_timeout_s: float = Field(15.0, gt=0, description="Webhook request timeout [s]")
     webhook_retry_schedule_s: str = Field("1,5,30,120,600,1800,3600", description="Delays "
                                           "before each webhook retry, comma-separated [s]")
     webhook_jitter_fraction: float = Field(0.2, ge=0, lt=1, description="Retry jitter [-]")
+    webhook_allow_private: str = Field(
+        "", description="Host names and networks (CIDR) webhooks may reach although they are "
+        "loopback, private, link-local or otherwise not public, comma-separated")
+    can_dbc_dir: Path | None = Field(None, description="Directory a CAN adapter's DBC file must "
+                                     "lie in; default: the shipped adapters/dbc")
+
+    @property
+    def webhook_destinations(self) -> DestinationPolicy:
+        """Where webhooks may go besides public addresses"""
+        return DestinationPolicy.parse(self.webhook_allow_private)
+
+    @model_validator(mode="after")
+    def _check_destinations(self) -> Settings:
+        try:
+            self.webhook_destinations  # noqa: B018 - parsing is the check
+        except ValueError as error:
+            raise ValueError(f"PLUGWATCH_WEBHOOK_ALLOW_PRIVATE: {error}") from None
+        return self
 
     @property
     def webhook_schedule(self) -> tuple[float, ...]:
@@ -95,3 +118,26 @@ def load_settings() -> Settings:
         detail = error.errors()[0]
         field = ".".join(str(p) for p in detail["loc"]) or "settings"
         raise SettingsError(f"settings: {field}: {detail['msg']}") from None
+
+
+LOOPBACK_NAMES = frozenset({"localhost", "localhost.", "ip6-localhost"})
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a bind address) is loopback only: 127.0.0.0/8, ::1 or localhost."""
+    if host.lower() in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def check_bind(settings: Settings, host: str) -> None:
+    """Refuse to serve beyond loopback with the development secret: it is public (it is in the
+    source), and a service others can reach must pepper its key hashes with a secret of its
+    own."""
+    if settings.secret_key == DEV_SECRET and not is_loopback(host):
+        raise SettingsError(f"settings: secret_key: the development secret only serves on "
+                            f"loopback (127.0.0.1, ::1, localhost), not {host}; set "
+                            "PLUGWATCH_SECRET_KEY to a private value of at least 32 characters")

@@ -3,7 +3,8 @@ their readings straight to the service's ingest pipeline.
 
 Adapters never import the service; the service builds this sink and gives it to them (see
 :mod:`service.runtime`). Remote adapters use ``adapters.sinks.HttpSink`` instead; both end in
-the same pipeline.
+the same pipeline and keep the same counters: ``stored``, ``duplicates``, ``conflicts``,
+``not_derived``, ``rejected`` (one per reading).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from collections.abc import Sequence
 from adapters import AdapterConfigError
 from core.reading import Reading
 from service.errors import InvalidInputError
-from service.ingest import IngestPipeline
+from service.ingest import IngestPipeline, IngestResult
 
 log = logging.getLogger("plugwatch.sinks")
 
@@ -28,27 +29,38 @@ class PipelineSink:
         self.counters: Counter[str] = Counter()
 
     def __call__(self, readings: Sequence[Reading]) -> None:
+        step = self.pipeline.max_batch
+        for start in range(0, len(readings), step):
+            self._ingest(readings[start:start + step])
+
+    def summary(self) -> dict[str, int]:
+        """What became of every reading handed over (nothing waits in a spool here)."""
+        return {**self.counters, "spooled": 0}
+
+    def _ingest(self, readings: Sequence[Reading]) -> None:
+        """One bad reading must not sink its batch: the pipeline names every bad one, so the
+        rest is stored on the next try."""
         try:
-            result = self.pipeline.ingest(readings)
+            self._count(self.pipeline.ingest(readings))
         except InvalidInputError as error:
+            bad = {p.index for p in error.problems if p.index is not None}
             unknown = {p.index for p in error.problems if p.field.endswith(".feeder_id")}
             if len(unknown) == len(readings):
                 # no reading can ever be stored: the adapter is configured for a missing feeder
                 raise AdapterConfigError(f"feeder_id: {error.problems[0].reason} (create it, "
                                          "or run `plugwatch serve --demo` once)") from None
-            self._one_by_one(readings)
-            return
+            rejected = bad or set(range(len(readings)))
+            self.counters["rejected"] += len(rejected)
+            log.warning("%d readings rejected: %s", len(rejected), error)
+            rest = [r for i, r in enumerate(readings) if i not in rejected]
+            if rest:
+                self._ingest(rest)
+
+    def _count(self, result: IngestResult) -> None:
         self.counters["stored"] += result.stored
         self.counters["duplicates"] += result.duplicates
-
-    def _one_by_one(self, readings: Sequence[Reading]) -> None:
-        """One bad reading must not sink its batch: store the rest one by one."""
-        for reading in readings:
-            try:
-                result = self.pipeline.ingest([reading])
-            except InvalidInputError as error:
-                self.counters["rejected"] += 1
-                log.warning("reading rejected: %s", error)
-            else:
-                self.counters["stored"] += result.stored
-                self.counters["duplicates"] += result.duplicates
+        self.counters["conflicts"] += len(result.conflicts)
+        self.counters["not_derived"] += len(result.not_derived)
+        for conflict in result.conflicts[:3]:
+            log.warning("reading not stored: another value (%g) is stored for its time; sent "
+                        "%g", conflict.stored_value, conflict.reading.value)

@@ -94,6 +94,10 @@ class ApiKeyRow(Base):
     scopes: Mapped[str] = mapped_column(String(100))
     created_us: Mapped[int] = mapped_column(BigInteger)
     revoked_us: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
+    expires_us: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
+    """After this the key no longer works [µs]; None: it does not expire"""
+    last_used_us: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
+    """When the key last authenticated a request, to the minute [µs]"""
 
 
 class CalibrationRow(Base):

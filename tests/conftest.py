@@ -24,6 +24,9 @@ from service.db import make_engine, session_factory, upgrade
 from service.runtime import build_runtime
 from service.settings import Settings
 
+LOOPBACK_RECEIVERS = "127.0.0.1"
+"""PLUGWATCH_WEBHOOK_ALLOW_PRIVATE for the tests' receivers (tests/receiver.py)"""
+
 hypothesis.settings.register_profile("ci", deadline=None, suppress_health_check=[
     HealthCheck.too_slow, HealthCheck.filter_too_much])
 hypothesis.settings.load_profile("ci")
@@ -153,7 +156,9 @@ def db_url(migrated_url: str) -> Iterator[str]:
 
 @pytest.fixture
 def settings(db_url: str, tmp_path: Path) -> Settings:
-    return Settings(database_url=db_url, data_dir=tmp_path, max_body_bytes=4 * 1024 * 1024)
+    # the tests' webhook receivers listen on 127.0.0.1: allowed here, explicitly, never by default
+    return Settings(database_url=db_url, data_dir=tmp_path, max_body_bytes=4 * 1024 * 1024,
+                    webhook_allow_private=LOOPBACK_RECEIVERS)
 
 
 @pytest.fixture
@@ -187,6 +192,11 @@ def reader(settings: Settings) -> dict[str, str]:
 @pytest.fixture
 def ingester(settings: Settings) -> dict[str, str]:
     return make_key(settings, "ingest")
+
+
+@pytest.fixture
+def operator(settings: Settings) -> dict[str, str]:
+    return make_key(settings, "operate")
 
 
 DEMO_GEOMETRY_JSON: dict[str, Any] = {

@@ -12,6 +12,11 @@ from dataclasses import dataclass
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
+from service.webhooks.destinations import DestinationPolicy
+
+LOOPBACK = DestinationPolicy.parse("127.0.0.1")
+"""What a dispatcher delivering to a :class:`Receiver` must allow (never allowed by default)"""
+
 
 @dataclass(frozen=True)
 class Received:

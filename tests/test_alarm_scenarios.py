@@ -26,6 +26,7 @@ def test_calibration_recovers_the_plants_ratio(calibrated: dict[str, Any]) -> No
 def test_densifying_plug_raises_seizure_then_ack_and_return(client: TestClient,
                                                             admin: dict[str, str],
                                                             reader: dict[str, str],
+                                                            operator: dict[str, str],
                                                             ingester: dict[str, str],
                                                             calibrated: dict[str, Any]) -> None:
     fid = calibrated["id"]
@@ -36,7 +37,7 @@ def test_densifying_plug_raises_seizure_then_ack_and_return(client: TestClient,
         ("seizure_torque_above_model", "unacknowledged")]
     assert active[0]["active_since"] == iso(610.5).replace("+00:00", "Z")  # 10 s on-delay
     ack = client.post(f"/v1/alarms/{fid}/seizure_torque_above_model/acknowledge",
-                      headers=reader, json={"comment": "operator reducing feed"})
+                      headers=operator, json={"comment": "operator reducing feed"})
     assert ack.status_code == 200 and ack.json()["state"] == "acknowledged"
     post(client, ingester, fid, healthy(660, 700))
     assert client.get("/v1/alarms", headers=reader).json() == []
@@ -57,7 +58,8 @@ def test_starved_feed_raises_blowback_while_running(client: TestClient, reader: 
 
 
 def test_shelve_and_out_of_service_need_admin(client: TestClient, admin: dict[str, str],
-                                              reader: dict[str, str], ingester: dict[str, str],
+                                              reader: dict[str, str], operator: dict[str, str],
+                                              ingester: dict[str, str],
                                               calibrated: dict[str, Any]) -> None:
     fid = calibrated["id"]
     rule = "seizure_torque_above_model"
@@ -74,7 +76,8 @@ def test_shelve_and_out_of_service_need_admin(client: TestClient, admin: dict[st
     oos = client.post(f"/v1/alarms/{fid}/{rule}/out-of-service", headers=admin,
                       json={"reason": "maintenance"})
     assert oos.json()["state"] == "out_of_service"
-    assert client.post(f"/v1/alarms/{fid}/{rule}/acknowledge", headers=reader).status_code == 409
+    assert client.post(f"/v1/alarms/{fid}/{rule}/acknowledge", headers=operator).status_code \
+        == 409
     assert [e for e, _ in journal(client, reader, rule)] == [
         "shelved", "condition_changed_hidden", "unshelved", "out_of_service"]
 

@@ -10,7 +10,7 @@ from fastapi.testclient import TestClient
 from standardwebhooks.webhooks import Webhook
 
 from alarm_fixtures import healthy, post
-from receiver import Receiver
+from receiver import LOOPBACK, Receiver
 from service.db import make_engine
 from service.webhooks.dispatcher import DispatchConfig, Dispatcher
 
@@ -26,7 +26,7 @@ def deliver_until(dispatcher: Dispatcher, receiver: Receiver, count: int,
 
 def test_seizure_reaches_an_alertmanager_receiver_signed(client: TestClient, db_url: str,
                                                          admin: dict[str, str],
-                                                         reader: dict[str, str],
+                                                         operator: dict[str, str],
                                                          ingester: dict[str, str],
                                                          calibrated: dict[str, Any]) -> None:
     fid = calibrated["id"]
@@ -37,11 +37,12 @@ def test_seizure_reaches_an_alertmanager_receiver_signed(client: TestClient, db_
         assert made.status_code == 201, made.text
         secret = made.json()["secret"]
         engine = make_engine(db_url)
-        with Dispatcher(engine, DispatchConfig(schedule_s=(0.05, 0.05))) as dispatcher:
+        with Dispatcher(engine, DispatchConfig(schedule_s=(0.05, 0.05),
+                                               destinations=LOOPBACK)) as dispatcher:
             post(client, ingester, fid, healthy(600, 660, factor=1.4))   # densifying plug
             deliver_until(dispatcher, receiver, 1)
             client.post(f"/v1/alarms/{fid}/seizure_torque_above_model/acknowledge",
-                        headers=reader)
+                        headers=operator)
             post(client, ingester, fid, healthy(660, 700))               # back to normal
             deliver_until(dispatcher, receiver, 3)
         engine.dispose()

@@ -38,7 +38,7 @@ def test_physically_invalid_feedstock_names_the_field(client: TestClient,
     bad = client.post("/v1/feedstocks", json={**FEEDSTOCK_JSON, "internal_friction_angle_deg": 95},
                       headers=admin)
     assert bad.status_code == 422
-    assert problems(bad)[0][0] == "internal_friction_angle_deg"
+    assert problems(bad)[0][0] == "body.internal_friction_angle_deg"
     nan = client.post("/v1/feedstocks", headers={**admin, "content-type": "application/json"},
                       content=b'{"name": "x", "wall_friction_angle_deg": NaN, '
                               b'"internal_friction_angle_deg": 50}')
@@ -76,7 +76,7 @@ def test_invalid_geometry_is_a_422_with_the_field_path(client: TestClient,
             "drive": DRIVE_JSON}
     bad = client.post("/v1/feeders", json=body, headers=admin)
     assert bad.status_code == 422
-    assert problems(bad)[0][0] == "geometry.nodes[2].x_m"
+    assert problems(bad)[0][0] == "body.geometry.nodes[2].x_m"
     no_drive = client.post("/v1/feeders", json={**body, "drive": {**DRIVE_JSON,
                                                                   "drive_efficiency": 1.5}},
                            headers=admin)

@@ -44,9 +44,12 @@ def test_batch_is_stored_and_resends_are_duplicates(client: TestClient, ingester
     items = [reading(fid, i * 0.001, "reactor_pressure_pa", 2e5 + i) for i in range(500)]
     first = post(client, ingester, items)
     assert first.status_code == 200
-    assert first.json() == {"received": 500, "stored": 500, "duplicates": 0, "derived": 0}
+    assert first.json() == {"received": 500, "stored": 500, "duplicates": 0, "conflicts": 0,
+                            "conflict_items": [], "derived": 0, "not_derived": 0,
+                            "not_derived_items": []}
     again = post(client, ingester, [*items[:100], reading(fid, 10.0, "reactor_pressure_pa", 1.0)])
-    assert again.json() == {"received": 101, "stored": 1, "duplicates": 100, "derived": 0}
+    assert {k: again.json()[k] for k in ("received", "stored", "duplicates", "conflicts")} == {
+        "received": 101, "stored": 1, "duplicates": 100, "conflicts": 0}
     points = raw(client, reader, fid, "reactor_pressure_pa")
     assert len(points) == 501 and points[0]["value"] == 2e5
     assert datetime.fromisoformat(points[1]["time"]) == T0 + timedelta(milliseconds=1)
@@ -66,9 +69,9 @@ def test_one_bad_item_stores_nothing_and_every_bad_item_is_listed(
     bad = post(client, ingester, items)
     assert bad.status_code == 422
     listed = {(p["index"], p["field"]) for p in bad.json()["detail"]}
-    assert listed == {(1, "readings[1].value"), (2, "readings[2].feeder_id"),
-                      (3, "readings[3].channel"), (4, "readings[4].time"),
-                      (5, "readings[5].source")}
+    assert listed == {(1, "body.readings[1].value"), (2, "body.readings[2].feeder_id"),
+                      (3, "body.readings[3].channel"), (4, "body.readings[4].time"),
+                      (5, "body.readings[5].source")}
     assert raw(client, reader, fid, "reactor_pressure_pa") == []
 
 

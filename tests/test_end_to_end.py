@@ -16,7 +16,7 @@ from adapters.can import CanAdapter
 from adapters.sim_can import CanSendSink, demo_can_config
 from adapters.simulator import PlantConfig, SimulatorAdapter
 from adapters.sinks import HttpSink
-from receiver import Receiver
+from receiver import LOOPBACK, Receiver
 from service.db import make_engine
 from service.sinks import PipelineSink
 from service.webhooks.dispatcher import DispatchConfig, Dispatcher
@@ -33,7 +33,8 @@ def subscribe(client: TestClient, admin: dict[str, str], url: str, rule: str) ->
 
 def deliver(db_url: str, receiver: Receiver, count: int) -> None:
     engine = make_engine(db_url)
-    with Dispatcher(engine, DispatchConfig(schedule_s=(0.05,))) as dispatcher:
+    with Dispatcher(engine, DispatchConfig(schedule_s=(0.05,),
+                                           destinations=LOOPBACK)) as dispatcher:
         deadline = time.monotonic() + 20
         while len(receiver.requests) < count and time.monotonic() < deadline:
             dispatcher.run_once()

@@ -25,8 +25,9 @@ from fastapi.testclient import TestClient
 from sqlalchemy import Engine, func, select, update
 from standardwebhooks.webhooks import Webhook
 
+from conftest import LOOPBACK_RECEIVERS
 from core.clock import now_us
-from receiver import Answer, Received, Receiver
+from receiver import LOOPBACK, Answer, Received, Receiver
 from service.api.webhook_routes import router
 from service.db import make_engine, session_factory
 from service.tables import DeliveryAttemptRow, OutboxRow, SubscriptionRow
@@ -42,6 +43,7 @@ from service.webhooks.signing import SignatureError, generate_secret, sign, veri
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = DispatchConfig(timeout_s=5.0, schedule_s=(0.05, 0.05, 0.05, 0.05), lease_s=5.0,
+                      destinations=LOOPBACK,
                       poll_interval_s=0.02)
 
 
@@ -300,14 +302,16 @@ def test_receiver_down_then_up_is_delivered(engine: Engine) -> None:
     port = free_port()
     _, secret = subscribe(engine, f"http://127.0.0.1:{port}/hook")
     publish(engine, event())
-    config = DispatchConfig(timeout_s=2.0, schedule_s=(0.05,) * 20, poll_interval_s=0.02)
+    config = DispatchConfig(timeout_s=2.0, schedule_s=(0.05,) * 20, poll_interval_s=0.02,
+                            destinations=LOOPBACK)
     with Dispatcher(engine, config) as dispatcher:
         for _ in range(3):  # nothing listening
             assert dispatcher.run_once() == 1
             time.sleep(0.07)
         (row,) = outbox(engine)
         assert (row.status, row.attempts, row.last_status) == ("pending", 3, None)
-        assert "ConnectError" in (row.last_error or "")
+        assert row.last_error == "connection failed (refused, unreachable or reset)"
+        assert str(port) not in row.last_error  # no port, no address: nothing mapped inside
         with Receiver(port=port) as receiver:
             drain(dispatcher, all_final(engine))
     assert outbox(engine)[0].status == "delivered"
@@ -321,7 +325,8 @@ def test_a_timeout_is_a_failed_attempt(engine: Engine) -> None:
             time.sleep(1.0)
         return 200, {}, b"ok"
 
-    config = DispatchConfig(timeout_s=0.3, schedule_s=(0.05,), poll_interval_s=0.02)
+    config = DispatchConfig(timeout_s=0.3, schedule_s=(0.05,), poll_interval_s=0.02,
+                            destinations=LOOPBACK)
     with Receiver(slow_first) as receiver, Dispatcher(engine, config) as dispatcher:
         subscribe(engine, receiver.url)
         publish(engine, event())
@@ -491,7 +496,8 @@ def test_two_dispatchers_share_one_outbox_exactly_once(engine: Engine) -> None:
 
 
 def start_worker(db_url: str, log_path: Path) -> subprocess.Popen[bytes]:
-    env = {**os.environ, "PLUGWATCH_DATABASE_URL": db_url}
+    env = {**os.environ, "PLUGWATCH_DATABASE_URL": db_url,
+           "PLUGWATCH_WEBHOOK_ALLOW_PRIVATE": LOOPBACK_RECEIVERS}
     args = ["--lease-s", "1.5", "--timeout-s", "20", "--schedule-s", "0.05,0.05,0.05",
             "--poll-interval-s", "0.05"]
     with log_path.open("ab") as log:
@@ -612,7 +618,8 @@ def test_api_refuses_non_http_urls_and_read_keys(api: TestClient, admin: dict[st
 
 
 def test_api_delivery_log_and_replay(api: TestClient, admin: dict[str, str],
-                                     reader: dict[str, str], settings: Any) -> None:
+                                     reader: dict[str, str], operator: dict[str, str],
+                                     settings: Any) -> None:
     engine = make_engine(settings.resolved_database_url)
     try:
         with Receiver(lambda _r, _i: (500, {}, b"down")) as receiver:
@@ -620,7 +627,10 @@ def test_api_delivery_log_and_replay(api: TestClient, admin: dict[str, str],
             publish(engine, event(), event(transition="acknowledged"))
             with Dispatcher(engine, FAST) as dispatcher:
                 drain(dispatcher, lambda: statuses(engine)[0] == "dead")
-        log = api.get(f"/v1/webhooks/{made['id']}/deliveries", headers=reader)
+        for not_admin in (reader, operator):  # it holds receivers' answers: admin only
+            assert api.get(f"/v1/webhooks/{made['id']}/deliveries",
+                           headers=not_admin).status_code == 403
+        log = api.get(f"/v1/webhooks/{made['id']}/deliveries", headers=admin)
         assert log.status_code == 200, log.text
         newest, oldest = log.json()
         assert newest["id"] > oldest["id"]
@@ -648,7 +658,7 @@ def test_api_delivery_log_and_replay(api: TestClient, admin: dict[str, str],
             with Dispatcher(engine, FAST) as dispatcher:
                 assert dispatcher.run_once() == 1
         assert [r.message_id for r in fixed.requests] == [oldest["message_id"]]
-        after = api.get(f"/v1/webhooks/{made['id']}/deliveries", headers=reader).json()
+        after = api.get(f"/v1/webhooks/{made['id']}/deliveries", headers=admin).json()
         assert after[1]["status"] == "delivered" and len(after[1]["attempt_log"]) == 6
     finally:
         engine.dispose()

@@ -21,7 +21,7 @@ from service.alarms.queries import (
     kpis,
     list_alarms,
 )
-from service.api.deps import AdminActor, ReadActor, ReadScope, SessionDep
+from service.api.deps import AdminActor, OperateActor, ReadScope, SessionDep
 from service.api.params import PathId, QueryId, time_window
 from service.schemas import (
     AckIn,
@@ -70,7 +70,7 @@ def alarms_kpis(session: SessionDep, start: Start = None, end: End = None) -> Kp
 
 
 @router.post("/alarms/{feeder_id}/{rule}/acknowledge")
-def alarm_acknowledge(feeder_id: PathId, rule: Rule, session: SessionDep, actor: ReadActor,
+def alarm_acknowledge(feeder_id: PathId, rule: Rule, session: SessionDep, actor: OperateActor,
                       body: AckIn | None = None) -> AlarmPublic:
     actions.acknowledge(session, feeder_id, rule, actor, body.comment if body else "")
     session.commit()
@@ -79,7 +79,7 @@ def alarm_acknowledge(feeder_id: PathId, rule: Rule, session: SessionDep, actor:
 
 @router.post("/alarms/{feeder_id}/{rule}/shelve")
 def alarm_shelve(feeder_id: PathId, rule: Rule, body: ShelveIn, session: SessionDep,
-                 actor: AdminActor) -> AlarmPublic:
+                 actor: OperateActor) -> AlarmPublic:
     actions.shelve(session, feeder_id, rule, actor, body.reason, body.duration_s)
     session.commit()
     return get_alarm(session, feeder_id, rule)
@@ -87,7 +87,7 @@ def alarm_shelve(feeder_id: PathId, rule: Rule, body: ShelveIn, session: Session
 
 @router.post("/alarms/{feeder_id}/{rule}/unshelve")
 def alarm_unshelve(feeder_id: PathId, rule: Rule, session: SessionDep,
-                   actor: AdminActor) -> AlarmPublic:
+                   actor: OperateActor) -> AlarmPublic:
     actions.unshelve(session, feeder_id, rule, actor)
     session.commit()
     return get_alarm(session, feeder_id, rule)

@@ -1,22 +1,29 @@
-"""The FastAPI application: ``create_app(settings)`` wires storage, the pipeline and routes."""
+"""The FastAPI application: ``create_app(runtime)`` wires the middleware, routes, error handlers
+and an OpenAPI document that says what the service answers (every status, every error shape).
+"""
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.dependencies.utils import get_flat_params
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, PlainTextResponse
+from fastapi.routing import APIRoute, APIRouter
 from prometheus_client import CollectorRegistry, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 from sqlalchemy import text
 from starlette.responses import Response
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from model import ModelError
 from model.scene_io import field_path
 from service.api.alarm_routes import router as alarm_router
-from service.api.deps import ReadScope, State
+from service.api.deps import ReadScope, State, dependant_scope
+from service.api.docs import Responses, message, problems
+from service.api.key_routes import router as key_router
+from service.api.middleware import BodyLimit, KeyGate, NulGuard
 from service.api.routes import router
 from service.api.webhook_routes import router as webhook_router
 from service.db import SchemaNotAtHeadError, check_schema
@@ -24,63 +31,22 @@ from service.errors import InvalidInputError, ServiceError
 from service.runtime import Runtime
 from service.schemas import HealthPublic, ReadinessPublic
 
+log = logging.getLogger("plugwatch.api")
+
 API_DESCRIPTION = """PlugWatch: compression screw feeder monitoring.
 
-Every endpoint but `/healthz` and `/readyz` needs an API key (`Authorization: Bearer <key>`)
-with the scope it names: `read` (control room), `ingest` (adapters) or `admin` (configuration).
-Units are part of every field name (SI).
+Every endpoint but `/healthz` and `/readyz` needs an API key (`Authorization: Bearer <key>`;
+**Authorize** above) with the scope it names (the bearer scheme's role): `read` (dashboards,
+reports), `operate` (the control room: read, and acknowledge, comment, shelve and unshelve
+alarms), `ingest` (adapters) or `admin` (configuration, keys, webhooks; everything). The key is
+checked before the body is read. See docs/security.md.
+
+Errors: 401 / 403 / 404 / 409 answer `{"detail": "why"}`; bad input (422) and a body too large
+(413) answer `{"detail": [{"field", "reason", "index"?}]}`, one item per problem. A field is
+named by where it is and its JSON path: `body.readings[17].value`, `body.geometry.nodes[2].x_m`,
+`query.start`, `path.feeder_id`; `index` is a batch item's position. Units are part of every
+field name (SI).
 """
-
-
-class BodyLimit:
-    """Refuse request bodies larger than ``limit`` bytes with 413, before parsing them."""
-
-    def __init__(self, app: ASGIApp, limit: int) -> None:
-        self.app, self.limit = app, limit
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-        declared = dict(scope.get("headers") or []).get(b"content-length")
-        if declared is not None and declared.isdigit() and int(declared) > self.limit:
-            await _too_large(self.limit)(scope, receive, send)
-            return
-        seen = 0
-
-        async def counted() -> Message:
-            nonlocal seen
-            message = await receive()
-            seen += len(message.get("body", b""))
-            if seen > self.limit:
-                raise _BodyTooLarge
-            return message
-
-        try:
-            await self.app(scope, counted, send)
-        except _BodyTooLarge:
-            await _too_large(self.limit)(scope, receive, send)
-
-
-class _BodyTooLarge(Exception):
-    pass
-
-
-def _too_large(limit: int) -> JSONResponse:
-    return JSONResponse({"detail": [{"field": "body", "reason": f"request body exceeds "
-                                     f"{limit} bytes"}]}, status_code=413)
-
-
-def _validation_items(error: RequestValidationError) -> list[dict[str, Any]]:
-    items = []
-    for detail in error.errors():
-        loc = tuple(detail.get("loc", ()))
-        item: dict[str, Any] = {"field": field_path(loc), "reason": detail.get("msg", "")}
-        if len(loc) > 2 and loc[:2] == ("body", "readings") and isinstance(loc[2], int):
-            item["index"] = loc[2]
-        items.append(item)
-    return items
-
 
 def create_app(runtime: Runtime) -> FastAPI:
     """The PlugWatch API over ``runtime`` (see :func:`service.runtime.build_runtime`)."""
@@ -91,9 +57,14 @@ def create_app(runtime: Runtime) -> FastAPI:
     app.include_router(router)
     app.include_router(alarm_router)
     app.include_router(webhook_router)
+    app.include_router(key_router)
     _add_health(app)
     _add_handlers(app)
+    _document_conflicts(alarm_router)
+    _document_errors(app)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
+    app.add_middleware(NulGuard)
+    app.add_middleware(KeyGate, runtime=runtime, routes=app.router.routes)
     return app
 
 
@@ -106,24 +77,74 @@ def _add_health(app: FastAPI) -> None:
     @app.get("/readyz", tags=["health"], responses={503: {"model": ReadinessPublic}},
              response_model_exclude_none=True)
     def readyz(state: State, response: Response) -> ReadinessPublic:
-        """The database answers and its schema is at the code's head."""
+        """The database answers and its schema is at the code's head. Open to anyone, so it
+        says no more than that: the database's own error goes to the service log."""
         try:
             with state.engine.connect() as conn:
                 conn.execute(text("SELECT 1"))
             check_schema(state.engine)
         except SchemaNotAtHeadError as error:
+            log.error("not ready: %s", error)
             response.status_code = 503
-            return ReadinessPublic(status="not ready", reason=str(error))
-        except Exception as error:
+            return ReadinessPublic(status="not ready", reason="database schema behind the "
+                                   "code: run `plugwatch db upgrade`")
+        except Exception:
+            log.exception("not ready: the database does not answer")
             response.status_code = 503
-            return ReadinessPublic(status="not ready", reason=f"database: {error}")
+            return ReadinessPublic(status="not ready", reason="database unreachable (see the "
+                                   "service log)")
         return ReadinessPublic(status="ready")
 
-    @app.get("/metrics", tags=["health"], dependencies=[ReadScope])
+    @app.get("/metrics", tags=["health"], dependencies=[ReadScope],
+             response_class=PlainTextResponse,
+             responses={200: {"content": {CONTENT_TYPE_LATEST: {"schema": {"type": "string"}}},
+                              "description": "Prometheus text exposition format"}})
     def metrics(request: Request) -> Response:
-        """Prometheus metrics."""
+        """Prometheus metrics (text exposition format)."""
         return Response(generate_latest(request.app.state.metrics),
                         media_type=CONTENT_TYPE_LATEST)
+
+
+def _document_conflicts(alarm_routes: APIRouter) -> None:
+    """Every alarm action (a POST) may find the alarm in a state that forbids it: 409."""
+    for route in alarm_routes.routes:
+        if isinstance(route, APIRoute) and "POST" in (route.methods or ()):
+            route.responses = {**message(409, "The alarm's state forbids this"),
+                               **route.responses}
+
+
+def _document_errors(app: FastAPI) -> None:
+    """Put in every operation's responses the errors the service answers it with, in the
+    shapes it answers them (FastAPI's own 422 schema is not what the handlers send)."""
+    for route in app.routes:
+        if not isinstance(route, APIRoute):
+            continue
+        has_path = "{" in route.path_format
+        errors: Responses = {}
+        if get_flat_params(route.dependant) or route.body_field:
+            errors |= problems(422, "Bad input: every problem, each naming its field")
+        if route.body_field:
+            errors |= problems(413, "The body is larger than PLUGWATCH_MAX_BODY_BYTES")
+        if has_path:
+            errors |= message(404, "Nothing with that id")
+        if dependant_scope(route.dependant):
+            errors |= message(401, "No key, or an unknown, revoked or expired key")
+            errors |= message(403, "The key lacks the scope")
+        route.responses = {**errors, **route.responses}
+
+
+def _validation_items(error: RequestValidationError) -> list[dict[str, Any]]:
+    items = []
+    for detail in error.errors():
+        loc = tuple(detail.get("loc", ()))
+        reason = str(detail.get("msg", "")).removeprefix("Value error, ")
+        if detail.get("type") == "json_invalid":
+            loc, reason = ("body",), f"not valid JSON at character {loc[-1]}: {reason}"
+        item: dict[str, Any] = {"field": field_path(loc), "reason": reason}
+        if len(loc) > 2 and loc[:2] == ("body", "readings") and isinstance(loc[2], int):
+            item["index"] = loc[2]
+        items.append(item)
+    return items
 
 
 def _add_handlers(app: FastAPI) -> None:
@@ -141,7 +162,7 @@ def _add_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(ModelError)
     async def on_model(_request: Request, error: ModelError) -> JSONResponse:
-        field = getattr(error, "field", "body")
-        return JSONResponse({"detail": [{"field": field, "reason": getattr(error, "reason",
-                                                                           str(error))}]},
-                            status_code=422)
+        field = getattr(error, "field", "")
+        reason = getattr(error, "reason", str(error))
+        return JSONResponse({"detail": [{"field": f"body.{field}" if field else "body",
+                                         "reason": reason}]}, status_code=422)

@@ -1,17 +1,25 @@
-"""FastAPI dependencies as ``Annotated`` aliases: the database session and API-key scopes."""
+"""FastAPI dependencies as ``Annotated`` aliases: the database session and API-key scopes.
 
-from __future__ import annotations
+The key itself is checked by :class:`service.api.middleware.KeyGate` before the request's body
+is read; these dependencies declare each route's scope (in the OpenAPI document too, as the
+bearer scheme's role), check it again and hand the route the key that acted.
+"""
 
-import time
+# no `from __future__ import annotations`: each scope's dependency is a closure whose
+# annotation FastAPI must see as an object, not as a string to look up in the module
+
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Request, Security
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
-from service.auth import hash_key, verify_key
+from service.auth import ApiKey
 from service.runtime import Runtime
+
+BEARER = HTTPBearer(auto_error=False, scheme_name="apiKey",
+                    description="An API key: `Authorization: Bearer pw_...` (docs/security.md)")
 
 
 def app_runtime(request: Request) -> Runtime:
@@ -28,66 +36,44 @@ State = Annotated[Runtime, Depends(app_runtime)]
 SessionDep = Annotated[Session, Depends(db_session)]
 
 
-def _presented_key(request: Request) -> str | None:
-    header = request.headers.get("authorization", "")
-    if header.lower().startswith("bearer "):
-        return header[7:].strip()
-    return request.headers.get("x-api-key")
-
-
 def require(scope: str) -> Callable[..., str]:
-    """A dependency that admits only keys granting ``scope`` (401 without one, 403 if short);
-    its value is the key's name, for the journal."""
+    """A dependency admitting only keys granting ``scope`` (the gate answered 401 already for
+    no key; 403 if it lacks the scope); its value names the key, for the journal."""
 
-    def check(request: Request, state: State) -> str:
-        presented = _presented_key(request)
-        if not presented:
-            raise HTTPException(401, "API key required (Authorization: Bearer <key>)",
-                                headers={"WWW-Authenticate": "Bearer"})
-        key = _known_key(state, presented)
+    bearer = Annotated[HTTPAuthorizationCredentials | None, Security(BEARER, scopes=[scope])]
+
+    def check(request: Request, _credentials: bearer) -> str:
+        key: ApiKey | None = getattr(request.state, "api_key", None)
         if key is None:
-            raise HTTPException(401, "invalid or revoked API key",
-                                headers={"WWW-Authenticate": "Bearer"})
-        if not (scope in key.scopes or "admin" in key.scopes):
-            raise HTTPException(403, f"this key lacks the {scope!r} scope")
+            raise HTTPException(401, NO_KEY, headers={"WWW-Authenticate": "Bearer"})
+        refusal = scope_refusal(key, scope)
+        if refusal:
+            raise HTTPException(403, refusal)
         return key.actor
 
+    check.required_scope = scope  # type: ignore[attr-defined]
     return check
 
 
-KEY_CACHE_S = 10.0
-"""How long a verified key is trusted without a database lookup (revocation delay) [s]"""
+NO_KEY = "API key required (Authorization: Bearer <key>)"
 
 
-@dataclass(frozen=True, slots=True)
-class _Key:
-    actor: str
-    scopes: frozenset[str]
-    expires: float
+def scope_refusal(key: ApiKey, scope: str) -> str | None:
+    """Why ``key`` may not act where ``scope`` is needed (403), or None."""
+    return None if key.grants(scope) else f"this key lacks the {scope!r} scope"
 
 
-_verified: dict[str, _Key] = {}
-
-
-def _known_key(state: Runtime, presented: str) -> _Key | None:
-    digest = hash_key(presented, state.settings.secret_key)
-    cached = _verified.get(digest)
-    if cached is not None and cached.expires > time.monotonic():
-        return cached
-    with state.sessions() as session:
-        row = verify_key(session, presented, state.settings.secret_key)
-    if row is None:
-        _verified.pop(digest, None)
-        return None
-    if len(_verified) > 1000:
-        _verified.clear()
-    key = _Key(f"key:{row.name}#{row.id}", frozenset(row.scopes.split(",")),
-               time.monotonic() + KEY_CACHE_S)
-    _verified[digest] = key
-    return key
+def dependant_scope(dependant: object) -> str | None:
+    """The scope a route's dependencies (made by :func:`require`) demand; None if open."""
+    for sub in getattr(dependant, "dependencies", []):
+        found = getattr(sub.call, "required_scope", None) or dependant_scope(sub)
+        if found:
+            return str(found)
+    return None
 
 
 ReadActor = Annotated[str, Depends(require("read"))]
+OperateActor = Annotated[str, Depends(require("operate"))]
 AdminActor = Annotated[str, Depends(require("admin"))]
 ReadScope = Depends(require("read"))
 IngestScope = Depends(require("ingest"))

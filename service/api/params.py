@@ -1,7 +1,8 @@
-"""Path and query parameters shared by the routers: bounded row ids and time windows."""
+"""Path and query parameters shared by the routers: bounded row ids, time windows, buckets."""
 
 from __future__ import annotations
 
+import math
 import re
 from datetime import UTC, datetime, timedelta
 from typing import Annotated
@@ -11,34 +12,55 @@ from fastapi import Path, Query
 from core.clock import to_us
 from core.limits import MAX_ID
 from service.errors import FieldProblem, InvalidInputError
+from service.schemas import TIME_MAX, TIME_MIN, TIME_RANGE
 
 PathId = Annotated[int, Path(ge=1, le=MAX_ID, description="Row id")]
 QueryId = Annotated[int | None, Query(ge=1, le=MAX_ID)]
+
+MAX_BUCKETS = 100_000
+"""Most buckets one downsampled query may ask for (window / bucket width)"""
+
+
+def query_time(moment: datetime | None, name: str) -> datetime | None:
+    """``moment`` if it lies in the range the service handles; a 422 naming ``query.<name>``."""
+    if moment is not None and not TIME_MIN <= moment < TIME_MAX:
+        raise InvalidInputError([FieldProblem(f"query.{name}", f"must lie {TIME_RANGE}")])
+    return moment
 
 
 def time_window(start: datetime | None, end: datetime | None,
                 default_span: timedelta) -> tuple[int, int]:
     """[start, end) in µs: end defaults to now, start to end − ``default_span``."""
-    end = end or datetime.now(UTC)
-    start = start or end - default_span
+    end = query_time(end, "end") or datetime.now(UTC)
+    start = query_time(start, "start") or end - default_span
     if start >= end:
         raise InvalidInputError([FieldProblem("query.start", "must be before end")])
     return to_us(start), to_us(end)
 
 
-_DURATION = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(ms|s|m|h|d)?\s*$")
+_DURATION = re.compile(r"^\s*(\d{1,12}(?:\.\d{1,9})?)\s*(ms|s|m|h|d)?\s*$")
 _UNIT_S = {"ms": 1e-3, "s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0, None: 1.0}
+_BUCKET_FORMS = "a positive duration like 500ms, 10s, 5m, 1h"
 
 
-def bucket_us(text: str) -> int:
-    """A bucket width [µs] from ``10s``, ``5m`` ... (at least 1 µs)."""
-    return max(1, round(parse_bucket_s(text) * 1e6))
+def bucket_us(text: str, window_us: int, max_buckets: int = MAX_BUCKETS) -> int:
+    """A bucket width [µs] from ``10s``, ``5m`` ...: at least 1 ms, at most 366 days, and
+    splitting ``window_us`` into at most ``max_buckets`` buckets."""
+    width_us = round(parse_bucket_s(text) * 1e6)
+    if not 1_000 <= width_us <= 366 * 86_400_000_000:
+        raise InvalidInputError([FieldProblem("query.bucket", f"{text!r} must lie between "
+                                              "1ms and 366d")])
+    if math.ceil(window_us / width_us) > max_buckets:
+        raise InvalidInputError([FieldProblem("query.bucket", f"{text!r} splits the window "
+                                              f"into more than {max_buckets:,} buckets; widen "
+                                              "the bucket or shorten the window")])
+    return width_us
 
 
 def parse_bucket_s(text: str) -> float:
     """A bucket width: seconds, or a number with ms, s, m, h or d (``10s``, ``5m``)."""
     match = _DURATION.match(text)
     if not match or float(match.group(1)) <= 0:
-        raise InvalidInputError([FieldProblem("query.bucket", f"{text!r} is not a positive "
-                                              "duration like 500ms, 10s, 5m, 1h")])
+        raise InvalidInputError([FieldProblem("query.bucket", f"{text[:40]!r} is not "
+                                              f"{_BUCKET_FORMS}")])
     return float(match.group(1)) * _UNIT_S[match.group(2)]

@@ -11,7 +11,8 @@ from pydantic import AwareDatetime
 from core.clock import now_us, to_us
 from model.scene_io import SceneIn
 from service.api.deps import AdminScope, IngestScope, ReadScope, SessionDep, State
-from service.api.params import PathId, bucket_us, time_window
+from service.api.docs import message
+from service.api.params import PathId, bucket_us, query_time, time_window
 from service.feeders import (
     assign_feedstock,
     assignment_public,
@@ -31,7 +32,7 @@ from service.feeders import (
 )
 from service.modelling import evaluate_scene
 from service.predictions import predict, prediction_history
-from service.readings import query_readings
+from service.readings import ingest_public, query_readings
 from service.schemas import (
     AssignmentCreate,
     AssignmentPublic,
@@ -53,6 +54,14 @@ from service.status import feeder_status
 
 router = APIRouter(prefix="/v1")
 
+CONFLICT = message(409, "A name already taken, or a state that forbids this")
+NOT_FOUND = message(404, "A feedstock it names is not there")
+MISSING = message(409, "An input is missing (a feedstock, a reactor_pressure_pa reading): the "
+                  "message says which")
+
+HISTORY_MAX_BUCKETS = 10_000
+"""Most buckets of a prediction history (each may evaluate the model for its feedstock)"""
+
 Start = Annotated[AwareDatetime | None, Query(description="From (inclusive); end − 1 h if absent")]
 End = Annotated[AwareDatetime | None, Query(description="To (exclusive); now if absent")]
 At = Annotated[AwareDatetime | None, Query(description="When; now if absent")]
@@ -65,7 +74,8 @@ def feedstocks_list(session: SessionDep) -> list[FeedstockPublic]:
     return [feedstock_public(r) for r in list_feedstocks(session)]
 
 
-@router.post("/feedstocks", status_code=201, dependencies=[AdminScope], tags=["feedstocks"])
+@router.post("/feedstocks", status_code=201, dependencies=[AdminScope], tags=["feedstocks"],
+             responses=CONFLICT)
 def feedstocks_create(body: FeedstockCreate, session: SessionDep) -> FeedstockPublic:
     row = create_feedstock(session, body)
     session.commit()
@@ -77,7 +87,8 @@ def feedstocks_get(feedstock_id: PathId, session: SessionDep) -> FeedstockPublic
     return feedstock_public(get_feedstock(session, feedstock_id))
 
 
-@router.patch("/feedstocks/{feedstock_id}", dependencies=[AdminScope], tags=["feedstocks"])
+@router.patch("/feedstocks/{feedstock_id}", dependencies=[AdminScope], tags=["feedstocks"],
+              responses=CONFLICT)
 def feedstocks_update(feedstock_id: PathId, body: FeedstockUpdate,
                       session: SessionDep) -> FeedstockPublic:
     row = update_feedstock(session, feedstock_id, body)
@@ -86,7 +97,7 @@ def feedstocks_update(feedstock_id: PathId, body: FeedstockUpdate,
 
 
 @router.delete("/feedstocks/{feedstock_id}", status_code=204, dependencies=[AdminScope],
-               tags=["feedstocks"])
+               tags=["feedstocks"], responses=CONFLICT)
 def feedstocks_delete(feedstock_id: PathId, session: SessionDep) -> Response:
     delete_feedstock(session, feedstock_id)
     session.commit()
@@ -101,9 +112,10 @@ def feeders_list(session: SessionDep) -> list[FeederPublic]:
     return [feeder_public(session, r) for r in list_feeders(session)]
 
 
-@router.post("/feeders", status_code=201, dependencies=[AdminScope], tags=["feeders"])
-def feeders_create(body: FeederCreate, session: SessionDep) -> FeederPublic:
-    row = create_feeder(session, body)
+@router.post("/feeders", status_code=201, dependencies=[AdminScope], tags=["feeders"],
+             responses={**CONFLICT, **NOT_FOUND})
+def feeders_create(body: FeederCreate, session: SessionDep, state: State) -> FeederPublic:
+    row = create_feeder(session, body, state.adapter_policy)
     session.commit()
     return feeder_public(session, row)
 
@@ -113,9 +125,11 @@ def feeders_get(feeder_id: PathId, session: SessionDep) -> FeederPublic:
     return feeder_public(session, get_feeder(session, feeder_id))
 
 
-@router.patch("/feeders/{feeder_id}", dependencies=[AdminScope], tags=["feeders"])
-def feeders_update(feeder_id: PathId, body: FeederUpdate, session: SessionDep) -> FeederPublic:
-    row = update_feeder(session, feeder_id, body)
+@router.patch("/feeders/{feeder_id}", dependencies=[AdminScope], tags=["feeders"],
+              responses=CONFLICT)
+def feeders_update(feeder_id: PathId, body: FeederUpdate, session: SessionDep,
+                   state: State) -> FeederPublic:
+    row = update_feeder(session, feeder_id, body, state.adapter_policy)
     session.commit()
     return feeder_public(session, row)
 
@@ -150,10 +164,12 @@ def feeders_feedstock_history(feeder_id: PathId, session: SessionDep) -> list[As
 
 @router.post("/readings", dependencies=[IngestScope], tags=["readings"])
 def readings_ingest(body: ReadingsBatch, state: State) -> IngestPublic:
-    """Store a batch of up to 10,000 readings atomically; re-sent readings are duplicates."""
-    result = state.pipeline.ingest(body.readings)
-    return IngestPublic(received=result.received, stored=result.stored,
-                        duplicates=result.duplicates, derived=result.derived)
+    """Store a batch of up to 10,000 readings atomically (one bad reading: nothing stored, every
+    bad one named). Stored readings are never changed: a re-send with the same value is a
+    duplicate (a harmless retry); with another value it is a conflict, listed with the value
+    that stands. A stored value cannot be corrected through the API (the alarms and their
+    journal were judged on it): send a corrected measurement under its own time."""
+    return ingest_public(state.pipeline.ingest(body.readings, field="body.readings"))
 
 
 def _window(start: datetime | None, end: datetime | None) -> tuple[int, int]:
@@ -170,17 +186,19 @@ def readings_query(
 ) -> ReadingsPublic:
     """Raw readings, or min/max/mean/count per bucket computed in the database."""
     start_us, end_us = _window(start, end)
-    width_us = bucket_us(bucket) if bucket is not None else None
+    width_us = bucket_us(bucket, end_us - start_us) if bucket is not None else None
     return query_readings(session, feeder_id, channel, start_us, end_us, width_us, limit)
 
 
 # -------------------------------------------------------------------------- predictions
 
 
-@router.get("/feeders/{feeder_id}/prediction", dependencies=[ReadScope], tags=["model"])
+@router.get("/feeders/{feeder_id}/prediction", dependencies=[ReadScope], tags=["model"],
+            responses=MISSING)
 def prediction_now(feeder_id: PathId, session: SessionDep, at: At = None) -> PredictionPublic:
     """The model for the feeder's feedstock and latest reactor pressure at ``at``."""
-    return predict(session, feeder_id, to_us(at) if at else now_us()).public()
+    moment = query_time(at, "at")
+    return predict(session, feeder_id, to_us(moment) if moment else now_us()).public()
 
 
 @router.get("/feeders/{feeder_id}/prediction/history", dependencies=[ReadScope],
@@ -191,7 +209,8 @@ def prediction_history_get(
 ) -> PredictionHistoryPublic:
     """Measured against predicted screw torque, bucket by bucket."""
     start_us, end_us = _window(start, end)
-    return prediction_history(session, feeder_id, start_us, end_us, bucket_us(bucket))
+    width_us = bucket_us(bucket, end_us - start_us, max_buckets=HISTORY_MAX_BUCKETS)
+    return prediction_history(session, feeder_id, start_us, end_us, width_us)
 
 
 @router.post("/model/evaluate", dependencies=[ReadScope], tags=["model"])

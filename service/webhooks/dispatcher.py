@@ -16,12 +16,13 @@ from __future__ import annotations
 import email.utils
 import logging
 import random
+import ssl
 import threading
 import time
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor, wait
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC
 
 import httpx
@@ -31,6 +32,7 @@ from sqlalchemy.orm import aliased
 from core.clock import from_us, now_us
 from service.tables import DeliveryAttemptRow, OutboxRow, SubscriptionRow
 from service.webhooks import signing
+from service.webhooks.destinations import DestinationPolicy, DestinationRefused, GuardedTransport
 from service.webhooks.outbox import UNDELIVERED
 
 log = logging.getLogger(__name__)
@@ -56,6 +58,8 @@ class DispatchConfig:
     """Pause after a round that found nothing due [s]"""
     max_retry_after_s: float = 86_400.0
     """Longest wait a receiver's Retry-After can impose [s]"""
+    destinations: DestinationPolicy = field(default_factory=DestinationPolicy)
+    """Non-public receivers allowed (default: none; PLUGWATCH_WEBHOOK_ALLOW_PRIVATE)"""
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,7 +133,8 @@ class Dispatcher:
 
     def __init__(self, engine: Engine, config: DispatchConfig | None = None) -> None:
         self.engine, self.config = engine, config or DispatchConfig()
-        self._client = httpx.Client(timeout=self.config.timeout_s, follow_redirects=False)
+        self._client = httpx.Client(timeout=self.config.timeout_s, follow_redirects=False,
+                                    transport=GuardedTransport(self.config.destinations))
         self._pool = ThreadPoolExecutor(self.config.batch, thread_name_prefix="webhook")
         self._rng = random.Random()
 
@@ -226,9 +231,36 @@ class Dispatcher:
             return Outcome(sent_us, _elapsed_ms(started_s), None,
                            f"timeout after {self.config.timeout_s:g} s ({type(error).__name__})")
         except Exception as error:  # any failure to talk to the receiver is a failed attempt
-            return Outcome(sent_us, _elapsed_ms(started_s), None,
-                           f"{type(error).__name__}: {error}"[:500])
+            log.info("webhook message %s: %s: %s", claim.message_id, type(error).__name__, error)
+            return Outcome(sent_us, _elapsed_ms(started_s), None, failure(error))
         return _response_outcome(response, sent_us, _elapsed_ms(started_s))
+
+
+def failure(error: Exception) -> str:
+    """What the delivery log says of a failed connection: the kind of failure, never the
+    error's own text (addresses, ports and a service's greeting would map the inside)."""
+    chain = _chain(error)
+    refused = next((e for e in chain if isinstance(e, DestinationRefused)), None)
+    if refused is not None:
+        return f"destination refused: {refused}"
+    if isinstance(error, httpx.ConnectError):
+        if any(isinstance(e, ssl.SSLError) for e in chain):
+            return "TLS handshake failed (certificate or protocol)"
+        return "connection failed (refused, unreachable or reset)"
+    if isinstance(error, httpx.RemoteProtocolError):
+        return "the receiver broke the HTTP protocol or closed the connection"
+    if isinstance(error, httpx.TransportError):
+        return "connection lost during the request"
+    return f"request failed ({type(error).__name__})"
+
+
+def _chain(error: BaseException) -> list[BaseException]:
+    out: list[BaseException] = []
+    cause: BaseException | None = error
+    while cause is not None and len(out) < 10:
+        out.append(cause)
+        cause = cause.__cause__ or cause.__context__
+    return out
 
 
 def _settled(futures: set[Future[Outcome]]) -> set[Future[Outcome]]:

@@ -10,7 +10,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from core.clock import from_us, now_us
-from service.errors import NotFoundError
+from service.errors import FieldProblem, InvalidInputError, NotFoundError
 from service.schemas import (
     AttemptPublic,
     DeliveryPublic,
@@ -21,6 +21,7 @@ from service.schemas import (
     WebhookUpdate,
 )
 from service.tables import DeliveryAttemptRow, OutboxRow, SubscriptionRow
+from service.webhooks.destinations import DestinationPolicy
 from service.webhooks.outbox import UNDELIVERED, replay
 from service.webhooks.signing import generate_secret
 
@@ -38,8 +39,18 @@ def get_subscription(session: Session, webhook_id: int) -> SubscriptionRow:
     return row
 
 
-def create_subscription(session: Session, body: WebhookCreate) -> WebhookCreated:
-    """Subscribe a receiver; the result holds its signing secret (shown only now)."""
+def _check_destination(url: str, policy: DestinationPolicy) -> None:
+    try:
+        policy.check_url(url)
+    except ValueError as error:
+        raise InvalidInputError([FieldProblem("body.url", str(error))]) from None
+
+
+def create_subscription(session: Session, body: WebhookCreate,
+                        policy: DestinationPolicy) -> WebhookCreated:
+    """Subscribe a receiver ``policy`` admits; the result holds its signing secret (shown
+    only now)."""
+    _check_destination(body.url, policy)
     row = SubscriptionRow(url=body.url, secret=generate_secret(), format=body.format,
                           filters=body.filters.model_dump(), enabled=True, created_us=now_us())
     session.add(row)
@@ -52,10 +63,12 @@ def list_subscriptions(session: Session) -> list[WebhookPublic]:
     return [webhook_public(r) for r in rows]
 
 
-def update_subscription(session: Session, webhook_id: int, body: WebhookUpdate) -> WebhookPublic:
+def update_subscription(session: Session, webhook_id: int, body: WebhookUpdate,
+                        policy: DestinationPolicy) -> WebhookPublic:
     """Change the URL, format or filters; ``enabled: true`` re-enables after a 410."""
     row = get_subscription(session, webhook_id)
     if body.url is not None:
+        _check_destination(body.url, policy)
         row.url = body.url
     if body.format is not None:
         row.format = body.format

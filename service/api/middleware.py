@@ -1,0 +1,163 @@
+"""What runs before FastAPI reads a request (pure ASGI, outermost first):
+
+1. :class:`KeyGate`: the API key, looked up on every request (401), and the route's scope (403),
+   before a byte of the body is read or parsed;
+2. :class:`NulGuard`: a NUL character in the path or the query string (422; PostgreSQL cannot
+   hold one in a text value);
+3. :class:`BodyLimit`: a body larger than the limit (413), declared or sent chunked.
+"""
+
+from __future__ import annotations
+
+from urllib.parse import parse_qsl
+
+from fastapi.routing import APIRoute
+from starlette.concurrency import run_in_threadpool
+from starlette.responses import JSONResponse
+from starlette.routing import BaseRoute, Match
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service.api.deps import NO_KEY, dependant_scope, scope_refusal
+from service.auth import ApiKey, Unauthenticated, authenticate
+from service.runtime import Runtime
+
+PROTECTED = ("/v1/", "/metrics")
+"""Paths that need a key (everything but /healthz, /readyz and the documentation)"""
+NUL_REASON = "must not contain NUL (U+0000) characters"
+
+
+class KeyGate:
+    """Authenticate the request's key and check its route's scope before anything else."""
+
+    def __init__(self, app: ASGIApp, runtime: Runtime, routes: list[BaseRoute]) -> None:
+        self.app, self.runtime, self.routes = app, runtime, routes
+        self._scopes: list[tuple[BaseRoute, str]] | None = None
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or not scope["path"].startswith(PROTECTED):
+            await self.app(scope, receive, send)
+            return
+        presented = _bearer(scope)
+        if presented is None:
+            await _unauthorized(NO_KEY)(scope, receive, send)
+            return
+        try:
+            key = await run_in_threadpool(self._authenticate, presented)
+        except Unauthenticated as error:
+            await _unauthorized(str(error))(scope, receive, send)
+            return
+        needed = self._route_scope(scope)
+        refusal = scope_refusal(key, needed) if needed else None
+        if refusal:
+            await JSONResponse({"detail": refusal}, status_code=403)(scope, receive, send)
+            return
+        scope.setdefault("state", {})["api_key"] = key
+        await self.app(scope, receive, send)
+
+    def _authenticate(self, presented: str) -> ApiKey:
+        with self.runtime.sessions() as session:
+            return authenticate(session, presented, self.runtime.settings.secret_key)
+
+    def _route_scope(self, scope: Scope) -> str | None:
+        if self._scopes is None:  # the routes are all in place by the first request
+            self._scopes = [(route, needed) for route in self.routes
+                            if isinstance(route, APIRoute)
+                            and (needed := dependant_scope(route.dependant)) is not None]
+        for route, needed in self._scopes:
+            if route.matches(scope)[0] == Match.FULL:
+                return needed
+        return None
+
+
+def _bearer(scope: Scope) -> str | None:
+    for name, value in scope.get("headers") or []:
+        if name == b"authorization":
+            header: str = value.decode("latin-1")
+            kind, _, credentials = header.partition(" ")
+            if kind.lower() == "bearer" and credentials.strip():
+                return credentials.strip()
+            return None
+    return None
+
+
+def _unauthorized(reason: str) -> JSONResponse:
+    return JSONResponse({"detail": reason}, status_code=401,
+                        headers={"WWW-Authenticate": "Bearer"})
+
+
+class NulGuard:
+    """Refuse a NUL character anywhere in the path or the query string, naming the field."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        field = _nul_field(scope) if scope["type"] == "http" else None
+        if field is None:
+            await self.app(scope, receive, send)
+            return
+        await JSONResponse({"detail": [{"field": field, "reason": NUL_REASON}]},
+                           status_code=422)(scope, receive, send)
+
+
+def _nul_field(scope: Scope) -> str | None:
+    if "\x00" in scope["path"]:
+        return "path"
+    query: bytes = scope.get("query_string", b"")
+    if b"%00" not in query and b"\x00" not in query:
+        return None
+    for name, value in parse_qsl(query.decode("latin-1"), keep_blank_values=True):
+        if "\x00" in name or "\x00" in value:
+            return f"query.{name.replace(chr(0), '')}"
+    return None
+
+
+class BodyLimit:
+    """Refuse request bodies larger than ``limit`` bytes with 413, before parsing them: a
+    declared length at once, a chunked body as soon as it passes the limit (the body is read
+    here, then handed on whole)."""
+
+    def __init__(self, app: ASGIApp, limit: int) -> None:
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.limit:
+            await self._too_large(scope, receive, send)
+            return
+        chunks, size, more = [], 0, True
+        while more:
+            message = await receive()
+            if message["type"] != "http.request":
+                return  # the client went away
+            chunk: bytes = message.get("body", b"")
+            size += len(chunk)
+            if size > self.limit:
+                await self._too_large(scope, receive, send)
+                return
+            chunks.append(chunk)
+            more = message.get("more_body", False)
+        await self.app(scope, _replay(b"".join(chunks), receive), send)
+
+    async def _too_large(self, scope: Scope, receive: Receive, send: Send) -> None:
+        await JSONResponse({"detail": [{"field": "body", "reason": f"request body exceeds "
+                                        f"{self.limit} bytes"}]},
+                           status_code=413)(scope, receive, send)
+
+
+def _replay(body: bytes, receive: Receive) -> Receive:
+    """A ``receive`` that hands over ``body`` once, then the client's own messages
+    (a disconnect)."""
+    sent = False
+
+    async def replayed() -> Message:
+        nonlocal sent
+        if sent:
+            return await receive()
+        sent = True
+        return {"type": "http.request", "body": body, "more_body": False}
+
+    return replayed

@@ -14,6 +14,7 @@ import importlib
 
 from adapters.base import (
     DEFAULT_POLICY,
+    SINK_SUMMARY,
     Adapter,
     AdapterConfigError,
     AdapterError,
@@ -47,5 +48,6 @@ def adapter_class(name: str) -> type[Adapter]:
     return loaded
 
 
-__all__ = ["ADAPTERS", "DEFAULT_POLICY", "Adapter", "AdapterConfigError", "AdapterError",
-           "AdapterOptions", "AdapterPolicy", "Reading", "Sink", "TransportError", "adapter_class"]
+__all__ = ["ADAPTERS", "DEFAULT_POLICY", "SINK_SUMMARY", "Adapter", "AdapterConfigError",
+           "AdapterError", "AdapterOptions", "AdapterPolicy", "Reading", "Sink",
+           "TransportError", "adapter_class"]

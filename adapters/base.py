@@ -41,6 +41,12 @@ class Sink(Protocol):
     def __call__(self, readings: Sequence[Reading], /) -> None: ...
 
 
+SINK_SUMMARY = ("stored", "duplicates", "conflicts", "not_derived", "rejected", "spooled")
+"""What a sink reports of the readings handed to it (``plugwatch replay`` prints these):
+stored, harmless retries, conflicting re-sends, motor torque not converted, refused, and
+waiting in a spool"""
+
+
 @dataclass(frozen=True, slots=True)
 class AdapterPolicy:
     """What the host lets an adapter's configuration reach (a feeder's configuration comes

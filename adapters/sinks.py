@@ -20,14 +20,12 @@ from typing import Any
 
 import httpx
 
-from adapters.base import AdapterConfigError
+from adapters.base import SINK_SUMMARY, AdapterConfigError
 from core.limits import MAX_BATCH_READINGS
 from core.reading import Reading
 
 log = logging.getLogger("plugwatch.adapters")
 
-SUMMARY = ("stored", "duplicates", "conflicts", "rejected", "spooled")
-"""What a sink reports of the readings handed to it (``plugwatch replay`` prints these)"""
 COUNTED = ("stored", "duplicates", "conflicts", "not_derived")
 """The service's answer fields a sink adds up"""
 
@@ -75,7 +73,8 @@ class HttpSink:
 
     def summary(self) -> dict[str, int]:
         """What became of every reading handed over; ``spooled``: still waiting to be sent."""
-        return {**self.counters, "spooled": self.pending_readings()}
+        return {**{name: self.counters[name] for name in SINK_SUMMARY},
+                "spooled": self.pending_readings()}
 
     def close(self) -> None:
         self.client.close()

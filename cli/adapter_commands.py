@@ -15,12 +15,12 @@ import sys
 import threading
 from collections import Counter
 
-from adapters.base import Adapter, AdapterConfigError, AdapterPolicy, Sink
+from adapters.base import SINK_SUMMARY, Adapter, AdapterConfigError, AdapterPolicy, Sink
 from adapters.can import CanAdapter, CanConfig
 from adapters.replay import ReplayAdapter
 from adapters.sim_can import CanSendSink, demo_can_config
 from adapters.simulator import PlantConfig, SimulatorAdapter
-from adapters.sinks import SUMMARY, HttpSink
+from adapters.sinks import HttpSink
 from service.runtime import build_runtime
 from service.settings import load_settings
 from service.sinks import PipelineSink
@@ -86,14 +86,17 @@ def report(counters: Counter[str], sink: Sink) -> int:
     """Print the adapter's and the sink's counters; the exit code says whether every reading
     read reached the service."""
     summary = sink.summary() if isinstance(sink, HttpSink | PipelineSink) else {}
-    outcome = {name: summary.get(name, 0) for name in SUMMARY} if summary else {}
+    outcome = {name: summary.get(name, 0) for name in SINK_SUMMARY} if summary else {}
     print(json.dumps({"adapter": dict(sorted(counters.items())), "sink": outcome}))
-    missing = {name: n for name, n in (("rejected", outcome.get("rejected", 0)),
-                                       ("spooled", outcome.get("spooled", 0)),
-                                       *((k, counters[k]) for k in UNREAD)) if n}
+    missing = []
+    if outcome.get("rejected"):
+        missing.append(f"{outcome['rejected']} readings rejected")
+    if outcome.get("spooled"):
+        missing.append(f"{outcome['spooled']} readings still in the spool (sent on the next run)")
+    if any(counters[k] for k in UNREAD):
+        missing.append("the log could not be read to its end")
     if missing:
-        print("plugwatch: incomplete: " + ", ".join(f"{n} {name}" for name, n in
-                                                   missing.items()), file=sys.stderr)
+        print(f"plugwatch: incomplete: {'; '.join(missing)}", file=sys.stderr)
         return EXIT_INCOMPLETE
     return 0
 

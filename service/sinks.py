@@ -13,7 +13,7 @@ import logging
 from collections import Counter
 from collections.abc import Sequence
 
-from adapters import AdapterConfigError
+from adapters import SINK_SUMMARY, AdapterConfigError
 from core.reading import Reading
 from service.errors import InvalidInputError
 from service.ingest import IngestPipeline, IngestResult
@@ -35,7 +35,7 @@ class PipelineSink:
 
     def summary(self) -> dict[str, int]:
         """What became of every reading handed over (nothing waits in a spool here)."""
-        return {**self.counters, "spooled": 0}
+        return {name: self.counters[name] for name in SINK_SUMMARY}
 
     def _ingest(self, readings: Sequence[Reading]) -> None:
         """One bad reading must not sink its batch: the pipeline names every bad one, so the

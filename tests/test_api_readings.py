@@ -157,3 +157,78 @@ def test_every_invalid_item_is_rejected_cleanly(client: TestClient, ingester: di
         assert all(p.get("index") == 1 or "readings[1]" in p["field"]
                    for p in r.json()["detail"])
         assert raw(client, reader, feeder["id"], "plug_pressure_pa") == before
+
+
+def test_a_different_value_for_a_stored_reading_is_a_conflict(
+        client: TestClient, ingester: dict[str, str], reader: dict[str, str],
+        feeder: dict[str, Any]) -> None:
+    """Same feeder, channel and time: the same value is a harmless retry, another value a
+    conflict, reported with the value that stands (in one batch, or re-sent later)."""
+    fid = feeder["id"]
+    batch = [reading(fid, 1, "reactor_pressure_pa", 2e5),
+             reading(fid, 2, "reactor_pressure_pa", 3e5),
+             reading(fid, 1, "reactor_pressure_pa", 2.5e5)]       # conflicts with item 0
+    first = post(client, ingester, batch).json()
+    assert (first["stored"], first["duplicates"], first["conflicts"]) == (2, 0, 1)
+    assert first["conflict_items"] == [{
+        "index": 2, "field": "body.readings[2].value", "feeder_id": fid,
+        "channel": "reactor_pressure_pa", "time": "2026-12-01T08:00:01Z", "value": 2.5e5,
+        "stored_value": 2e5}]
+    resent = post(client, ingester, [reading(fid, 2, "reactor_pressure_pa", 3e5),    # retry
+                                     reading(fid, 1, "reactor_pressure_pa", 2.1e5),  # conflict
+                                     reading(fid, 3, "reactor_pressure_pa", 4e5)]).json()
+    assert (resent["received"], resent["stored"], resent["duplicates"], resent["conflicts"]) \
+        == (3, 1, 1, 1)
+    assert [(c["index"], c["value"], c["stored_value"]) for c in resent["conflict_items"]] == [
+        (1, 2.1e5, 2e5)]
+    assert [p["value"] for p in raw(client, reader, fid, "reactor_pressure_pa")] == [
+        2e5, 3e5, 4e5]
+
+
+def test_conflicts_are_counted_all_and_listed_ten(client: TestClient, ingester: dict[str, str],
+                                                  feeder: dict[str, Any]) -> None:
+    items = [reading(feeder["id"], i, "screw_speed_rad_s", 1.0) for i in range(30)]
+    post(client, ingester, items)
+    changed = post(client, ingester, [{**r, "value": 2.0} for r in items]).json()
+    assert (changed["stored"], changed["conflicts"], len(changed["conflict_items"])) == (0, 30, 10)
+
+
+def test_screw_torque_not_derived_says_why(client: TestClient, ingester: dict[str, str],
+                                          reader: dict[str, str],
+                                          feeder: dict[str, Any]) -> None:
+    """Measured screw torque and motor torque at one instant: the measured value is kept and
+    the answer says the motor reading's screw torque was not derived."""
+    fid = feeder["id"]
+    r = post(client, ingester, [reading(fid, 1, "screw_torque_nm", 500.0),
+                                reading(fid, 1, "motor_torque_pct", 40.0),
+                                reading(fid, 2, "motor_torque_pct", 41.0)]).json()
+    assert (r["stored"], r["derived"], r["not_derived"]) == (3, 1, 1)
+    (item,) = r["not_derived_items"]
+    assert item["index"] == 1 and "measured (http)" in item["reason"]
+    assert [p["value"] for p in raw(client, reader, fid, "screw_torque_nm")] == [
+        500.0, pytest.approx(0.41 * feeder["rated_screw_torque_nm"], rel=1e-12)]
+    retry = post(client, ingester, [reading(fid, 2, "motor_torque_pct", 41.0)]).json()
+    assert (retry["duplicates"], retry["not_derived"]) == (1, 0)  # a retry says nothing
+
+
+@pytest.mark.parametrize(("field", "value"), [("value", "12.5"), ("value", True),
+                                              ("value", "NaN"), ("feeder_id", "1"),
+                                              ("feeder_id", True), ("feeder_id", 1.0)])
+def test_numbers_only(client: TestClient, ingester: dict[str, str], feeder: dict[str, Any],
+                      field: str, value: object) -> None:
+    item = {**reading(feeder["id"], 1, "screw_torque_nm", 1.0), field: value}
+    r = post(client, ingester, [item])
+    assert r.status_code == 422
+    assert r.json()["detail"][0] | {"reason": ""} == {"field": f"body.readings[0].{field}",
+                                                      "index": 0, "reason": ""}
+
+
+def test_schema_and_pipeline_errors_name_fields_alike(client: TestClient,
+                                                      ingester: dict[str, str],
+                                                      feeder: dict[str, Any]) -> None:
+    """One form: a value the schema refuses and one the pipeline refuses are the same field."""
+    schema = post(client, ingester, [reading(feeder["id"], 1, "screw_torque_nm", "x")])  # type: ignore[arg-type]
+    pipeline = post(client, ingester, [reading(feeder["id"], 1, "screw_torque_nm", 5e7)])
+    assert [(p["field"], p["index"]) for p in schema.json()["detail"]] == \
+        [(p["field"], p["index"]) for p in pipeline.json()["detail"]] == \
+        [("body.readings[0].value", 0)]

@@ -5,9 +5,11 @@ writes, compressed too; pacing at the recorded speed, faster, or as fast as poss
 from __future__ import annotations
 
 import gzip
+import json
 import math
 import shutil
 import struct
+import subprocess
 import threading
 import time
 from collections import Counter
@@ -23,6 +25,11 @@ import pytest
 from adapters import AdapterConfigError, AdapterOptions, Reading, adapter_class
 from adapters.can import DEMO_SIGNALS, CanAdapter
 from adapters.replay import MAX_GAP_S, ReplayAdapter, open_log
+from served import EXE
+from service.demo import seed_demo
+from service.runtime import build_runtime
+from service.settings import Settings
+from test_serve import env_for, free_port
 
 EXACT = (".log", ".log.gz", ".blf", ".blf.gz", ".csv", ".csv.gz", ".db")
 """Formats that keep absolute times to the microsecond (as measured below)"""
@@ -262,3 +269,60 @@ def test_registry_builds_the_replay_adapter(tmp_path: Path) -> None:
                                       speed=0)
     adapter.run()
     assert [r.channel for r in got] == ["motor_current_a"]
+
+
+# ------------------------------------------------------------------- plugwatch replay
+
+
+def replay_cli(log: Path, database_url: str, folder: Path,
+               *extra: str) -> tuple[int, dict[str, Any], str]:
+    env = {**env_for(folder), "PLUGWATCH_DATABASE_URL": database_url}
+    can_config = folder / "can.json"  # the demo feeder with every shipped signal mapped
+    can_config.write_text(json.dumps({**config(), "feeder_id": 1}))
+    done = subprocess.run([EXE, "replay", str(log), "--speed", "0", "--can-config",
+                           str(can_config), *extra], env=env,
+                          capture_output=True, text=True, timeout=120, check=False)
+    summary: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
+    return done.returncode, summary, done.stderr
+
+
+@pytest.fixture
+def demo_database(db_url: str, tmp_path: Path) -> str:
+    runtime = build_runtime(Settings(database_url=db_url, data_dir=tmp_path))
+    seed_demo(runtime)
+    runtime.close()
+    return db_url
+
+
+def test_replay_prints_what_became_of_the_readings(demo_database: str, tmp_path: Path) -> None:
+    """One frame dated a day ahead and one in 1970 among 20 good ones: both counted as
+    bad_timestamp by the decoder, the 20 stored; a second replay stores nothing and says so."""
+    ahead = time.time() + 86_400
+    path = log_file(tmp_path, [T0 + 0.1 * i for i in range(20)] + [ahead])
+    with path.open("a") as f:  # python-can's writer moves a time before the first one
+        f.write("(1.000000) vcan0 281#F401C08B0800\n")
+    code, first, _ = replay_cli(path, demo_database, tmp_path)
+    assert code == 0
+    assert first["adapter"]["bad_timestamp"] == 2 and first["adapter"]["emitted"] == 20
+    assert first["sink"] == {"stored": 20, "duplicates": 0, "conflicts": 0, "not_derived": 0,
+                             "rejected": 0, "spooled": 0}
+    code, second, _ = replay_cli(path, demo_database, tmp_path)
+    assert code == 0 and (second["sink"]["stored"], second["sink"]["duplicates"]) == (0, 20)
+
+
+def test_replay_of_a_damaged_log_exits_non_zero(demo_database: str, tmp_path: Path) -> None:
+    path = log_file(tmp_path, [T0, T0 + 0.01])
+    with path.open("a") as f:
+        f.write("this is not candump\n(1772366400.5) vcan0 281#F401C08B0800\n")
+    code, summary, err = replay_cli(path, demo_database, tmp_path)
+    assert code == 1 and summary["sink"]["stored"] == 2, summary
+    assert err.splitlines()[-1] == "plugwatch: incomplete: the log could not be read to its end"
+
+
+def test_replay_to_a_service_that_is_down_exits_non_zero(tmp_path: Path) -> None:
+    path = log_file(tmp_path, [T0 + 0.1 * i for i in range(5)])
+    code, summary, err = replay_cli(path, "sqlite:///unused.db", tmp_path, "--url",
+                                    f"http://127.0.0.1:{free_port()}", "--key", "pw_x",
+                                    "--spool", str(tmp_path / "spool"))
+    assert code == 1 and summary["sink"]["spooled"] == 5
+    assert "5 readings still in the spool" in err

@@ -76,3 +76,12 @@ def test_demo_service_end_to_end(tmp_path: Path) -> None:
     finally:
         proc.terminate()
         proc.wait(timeout=20)
+
+
+def test_the_development_secret_will_not_listen_beyond_loopback(tmp_path: Path) -> None:
+    env = env_for(tmp_path)
+    subprocess.run([EXE, "db", "upgrade"], env=env, check=True, capture_output=True, timeout=60)
+    done = subprocess.run([EXE, "serve", "--host", "0.0.0.0", "--port", str(free_port())],
+                          env=env, capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "PLUGWATCH_SECRET_KEY" in done.stderr

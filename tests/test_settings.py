@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from pydantic import ValidationError
 
-from service.settings import Settings
+from service.settings import Settings, SettingsError, check_bind
 
 
 def test_environment_is_read(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -26,3 +26,31 @@ def test_production_refuses_default_or_short_secrets() -> None:
     with pytest.raises(ValidationError, match="PLUGWATCH_SECRET_KEY"):
         Settings(mode="production", secret_key="short")
     assert Settings(mode="production", secret_key="x" * 40).mode == "production"
+
+
+def test_new_settings_and_their_defaults(monkeypatch: pytest.MonkeyPatch) -> None:
+    s = Settings()
+    assert (s.sqlite_synchronous, s.webhook_allow_private, s.can_dbc_dir) == ("FULL", "", None)
+    assert s.webhook_destinations.hosts == frozenset() and s.webhook_destinations.networks == ()
+    monkeypatch.setenv("PLUGWATCH_SQLITE_SYNCHRONOUS", "NORMAL")
+    monkeypatch.setenv("PLUGWATCH_WEBHOOK_ALLOW_PRIVATE", "10.0.0.0/8,hooks.plant.local")
+    monkeypatch.setenv("PLUGWATCH_CAN_DBC_DIR", "/etc/plugwatch/dbc")
+    s = Settings()
+    assert s.sqlite_synchronous == "NORMAL" and str(s.can_dbc_dir) == "/etc/plugwatch/dbc"
+    assert s.webhook_destinations.hosts == frozenset({"hooks.plant.local"})
+    monkeypatch.setenv("PLUGWATCH_SQLITE_SYNCHRONOUS", "SOMETIMES")
+    with pytest.raises(ValidationError, match="sqlite_synchronous"):
+        Settings()
+
+
+@pytest.mark.parametrize(("host", "allowed"), [
+    ("127.0.0.1", True), ("127.0.0.2", True), ("::1", True), ("[::1]", True),
+    ("localhost", True), ("0.0.0.0", False), ("::", False), ("192.168.1.5", False),
+    ("plant-server", False)])
+def test_the_development_secret_serves_only_on_loopback(host: str, allowed: bool) -> None:
+    if allowed:
+        check_bind(Settings(), host)
+    else:
+        with pytest.raises(SettingsError, match="development secret only serves on loopback"):
+            check_bind(Settings(), host)
+    check_bind(Settings(secret_key="x" * 40), host)  # a private secret serves anywhere

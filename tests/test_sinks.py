@@ -15,6 +15,7 @@ import httpx
 
 from adapters import Reading
 from adapters.sinks import HttpSink
+from served import Served, served
 from service.db import upgrade
 from service.demo import seed_demo
 from service.runtime import build_runtime
@@ -59,9 +60,11 @@ def start_service(data_dir: Path, port: int) -> tuple[subprocess.Popen[str], str
     return proc, key
 
 
-def stored(port: int, key: str) -> list[dict[str, Any]]:
-    r = httpx.get(f"http://127.0.0.1:{port}/v1/feeders/1/readings", headers={
-        "Authorization": f"Bearer {key}"}, params={
+def stored(service: Served | int, key: str | int) -> list[dict[str, Any]]:
+    """The demo feeder's stored reactor pressure, from a served service or a port and key."""
+    base, headers = ((service.base, service.admin) if isinstance(service, Served)
+                     else (f"http://127.0.0.1:{service}", {"Authorization": f"Bearer {key}"}))
+    r = httpx.get(f"{base}/v1/feeders/1/readings", headers=headers, params={
         "channel": "reactor_pressure_pa", "start": T0.isoformat(),
         "end": (T0 + timedelta(hours=1)).isoformat()})
     points: list[dict[str, Any]] = r.json()["points"]
@@ -113,3 +116,41 @@ def test_a_failing_sink_loses_nothing() -> None:
     assert counters["sink_errors"] == 2
     assert len(got) == counters["received"] == 30 * 10 * 4
     assert [r.time for r in got] == sorted(r.time for r in got)
+
+
+def test_pipeline_sink_counts_conflicts_apart_from_retries(db_url: str, tmp_path: Path) -> None:
+    runtime = build_runtime(Settings(database_url=db_url, data_dir=tmp_path), alarms=False)
+    seed_demo(runtime)
+    sink = runtime.sink()
+    sink(readings(5))
+    sink(readings(5))                                         # a retry
+    sink([Reading(1, r.time, r.channel, r.value + 1, r.source) for r in readings(2)])
+    assert sink.summary() == {"stored": 5, "duplicates": 5, "conflicts": 2, "not_derived": 0,
+                              "rejected": 0, "spooled": 0}
+    runtime.close()
+
+
+def test_http_sink_keeps_every_valid_reading_of_a_refused_batch(tmp_path: Path) -> None:
+    """One reading the service refuses (422) no longer sinks its batch: the others are sent
+    again and stored, each refused one is counted."""
+    with served(f"sqlite:///{tmp_path / 'db.sqlite'}", tmp_path) as service:
+        sink = HttpSink(service.base, service.admin_key, tmp_path / "spool", timeout_s=10.0)
+        batch = readings(500)
+        bad = [7, 250, 499]
+        for i in bad:
+            batch[i] = Reading(1, batch[i].time, "reactor_pressure_pa", 1e12, "simulator")
+        sink(batch)
+        sink(readings(500))                                  # the same again: retries
+        assert sink.summary() == {"stored": 500, "rejected": 3, "duplicates": 497,
+                                  "conflicts": 0, "not_derived": 0, "spooled": 0}
+        assert len(stored(service, 2)) == 500
+        sink.close()
+
+
+def test_http_sink_splits_a_batch_the_service_finds_too_large(tmp_path: Path) -> None:
+    with served(f"sqlite:///{tmp_path / 'db.sqlite'}", tmp_path,
+                max_batch_readings="300") as service:
+        sink = HttpSink(service.base, service.admin_key, tmp_path / "spool")
+        sink(readings(1000))
+        assert (sink.summary()["stored"], sink.summary()["rejected"]) == (1000, 0)
+        sink.close()

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import socket
+from pathlib import Path
+
 import pytest
+from fastapi.testclient import TestClient
 from sqlalchemy import inspect, text
 
+from service.api.app import create_app
 from service.db import (
     SchemaNotAtHeadError,
     check_schema,
@@ -14,6 +19,8 @@ from service.db import (
     make_engine,
     upgrade,
 )
+from service.runtime import build_runtime
+from service.settings import Settings
 
 TABLES = {"feedstocks", "feeders", "feedstock_assignments", "readings", "api_keys",
           "calibrations", "alarms", "alarm_journal", "rule_state", "webhook_subscriptions",
@@ -84,3 +91,38 @@ def test_sqlite_runs_wal_with_foreign_keys(tmp_path: object) -> None:
         assert conn.execute(text("PRAGMA foreign_keys")).scalar() == 1
         assert conn.execute(text("PRAGMA busy_timeout")).scalar() == 7500
     engine.dispose()
+
+
+@pytest.mark.parametrize(("level", "code"), [("FULL", 2), ("NORMAL", 1), ("EXTRA", 3)])
+def test_sqlite_synchronous_follows_the_setting(tmp_path: object, level: str, code: int) -> None:
+    engine = make_engine(f"sqlite:///{tmp_path}/sync.db", synchronous=level)
+    with engine.connect() as conn:
+        assert conn.execute(text("PRAGMA synchronous")).scalar() == code
+    engine.dispose()
+
+
+def test_the_runtime_applies_the_synchronous_setting_full_by_default(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path}/runtime.db"
+    upgrade(url)
+    for settings, code in ((Settings(database_url=url), 2),
+                           (Settings(database_url=url, sqlite_synchronous="NORMAL"), 1)):
+        runtime = build_runtime(settings)
+        with runtime.engine.connect() as conn:
+            assert conn.execute(text("PRAGMA synchronous")).scalar() == code
+        runtime.close()
+
+
+def test_readyz_tells_an_anonymous_caller_nothing_of_the_database(tmp_path: Path) -> None:
+    """A database that does not answer: 503, and the driver's error (host, port, user) stays
+    in the service log."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    url = f"postgresql+psycopg://secretuser@127.0.0.1:{port}/plantdb?connect_timeout=2"
+    runtime = build_runtime(Settings(database_url=url, data_dir=tmp_path), require_schema=False)
+    with TestClient(create_app(runtime)) as client:
+        r = client.get("/readyz")
+    runtime.close()
+    assert r.status_code == 503
+    assert r.json() == {"status": "not ready",
+                        "reason": "database unreachable (see the service log)"}

@@ -7,8 +7,7 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from fastapi import FastAPI, Request
-from fastapi.dependencies.utils import get_flat_params
+from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse
 from fastapi.routing import APIRoute, APIRouter
@@ -24,6 +23,7 @@ from service.api.deps import ReadScope, State, dependant_scope
 from service.api.docs import Responses, message, problems
 from service.api.key_routes import router as key_router
 from service.api.middleware import BodyLimit, KeyGate, NulGuard
+from service.api.params import query_checks
 from service.api.routes import router
 from service.api.webhook_routes import router as webhook_router
 from service.db import SchemaNotAtHeadError, check_schema
@@ -54,17 +54,20 @@ def create_app(runtime: Runtime) -> FastAPI:
     app = FastAPI(title="PlugWatch", version="1.0", description=API_DESCRIPTION)
     app.state.plugwatch = runtime
     app.state.metrics = CollectorRegistry()
-    app.include_router(router)
-    app.include_router(alarm_router)
-    app.include_router(webhook_router)
-    app.include_router(key_router)
+    routers = (router, alarm_router, webhook_router, key_router)
+    for included in routers:
+        app.include_router(included, dependencies=[Depends(query_checks)])
     _add_health(app)
     _add_handlers(app)
+    v1 = [r for source in routers for r in source.routes if isinstance(r, APIRoute)]
+    health = [r for r in app.router.routes if isinstance(r, APIRoute)]
     _document_conflicts(alarm_router)
-    _document_errors(app)
+    _document_errors(v1, checks_query=True)
+    _document_errors(health, checks_query=False)
+    routes = v1 + health
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
     app.add_middleware(NulGuard)
-    app.add_middleware(KeyGate, runtime=runtime, routes=app.router.routes)
+    app.add_middleware(KeyGate, runtime=runtime, routes=routes)
     return app
 
 
@@ -97,8 +100,7 @@ def _add_health(app: FastAPI) -> None:
 
     @app.get("/metrics", tags=["health"], dependencies=[ReadScope],
              response_class=PlainTextResponse,
-             responses={200: {"content": {CONTENT_TYPE_LATEST: {"schema": {"type": "string"}}},
-                              "description": "Prometheus text exposition format"}})
+             responses={200: {"description": "Prometheus text exposition format"}})
     def metrics(request: Request) -> Response:
         """Prometheus metrics (text exposition format)."""
         return Response(generate_latest(request.app.state.metrics),
@@ -113,18 +115,19 @@ def _document_conflicts(alarm_routes: APIRouter) -> None:
                                **route.responses}
 
 
-def _document_errors(app: FastAPI) -> None:
+def _document_errors(routes: list[APIRoute], checks_query: bool) -> None:
     """Put in every operation's responses the errors the service answers it with, in the
-    shapes it answers them (FastAPI's own 422 schema is not what the handlers send)."""
-    for route in app.routes:
-        if not isinstance(route, APIRoute):
-            continue
+    shapes it answers them (FastAPI's own 422 schema is not what the handlers send);
+    ``checks_query``: the routes refuse unknown query parameters."""
+    for route in routes:
         has_path = "{" in route.path_format
         errors: Responses = {}
-        if get_flat_params(route.dependant) or route.body_field:
-            errors |= problems(422, "Bad input: every problem, each naming its field")
+        if checks_query or route.body_field or has_path:
+            errors |= problems(422, "Bad input (an unknown query parameter too): every "
+                               "problem, each naming its field")
         if route.body_field:
             errors |= problems(413, "The body is larger than PLUGWATCH_MAX_BODY_BYTES")
+            errors |= message(400, "The body could not be decoded (not UTF-8)")
         if has_path:
             errors |= message(404, "Nothing with that id")
         if dependant_scope(route.dependant):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from pydantic import BaseModel
+
 from service.schemas import MessagePublic, ProblemsPublic
 
 Responses = dict[int | str, dict[str, Any]]
@@ -11,9 +13,15 @@ Responses = dict[int | str, dict[str, Any]]
 
 def message(status: int, description: str) -> Responses:
     """``status`` answered with ``{"detail": "why"}``."""
-    return {status: {"model": MessagePublic, "description": description}}
+    return {status: _json(MessagePublic, description)}
 
 
 def problems(status: int, description: str) -> Responses:
     """``status`` answered with ``{"detail": [{"field", "reason", "index"?}]}``."""
-    return {status: {"model": ProblemsPublic, "description": description}}
+    return {status: _json(ProblemsPublic, description)}
+
+
+def _json(model: type[BaseModel], description: str) -> dict[str, Any]:
+    # errors are JSON whatever the route's own media type (/metrics answers text/plain)
+    return {"model": model, "description": description, "content": {"application/json": {
+        "schema": {"$ref": f"#/components/schemas/{model.__name__}"}}}}

@@ -14,7 +14,7 @@ from urllib.parse import parse_qsl
 from fastapi.routing import APIRoute
 from starlette.concurrency import run_in_threadpool
 from starlette.responses import JSONResponse
-from starlette.routing import BaseRoute, Match
+from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.api.deps import NO_KEY, dependant_scope, scope_refusal
@@ -29,9 +29,11 @@ NUL_REASON = "must not contain NUL (U+0000) characters"
 class KeyGate:
     """Authenticate the request's key and check its route's scope before anything else."""
 
-    def __init__(self, app: ASGIApp, runtime: Runtime, routes: list[BaseRoute]) -> None:
-        self.app, self.runtime, self.routes = app, runtime, routes
-        self._scopes: list[tuple[BaseRoute, str]] | None = None
+    def __init__(self, app: ASGIApp, runtime: Runtime, routes: list[APIRoute]) -> None:
+        self.app, self.runtime = app, runtime
+        self.scopes = [(route, needed) for route in routes
+                       if (needed := dependant_scope(route.dependant)) is not None]
+        """Each route with the scope it needs"""
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or not scope["path"].startswith(PROTECTED):
@@ -59,11 +61,7 @@ class KeyGate:
             return authenticate(session, presented, self.runtime.settings.secret_key)
 
     def _route_scope(self, scope: Scope) -> str | None:
-        if self._scopes is None:  # the routes are all in place by the first request
-            self._scopes = [(route, needed) for route in self.routes
-                            if isinstance(route, APIRoute)
-                            and (needed := dependant_scope(route.dependant)) is not None]
-        for route, needed in self._scopes:
+        for route, needed in self.scopes:
             if route.matches(scope)[0] == Match.FULL:
                 return needed
         return None

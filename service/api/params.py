@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Annotated
+from typing import Annotated, Any, get_args
 
-from fastapi import Path, Query
+from fastapi import Path, Query, Request, params
+from fastapi.dependencies.utils import get_flat_params
+from pydantic import AwareDatetime
 
 from core.clock import to_us
 from core.limits import MAX_ID
@@ -19,6 +22,56 @@ QueryId = Annotated[int | None, Query(ge=1, le=MAX_ID)]
 
 MAX_BUCKETS = 100_000
 """Most buckets one downsampled query may ask for (window / bucket width)"""
+
+
+@dataclass(frozen=True, slots=True)
+class _QueryShape:
+    names: frozenset[str]
+    times: frozenset[str]
+
+
+_SHAPES: dict[int, _QueryShape] = {}
+
+
+def query_checks(request: Request) -> None:
+    """Refuse query parameters the route does not take (a misspelt ``strat=`` would otherwise
+    be ignored and the answer silently be for another window), and times given as bare
+    numbers (which would otherwise be taken for seconds since 1970)."""
+    if not request.query_params:
+        return
+    route = request.scope.get("route")
+    shape = _SHAPES.get(id(route))
+    if shape is None:
+        shape = _SHAPES[id(route)] = _shape(getattr(route, "dependant", None))
+    problems = [FieldProblem(f"query.{name}", "unknown parameter; this endpoint takes: "
+                             f"{', '.join(sorted(shape.names)) or 'none'}")
+                for name in sorted(set(request.query_params) - shape.names)]
+    problems += [FieldProblem(f"query.{name}", "must be an ISO 8601 time with its offset, "
+                              "such as 2026-12-01T08:00:00Z, not a number")
+                 for name in sorted(shape.times) if _is_number(request.query_params.get(name))]
+    if problems:
+        raise InvalidInputError(problems)
+
+
+def _shape(dependant: Any) -> _QueryShape:
+    fields = ([f for f in get_flat_params(dependant) if isinstance(f.field_info, params.Query)]
+              if dependant is not None else [])
+    return _QueryShape(frozenset(f.alias for f in fields),
+                       frozenset(f.alias for f in fields if _is_time(f.field_info.annotation)))
+
+
+def _is_time(annotation: Any) -> bool:
+    if isinstance(annotation, type):
+        return issubclass(annotation, datetime | AwareDatetime)
+    return any(_is_time(arg) for arg in get_args(annotation))
+
+
+def _is_number(text: str | None) -> bool:
+    try:
+        float(text or "")
+    except ValueError:
+        return False
+    return True
 
 
 def query_time(moment: datetime | None, name: str) -> datetime | None:

@@ -4,6 +4,13 @@
 # PLUGWATCH_SECRET_KEY is required (no default secret ships); POSTGRES_PASSWORD defaults to
 # "plugwatch" and should be set for anything beyond a local trial. Migrations are applied on
 # every start, before the service listens on port 8000.
+#
+# The service speaks plain HTTP. For TLS (README "TLS"), run the proxy profile too:
+#   PUBLIC_HOST=plugwatch.plant.example PLUGWATCH_SECRET_KEY=... \
+#     docker compose --profile tls up -d
+# Caddy obtains a certificate for PUBLIC_HOST and forwards to the service; then remove the
+# service's "8000:8000" so that only 80/443 are reachable and keys never cross the network in
+# clear.
 services:
   db:
     image: postgres:15-alpine
@@ -37,6 +44,21 @@ services:
       - plugwatch-data:/data
     restart: unless-stopped
 
+  proxy:
+    image: caddy:2-alpine
+    profiles: ["tls"]
+    depends_on:
+      - plugwatch
+    command: ["caddy", "reverse-proxy", "--from", "${PUBLIC_HOST:?set PUBLIC_HOST}",
+              "--to", "plugwatch:8000"]
+    ports:
+      - "80:80"
+      - "443:443"
+    volumes:
+      - caddy-data:/data
+    restart: unless-stopped
+
 volumes:
   pgdata: {}
   plugwatch-data: {}
+  caddy-data: {}

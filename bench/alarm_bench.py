@@ -409,10 +409,12 @@ class Server:
 
 def server_env(url: str, data_dir: Path, alarms: bool) -> dict[str, str]:
     """This process's environment without any ``PLUGWATCH_*`` setting (so every setting but
-    these is the default), plus the database, data directory and alarm switch."""
+    these is the default), plus the database, data directory, alarm switch and loopback
+    webhooks allowed (the receiver is a thread of the benchmark)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("PLUGWATCH_")}
     env.update(PLUGWATCH_DATABASE_URL=url, PLUGWATCH_DATA_DIR=str(data_dir),
                PLUGWATCH_ALARMS_ENABLED="true" if alarms else "false", PYTHONUNBUFFERED="1",
+               PLUGWATCH_WEBHOOK_ALLOW_PRIVATE="127.0.0.1",  # the receiver is this process
                PYTHONPATH=os.pathsep.join(p for p in (str(REPO_ROOT), env.get("PYTHONPATH"))
                                           if p))
     return env
@@ -802,7 +804,8 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
         "an admin key, which authenticates every request; `--simulate none` leaves out the "
         "simulated plant, whose live readings would move the demo feeder's event clock past "
         "the benchmark's). Every `PLUGWATCH_*` variable is removed from the environment but "
-        "`PLUGWATCH_DATABASE_URL`, `PLUGWATCH_DATA_DIR` and `PLUGWATCH_ALARMS_ENABLED`, so the "
+        "`PLUGWATCH_DATABASE_URL`, `PLUGWATCH_DATA_DIR`, `PLUGWATCH_ALARMS_ENABLED` and "
+        "`PLUGWATCH_WEBHOOK_ALLOW_PRIVATE=127.0.0.1` (the receiver is on loopback), so the "
         "webhook dispatcher is the default one, in-process (`dispatch_in_serve`), polling every "
         f"{POLL_S:g} s when idle. SQLite: a file per server in a temporary directory; "
         "PostgreSQL: a fresh database per server on 127.0.0.1:5432, dropped afterwards. Each "

@@ -65,6 +65,8 @@ class Reading(NamedTuple):
 
 Key = tuple[int, int, int]
 """(feeder_id, channel code, ts_us): what makes a reading unique"""
+Held = dict[Key, tuple[float, int]]
+"""What the database holds, (value, source code), for keys of a batch"""
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,60 +122,15 @@ class IngestPipeline:
             drives = self._drives(conn, {item.feeder_id for item in items})
             readings = self._validate(items, drives, field)
             motor, derived = _derive(readings, drives)
-            stored = self._store(conn, readings)
-            conflicts = self._conflicts(conn, readings) if stored < len(readings) else []
-            stored_derived = self._store(conn, derived) if derived else 0
-            not_derived = (self._not_derived(conn, derived, motor)
-                           if stored_derived < len(derived) else [])
+            stored, held = self._store(conn, readings)
+            conflicts = _conflicts(readings, held)
+            stored_derived, held_derived = self._store(conn, derived) if derived else (0, {})
+            not_derived = _not_derived(derived, motor, held_derived)
             for hook in self.hooks:
                 hook(conn, _accepted(readings, conflicts, derived, motor, not_derived))
         return IngestResult(len(items), stored, len(items) - stored - len(conflicts),
                             tuple(conflicts), stored_derived, tuple(not_derived),
                             tuple(readings))
-
-    def _conflicts(self, conn: Connection, readings: list[Reading]) -> list[Conflict]:
-        """Readings whose key already holds another value (the slow path: some were not new)."""
-        stored = self._stored(conn, readings)
-        return [Conflict(i, r, stored[key][0]) for i, r in enumerate(readings)
-                if (key := (r.feeder_id, r.channel, r.ts_us)) in stored
-                and stored[key][0] != r.value]
-
-    def _not_derived(self, conn: Connection, derived: list[Reading],
-                     motor: list[int]) -> list[NotDerived]:
-        """Derived screw torque not stored: measured screw torque holds its key, or torque
-        derived from another motor_torque_pct value (a conflict). A retry says nothing."""
-        stored = self._stored(conn, derived)
-        out = []
-        for index, r in zip(motor, derived, strict=True):
-            value, source = stored.get((r.feeder_id, r.channel, r.ts_us), (r.value, DRIVE_SOURCE))
-            if source != DRIVE_SOURCE:
-                out.append(NotDerived(index, f"screw_torque_nm measured ({SOURCES[source]}) is "
-                                      "stored for this time; the measured value is kept"))
-            elif value != r.value:
-                out.append(NotDerived(index, "screw_torque_nm derived from another "
-                                      "motor_torque_pct value is stored for this time"))
-        return out
-
-    def _stored(self, conn: Connection, readings: Sequence[Reading]) -> dict[Key, tuple[float,
-                                                                                        int]]:
-        """The stored (value, source) of each key the readings name, in one query."""
-        raw: Any = conn.connection.dbapi_connection
-        if self._postgres:
-            with raw.cursor() as cur:
-                cur.execute("SELECT r.feeder_id, r.channel, r.ts_us, r.value, r.source FROM "
-                            "unnest(%s::integer[], %s::smallint[], %s::bigint[]) AS b(f, c, t) "
-                            "JOIN readings r ON r.feeder_id = b.f AND r.channel = b.c "
-                            "AND r.ts_us = b.t", ([r.feeder_id for r in readings],
-                                                  [r.channel for r in readings],
-                                                  [r.ts_us for r in readings]))
-                rows = cur.fetchall()
-        else:
-            keys = json.dumps([(r.feeder_id, r.channel, r.ts_us) for r in readings])
-            rows = raw.execute(
-                "SELECT r.feeder_id, r.channel, r.ts_us, r.value, r.source FROM json_each(?) b "
-                "JOIN readings r ON r.feeder_id = b.value ->> 0 AND r.channel = b.value ->> 1 "
-                "AND r.ts_us = b.value ->> 2", (keys,)).fetchall()
-        return {(f, c, t): (v, src) for f, c, t, v, src in rows}
 
     def _drives(self, conn: Connection, feeder_ids: set[int]) -> dict[int, Drive]:
         rows = Session(bind=conn).scalars(select(FeederRow).where(FeederRow.id.in_(feeder_ids)))
@@ -227,8 +184,9 @@ class IngestPipeline:
             raise InvalidInputError(problems)
         return readings
 
-    def _store(self, conn: Connection, readings: Sequence[Reading]) -> int:
-        """Bulk insert, ignoring rows already stored; returns how many were new."""
+    def _store(self, conn: Connection, readings: Sequence[Reading]) -> tuple[int, Held]:
+        """Bulk insert, ignoring keys already stored: how many rows were new and, only when
+        some were not, what the database holds for the keys where it differs from the batch."""
         raw: Any = conn.connection.dbapi_connection
         rows = list(readings)
         if self._postgres:
@@ -236,7 +194,8 @@ class IngestPipeline:
         before = raw.total_changes
         raw.executemany("INSERT INTO readings (feeder_id, channel, ts_us, value, source) "
                         "VALUES (?, ?, ?, ?, ?) ON CONFLICT DO NOTHING", rows)
-        return int(raw.total_changes - before)
+        stored = int(raw.total_changes - before)
+        return stored, _held_sqlite(raw, rows) if stored < len(rows) else {}
 
 
 class _Invalid(Exception):
@@ -250,6 +209,40 @@ def _derive(readings: list[Reading], drives: dict[int, Drive]) -> tuple[list[int
     return motor, [Reading(r.feeder_id, SCREW_TORQUE.code, r.ts_us,
                            r.value * drives[r.feeder_id].screw_torque_per_pct_nm, DRIVE_SOURCE)
                    for r in (readings[i] for i in motor)]
+
+
+def _conflicts(readings: list[Reading], held: Held) -> list[Conflict]:
+    """Readings whose key holds another value (only the slow path finds any: ``held`` is
+    empty when every reading was new)."""
+    return [Conflict(i, r, held[key][0]) for i, r in enumerate(readings)
+            if held and (key := (r.feeder_id, r.channel, r.ts_us)) in held
+            and held[key][0] != r.value]
+
+
+def _not_derived(derived: list[Reading], motor: list[int], held: Held) -> list[NotDerived]:
+    """Derived screw torque not stored: measured screw torque holds its key, or torque derived
+    from another motor_torque_pct value (a conflict). A retry says nothing."""
+    out = []
+    for index, r in zip(motor, derived, strict=True) if held else ():
+        value, source = held.get((r.feeder_id, r.channel, r.ts_us), (r.value, DRIVE_SOURCE))
+        if source != DRIVE_SOURCE:
+            out.append(NotDerived(index, f"screw_torque_nm measured ({SOURCES[source]}) is "
+                                  "stored for this time; the measured value is kept"))
+        elif value != r.value:
+            out.append(NotDerived(index, "screw_torque_nm derived from another "
+                                  "motor_torque_pct value is stored for this time"))
+    return out
+
+
+def _held_sqlite(raw: Any, rows: list[Reading]) -> Held:
+    """What SQLite holds for the batch's keys (one query; compared in Python, since a value
+    passed through JSON text might not come back to the bit)."""
+    keys = json.dumps([(r.feeder_id, r.channel, r.ts_us) for r in rows])
+    found = raw.execute(
+        "SELECT r.feeder_id, r.channel, r.ts_us, r.value, r.source FROM json_each(?) b "
+        "JOIN readings r ON r.feeder_id = b.value ->> 0 AND r.channel = b.value ->> 1 "
+        "AND r.ts_us = b.value ->> 2", (keys,)).fetchall()
+    return {(f, c, t): (v, src) for f, c, t, v, src in found}
 
 
 def _accepted(readings: list[Reading], conflicts: list[Conflict], derived: list[Reading],
@@ -287,8 +280,10 @@ def _all_valid(items: Sequence[RawReading], drives: dict[int, Drive], latest: in
     return out
 
 
-def _store_postgres(raw: Any, rows: list[Reading]) -> int:
-    """COPY into a session-temporary staging table, then one INSERT ... ON CONFLICT DO NOTHING."""
+def _store_postgres(raw: Any, rows: list[Reading]) -> tuple[int, Held]:
+    """COPY into a session-temporary staging table, then one INSERT ... ON CONFLICT DO NOTHING;
+    when some rows were not new, the stored rows that differ from a staged one (a pure retry
+    returns none)."""
     with raw.cursor() as cur:
         cur.execute("CREATE TEMP TABLE IF NOT EXISTS readings_stage (feeder_id integer, "
                     "channel smallint, ts_us bigint, value double precision, source smallint) "
@@ -299,6 +294,12 @@ def _store_postgres(raw: Any, rows: list[Reading]) -> int:
                 copy.write_row(row)
         cur.execute("INSERT INTO readings SELECT feeder_id, channel, ts_us, value, source "
                     "FROM readings_stage ON CONFLICT DO NOTHING")
-        stored = cur.rowcount
+        stored = int(cur.rowcount)
+        held: Held = {}
+        if stored < len(rows):
+            cur.execute("SELECT r.feeder_id, r.channel, r.ts_us, r.value, r.source FROM "
+                        "readings_stage s JOIN readings r USING (feeder_id, channel, ts_us) "
+                        "WHERE r.value <> s.value OR r.source <> s.source")
+            held = {(f, c, t): (v, src) for f, c, t, v, src in cur.fetchall()}
         cur.execute("TRUNCATE readings_stage")
-        return int(stored)
+        return stored, held

@@ -3,19 +3,24 @@ free port, on its own database (a SQLite file, or a fresh PostgreSQL database dr
 
 from __future__ import annotations
 
+import io
+import os
 import re
 import subprocess
 import sys
 import time
 import uuid
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
 
+from cli import main
 from conftest import _pg_admin
+from service.db import upgrade
+from service.settings import get_settings
 from test_serve import env_for, free_port
 
 EXE = str(Path(sys.executable).with_name("plugwatch"))
@@ -61,7 +66,7 @@ def served(database_url: str, folder: Path, **settings: str) -> Iterator[Served]
     env = {**env_for(folder), "PLUGWATCH_DATABASE_URL": database_url,
            "PLUGWATCH_DISPATCH_IN_SERVE": "false",
            **{f"PLUGWATCH_{k.upper()}": v for k, v in settings.items()}}
-    subprocess.run([EXE, "db", "upgrade"], env=env, check=True, capture_output=True, timeout=120)
+    upgrade(database_url)
     port = free_port()
     log_path = folder / f"serve-{port}.log"
     with log_path.open("w") as log:  # a file, not a pipe: a full pipe would stall the server
@@ -98,3 +103,26 @@ def _wait_ready(base: str) -> None:
             pass
         time.sleep(0.1)
     raise AssertionError(f"{base} never became ready")
+
+
+def run_cli(argv: list[str], **settings: str) -> tuple[int, str, str]:
+    """``plugwatch ARGV`` in this process with PLUGWATCH_* ``settings`` (``database_url=...``):
+    its exit code, standard output and standard error."""
+    saved = {k: v for k, v in os.environ.items() if k.startswith("PLUGWATCH_")}
+    out, err = io.StringIO(), io.StringIO()
+    try:
+        for name in saved:
+            del os.environ[name]
+        os.environ.update({f"PLUGWATCH_{k.upper()}": v for k, v in settings.items()})
+        get_settings.cache_clear()
+        with redirect_stdout(out), redirect_stderr(err):
+            try:
+                code = main(argv)
+            except SystemExit as exit_:  # argparse refuses a command line this way
+                code = int(exit_.code or 0)
+    finally:
+        for name in [k for k in os.environ if k.startswith("PLUGWATCH_")]:
+            del os.environ[name]
+        os.environ.update(saved)
+        get_settings.cache_clear()
+    return code, out.getvalue(), err.getvalue()

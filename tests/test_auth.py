@@ -5,7 +5,6 @@ operate scope."""
 from __future__ import annotations
 
 import json
-import subprocess
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -15,11 +14,10 @@ from sqlalchemy import text, update
 
 from alarm_fixtures import healthy, post
 from conftest import FEEDSTOCK_JSON, make_key
-from served import EXE
+from served import run_cli
 from service.db import make_engine
 from service.settings import Settings
 from service.tables import ApiKeyRow
-from test_serve import env_for
 
 
 def test_health_checks_answer_without_a_key(client: TestClient) -> None:
@@ -110,29 +108,27 @@ def test_keys_expire(client: TestClient, admin: dict[str, str], settings: Settin
     assert past.status_code == 422 and past.json()["detail"][0]["field"] == "body.expires_at"
 
 
-def test_keys_through_the_cli(settings: Settings, tmp_path: Any) -> None:
-    env = {**env_for(tmp_path), "PLUGWATCH_DATABASE_URL": settings.resolved_database_url}
+def test_keys_through_the_cli(client: TestClient, settings: Settings) -> None:
+    def plugwatch(*args: str) -> tuple[int, str, str]:
+        return run_cli(["keys", *args], database_url=settings.resolved_database_url)
 
-    def plugwatch(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([EXE, "keys", *args], env=env, capture_output=True, text=True,
-                              timeout=60, check=False)
-
-    key = plugwatch("create", "--scope", "operate", "--name", "control room",
-                    "--expires-in-days", "30").stdout.strip()
-    prefix = key.split("_")[1]
-    listed = json.loads(plugwatch("list", "--json").stdout)
+    code, key, _ = plugwatch("create", "--scope", "operate", "--name", "control room",
+                             "--expires-in-days", "30")
+    key, prefix = key.strip(), key.split("_")[1]
+    assert code == 0 and client.get("/v1/alarms", headers=bearer(key)).status_code == 200
+    listed = json.loads(plugwatch("list", "--json")[1])
     (row,) = [k for k in listed if k["prefix"] == prefix]
     assert row["scopes"] == ["operate"] and row["name"] == "control room" and row["active"]
     expires = datetime.fromisoformat(row["expires_at"]) - datetime.fromisoformat(
         row["created_at"])
     assert abs(expires - timedelta(days=30)) < timedelta(minutes=1)
-    table = plugwatch("list").stdout
+    table = plugwatch("list")[1]
     assert prefix in table and "control room" in table and key not in table
-    assert plugwatch("revoke", key).returncode == 0
-    assert not json.loads(plugwatch("list", "--json").stdout)[-1]["active"]
-    missing = plugwatch("revoke", "nosuchkey")
-    assert missing.returncode == 2 and missing.stderr.count("\n") == 1
-    assert plugwatch("create", "--scope", "read", "--expires-in-days", "-1").returncode == 2
+    assert plugwatch("revoke", prefix)[0] == 0
+    assert client.get("/v1/alarms", headers=bearer(key)).status_code == 401
+    code, _, err = plugwatch("revoke", "nosuchkey")
+    assert code == 2 and err == "plugwatch: error: API key nosuchkey not found\n"
+    assert plugwatch("create", "--scope", "read", "--expires-in-days", "-1")[0] == 2
 
 
 def test_operate_scope_acknowledges_and_shelves_a_read_key_does_not(

@@ -9,7 +9,6 @@ import json
 import math
 import shutil
 import struct
-import subprocess
 import threading
 import time
 from collections import Counter
@@ -25,11 +24,11 @@ import pytest
 from adapters import AdapterConfigError, AdapterOptions, Reading, adapter_class
 from adapters.can import DEMO_SIGNALS, CanAdapter
 from adapters.replay import MAX_GAP_S, ReplayAdapter, open_log
-from served import EXE
+from served import run_cli
 from service.demo import seed_demo
 from service.runtime import build_runtime
 from service.settings import Settings
-from test_serve import env_for, free_port
+from test_serve import free_port
 
 EXACT = (".log", ".log.gz", ".blf", ".blf.gz", ".csv", ".csv.gz", ".db")
 """Formats that keep absolute times to the microsecond (as measured below)"""
@@ -276,14 +275,12 @@ def test_registry_builds_the_replay_adapter(tmp_path: Path) -> None:
 
 def replay_cli(log: Path, database_url: str, folder: Path,
                *extra: str) -> tuple[int, dict[str, Any], str]:
-    env = {**env_for(folder), "PLUGWATCH_DATABASE_URL": database_url}
     can_config = folder / "can.json"  # the demo feeder with every shipped signal mapped
     can_config.write_text(json.dumps({**config(), "feeder_id": 1}))
-    done = subprocess.run([EXE, "replay", str(log), "--speed", "0", "--can-config",
-                           str(can_config), *extra], env=env,
-                          capture_output=True, text=True, timeout=120, check=False)
-    summary: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
-    return done.returncode, summary, done.stderr
+    code, out, err = run_cli(["replay", str(log), "--speed", "0", "--can-config",
+                              str(can_config), *extra], database_url=database_url)
+    summary: dict[str, Any] = json.loads(out.strip().splitlines()[-1])
+    return code, summary, err
 
 
 @pytest.fixture

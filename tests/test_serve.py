@@ -13,6 +13,8 @@ from pathlib import Path
 
 import httpx
 
+from service.db import upgrade
+
 EXE = str(Path(sys.executable).with_name("plugwatch"))
 
 
@@ -80,7 +82,7 @@ def test_demo_service_end_to_end(tmp_path: Path) -> None:
 
 def test_the_development_secret_will_not_listen_beyond_loopback(tmp_path: Path) -> None:
     env = env_for(tmp_path)
-    subprocess.run([EXE, "db", "upgrade"], env=env, check=True, capture_output=True, timeout=60)
+    upgrade(f"sqlite:///{tmp_path / 'plugwatch.db'}")
     done = subprocess.run([EXE, "serve", "--host", "0.0.0.0", "--port", str(free_port())],
                           env=env, capture_output=True, text=True, timeout=60, check=False)
     assert done.returncode == 2

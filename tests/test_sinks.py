@@ -132,25 +132,19 @@ def test_pipeline_sink_counts_conflicts_apart_from_retries(db_url: str, tmp_path
 
 def test_http_sink_keeps_every_valid_reading_of_a_refused_batch(tmp_path: Path) -> None:
     """One reading the service refuses (422) no longer sinks its batch: the others are sent
-    again and stored, each refused one is counted."""
-    with served(f"sqlite:///{tmp_path / 'db.sqlite'}", tmp_path) as service:
+    again and stored, each refused one is counted. A batch larger than the service takes (it
+    is a setting there) is split until it fits."""
+    with served(f"sqlite:///{tmp_path / 'db.sqlite'}", tmp_path,
+                max_batch_readings="300") as service:
         sink = HttpSink(service.base, service.admin_key, tmp_path / "spool", timeout_s=10.0)
         batch = readings(500)
         bad = [7, 250, 499]
         for i in bad:
             batch[i] = Reading(1, batch[i].time, "reactor_pressure_pa", 1e12, "simulator")
         sink(batch)
-        sink(readings(500))                                  # the same again: retries
+        assert (sink.summary()["stored"], sink.summary()["rejected"]) == (497, 3)
+        sink(readings(500))                     # the same again: retries, and the 3 now good
         assert sink.summary() == {"stored": 500, "rejected": 3, "duplicates": 497,
                                   "conflicts": 0, "not_derived": 0, "spooled": 0}
         assert len(stored(service, 2)) == 500
-        sink.close()
-
-
-def test_http_sink_splits_a_batch_the_service_finds_too_large(tmp_path: Path) -> None:
-    with served(f"sqlite:///{tmp_path / 'db.sqlite'}", tmp_path,
-                max_batch_readings="300") as service:
-        sink = HttpSink(service.base, service.admin_key, tmp_path / "spool")
-        sink(readings(1000))
-        assert (sink.summary()["stored"], sink.summary()["rejected"]) == (1000, 0)
         sink.close()

@@ -1,12 +1,16 @@
 """The one ingest pipeline every reading takes (HTTP, CAN, replay, simulator).
 
 validate → drive conversion → bulk store → hooks (the alarm engine) — one transaction per batch:
-either every reading of a batch is stored, or none is. A re-sent reading (same feeder, channel
-and time) is a no-op, counted as a duplicate.
+either every reading of a batch is stored, or none is. Stored readings are never overwritten: a
+re-sent reading (same feeder, channel and time) with the same value is a harmless retry, counted
+as a duplicate; with another value it is a conflict, reported with the value that stands. Both
+are found only when the bulk insert stored fewer rows than it was given, so a batch without
+re-sends pays nothing for it.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -23,10 +27,11 @@ from core.channels import (
     MOTOR_TORQUE,
     SCREW_TORQUE,
     SOURCE_CODE,
+    SOURCES,
 )
 from core.clock import EARLIEST_US, EPOCH, now_us, to_us
 from core.drive import Drive
-from core.limits import MAX_BATCH_READINGS
+from core.limits import FUTURE_TOLERANCE_S, MAX_BATCH_READINGS
 from service.errors import FieldProblem, InvalidInputError
 from service.feeders import drive_of
 from service.tables import FeederRow
@@ -58,12 +63,38 @@ class Reading(NamedTuple):
     source: int
 
 
+Key = tuple[int, int, int]
+"""(feeder_id, channel code, ts_us): what makes a reading unique"""
+Held = dict[Key, tuple[float, int]]
+"""What the database holds, (value, source code), for keys of a batch"""
+
+
+@dataclass(frozen=True, slots=True)
+class Conflict:
+    """A reading not stored because its key holds another value (which stands)."""
+
+    index: int
+    reading: Reading
+    stored_value: float
+
+
+@dataclass(frozen=True, slots=True)
+class NotDerived:
+    """A motor_torque_pct reading whose screw_torque_nm was not stored, and why."""
+
+    index: int
+    reason: str
+
+
 @dataclass(frozen=True, slots=True)
 class IngestResult:
     received: int
     stored: int
     duplicates: int
+    """Re-sends with the value already stored (harmless retries)"""
+    conflicts: tuple[Conflict, ...]
     derived: int
+    not_derived: tuple[NotDerived, ...]
     readings: tuple[Reading, ...]
 
 
@@ -75,7 +106,7 @@ class IngestPipeline:
     """Validates, converts and stores batches of readings on one engine."""
 
     def __init__(self, engine: Engine, *, max_batch: int = MAX_BATCH_READINGS,
-                 future_tolerance_s: float = 300.0) -> None:
+                 future_tolerance_s: float = FUTURE_TOLERANCE_S) -> None:
         self.engine = engine
         self.max_batch = max_batch
         self.future_tolerance_us = int(future_tolerance_s * 1e6)
@@ -90,15 +121,15 @@ class IngestPipeline:
         with self.engine.begin() as conn:
             drives = self._drives(conn, {item.feeder_id for item in items})
             readings = self._validate(items, drives, field)
-            derived = [Reading(r.feeder_id, SCREW_TORQUE.code, r.ts_us,
-                               r.value * drives[r.feeder_id].screw_torque_per_pct_nm,
-                               DRIVE_SOURCE)
-                       for r in readings if r.channel == MOTOR_TORQUE.code]
-            stored = self._store(conn, readings)
-            stored_derived = self._store(conn, derived) if derived else 0
+            motor, derived = _derive(readings, drives)
+            stored, held = self._store(conn, readings)
+            conflicts = _conflicts(readings, held)
+            stored_derived, held_derived = self._store(conn, derived) if derived else (0, {})
+            not_derived = _not_derived(derived, motor, held_derived)
             for hook in self.hooks:
-                hook(conn, readings + derived)
-        return IngestResult(len(items), stored, len(items) - stored, stored_derived,
+                hook(conn, _accepted(readings, conflicts, derived, motor, not_derived))
+        return IngestResult(len(items), stored, len(items) - stored - len(conflicts),
+                            tuple(conflicts), stored_derived, tuple(not_derived),
                             tuple(readings))
 
     def _drives(self, conn: Connection, feeder_ids: set[int]) -> dict[int, Drive]:
@@ -153,8 +184,9 @@ class IngestPipeline:
             raise InvalidInputError(problems)
         return readings
 
-    def _store(self, conn: Connection, readings: Sequence[Reading]) -> int:
-        """Bulk insert, ignoring rows already stored; returns how many were new."""
+    def _store(self, conn: Connection, readings: Sequence[Reading]) -> tuple[int, Held]:
+        """Bulk insert, ignoring keys already stored: how many rows were new and, only when
+        some were not, what the database holds for the keys where it differs from the batch."""
         raw: Any = conn.connection.dbapi_connection
         rows = list(readings)
         if self._postgres:
@@ -162,11 +194,67 @@ class IngestPipeline:
         before = raw.total_changes
         raw.executemany("INSERT INTO readings (feeder_id, channel, ts_us, value, source) "
                         "VALUES (?, ?, ?, ?, ?) ON CONFLICT DO NOTHING", rows)
-        return int(raw.total_changes - before)
+        stored = int(raw.total_changes - before)
+        return stored, _held_sqlite(raw, rows) if stored < len(rows) else {}
 
 
 class _Invalid(Exception):
     pass
+
+
+def _derive(readings: list[Reading], drives: dict[int, Drive]) -> tuple[list[int],
+                                                                        list[Reading]]:
+    """screw_torque_nm from every motor_torque_pct reading, with the batch indices of those."""
+    motor = [i for i, r in enumerate(readings) if r.channel == MOTOR_TORQUE.code]
+    return motor, [Reading(r.feeder_id, SCREW_TORQUE.code, r.ts_us,
+                           r.value * drives[r.feeder_id].screw_torque_per_pct_nm, DRIVE_SOURCE)
+                   for r in (readings[i] for i in motor)]
+
+
+def _conflicts(readings: list[Reading], held: Held) -> list[Conflict]:
+    """Readings whose key holds another value (only the slow path finds any: ``held`` is
+    empty when every reading was new)."""
+    return [Conflict(i, r, held[key][0]) for i, r in enumerate(readings)
+            if held and (key := (r.feeder_id, r.channel, r.ts_us)) in held
+            and held[key][0] != r.value]
+
+
+def _not_derived(derived: list[Reading], motor: list[int], held: Held) -> list[NotDerived]:
+    """Derived screw torque not stored: measured screw torque holds its key, or torque derived
+    from another motor_torque_pct value (a conflict). A retry says nothing."""
+    out = []
+    for index, r in zip(motor, derived, strict=True) if held else ():
+        value, source = held.get((r.feeder_id, r.channel, r.ts_us), (r.value, DRIVE_SOURCE))
+        if source != DRIVE_SOURCE:
+            out.append(NotDerived(index, f"screw_torque_nm measured ({SOURCES[source]}) is "
+                                  "stored for this time; the measured value is kept"))
+        elif value != r.value:
+            out.append(NotDerived(index, "screw_torque_nm derived from another "
+                                  "motor_torque_pct value is stored for this time"))
+    return out
+
+
+def _held_sqlite(raw: Any, rows: list[Reading]) -> Held:
+    """What SQLite holds for the batch's keys (one query; compared in Python, since a value
+    passed through JSON text might not come back to the bit)."""
+    keys = json.dumps([(r.feeder_id, r.channel, r.ts_us) for r in rows])
+    found = raw.execute(
+        "SELECT r.feeder_id, r.channel, r.ts_us, r.value, r.source FROM json_each(?) b "
+        "JOIN readings r ON r.feeder_id = b.value ->> 0 AND r.channel = b.value ->> 1 "
+        "AND r.ts_us = b.value ->> 2", (keys,)).fetchall()
+    return {(f, c, t): (v, src) for f, c, t, v, src in found}
+
+
+def _accepted(readings: list[Reading], conflicts: list[Conflict], derived: list[Reading],
+              motor: list[int], not_derived: list[NotDerived]) -> list[Reading]:
+    """What the hooks see: the batch as it stands in the database (no value that was not
+    stored, whether sent or derived)."""
+    if not conflicts and not not_derived:
+        return readings + derived
+    refused = {c.index for c in conflicts}
+    underived = {n.index for n in not_derived}
+    return ([r for i, r in enumerate(readings) if i not in refused]
+            + [d for i, d in zip(motor, derived, strict=True) if i not in underived])
 
 
 def _all_valid(items: Sequence[RawReading], drives: dict[int, Drive], latest: int) -> list[Reading]:
@@ -192,8 +280,10 @@ def _all_valid(items: Sequence[RawReading], drives: dict[int, Drive], latest: in
     return out
 
 
-def _store_postgres(raw: Any, rows: list[Reading]) -> int:
-    """COPY into a session-temporary staging table, then one INSERT ... ON CONFLICT DO NOTHING."""
+def _store_postgres(raw: Any, rows: list[Reading]) -> tuple[int, Held]:
+    """COPY into a session-temporary staging table, then one INSERT ... ON CONFLICT DO NOTHING;
+    when some rows were not new, the stored rows that differ from a staged one (a pure retry
+    returns none)."""
     with raw.cursor() as cur:
         cur.execute("CREATE TEMP TABLE IF NOT EXISTS readings_stage (feeder_id integer, "
                     "channel smallint, ts_us bigint, value double precision, source smallint) "
@@ -204,6 +294,12 @@ def _store_postgres(raw: Any, rows: list[Reading]) -> int:
                 copy.write_row(row)
         cur.execute("INSERT INTO readings SELECT feeder_id, channel, ts_us, value, source "
                     "FROM readings_stage ON CONFLICT DO NOTHING")
-        stored = cur.rowcount
+        stored = int(cur.rowcount)
+        held: Held = {}
+        if stored < len(rows):
+            cur.execute("SELECT r.feeder_id, r.channel, r.ts_us, r.value, r.source FROM "
+                        "readings_stage s JOIN readings r USING (feeder_id, channel, ts_us) "
+                        "WHERE r.value <> s.value OR r.source <> s.source")
+            held = {(f, c, t): (v, src) for f, c, t, v, src in cur.fetchall()}
         cur.execute("TRUNCATE readings_stage")
-        return int(stored)
+        return stored, held

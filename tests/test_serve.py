@@ -13,6 +13,8 @@ from pathlib import Path
 
 import httpx
 
+from service.db import upgrade
+
 EXE = str(Path(sys.executable).with_name("plugwatch"))
 
 
@@ -76,3 +78,12 @@ def test_demo_service_end_to_end(tmp_path: Path) -> None:
     finally:
         proc.terminate()
         proc.wait(timeout=20)
+
+
+def test_the_development_secret_will_not_listen_beyond_loopback(tmp_path: Path) -> None:
+    env = env_for(tmp_path)
+    upgrade(f"sqlite:///{tmp_path / 'plugwatch.db'}")
+    done = subprocess.run([EXE, "serve", "--host", "0.0.0.0", "--port", str(free_port())],
+                          env=env, capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "PLUGWATCH_SECRET_KEY" in done.stderr

@@ -17,6 +17,7 @@ from adapters import Adapter, AdapterError, adapter_class
 from service.alarms.engine import AlarmEngine
 from service.db import check_schema, make_engine, session_factory
 from service.ingest import IngestPipeline
+from service.integrations.metrics import MeteredPipeline
 from service.settings import Settings, load_settings
 from service.sinks import PipelineSink
 from service.tables import FeederRow
@@ -59,8 +60,8 @@ def build_runtime(settings: Settings | None = None, *, require_schema: bool = Tr
         except Exception:
             engine.dispose()
             raise
-    pipeline = IngestPipeline(engine, max_batch=settings.max_batch_readings,
-                              future_tolerance_s=settings.future_tolerance_s)
+    pipeline = MeteredPipeline(engine, max_batch=settings.max_batch_readings,
+                               future_tolerance_s=settings.future_tolerance_s)
     if settings.alarms_enabled if alarms is None else alarms:
         pipeline.hooks.append(AlarmEngine())
     return Runtime(settings, engine, session_factory(engine), pipeline)

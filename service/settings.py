@@ -44,6 +44,22 @@ class Settings(BaseSettings):
     webhook_retry_schedule_s: str = Field("1,5,30,120,600,1800,3600", description="Delays "
                                           "before each webhook retry, comma-separated [s]")
     webhook_jitter_fraction: float = Field(0.2, ge=0, lt=1, description="Retry jitter [-]")
+    integrations_poll_s: float = Field(0.25, gt=0, le=60, description="How often the OPC UA, "
+                                       "Modbus and MQTT publishers refresh the live state [s]")
+    opcua_enabled: bool = Field(False, description="plugwatch serve runs the OPC UA server")
+    opcua_endpoint: str = Field("opc.tcp://127.0.0.1:4840/plugwatch/",
+                                description="OPC UA endpoint URL the server binds")
+    modbus_enabled: bool = Field(False, description="plugwatch serve runs the Modbus TCP server")
+    modbus_host: str = Field("127.0.0.1", description="Address the Modbus TCP server binds")
+    modbus_port: int = Field(5020, ge=1, le=65535, description="Port of the Modbus TCP server")
+    modbus_writable: bool = Field(False, description="Accept the acknowledge register's writes "
+                                  "(otherwise every write is refused)")
+    mqtt_publish_enabled: bool = Field(False, description="plugwatch serve publishes alarm "
+                                       "transitions and live state to MQTT")
+    mqtt_host: str = Field("127.0.0.1", description="MQTT broker the publisher connects to")
+    mqtt_port: int = Field(1883, ge=1, le=65535, description="MQTT broker port")
+    mqtt_topic_prefix: str = Field("plugwatch", min_length=1,
+                                   description="First level of every published topic")
 
     @property
     def webhook_schedule(self) -> tuple[float, ...]:

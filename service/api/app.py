@@ -7,7 +7,6 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from prometheus_client import CollectorRegistry, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 from sqlalchemy import text
 from starlette.responses import Response
@@ -21,6 +20,7 @@ from service.api.routes import router
 from service.api.webhook_routes import router as webhook_router
 from service.db import SchemaNotAtHeadError, check_schema
 from service.errors import InvalidInputError, ServiceError
+from service.integrations.metrics import render as render_metrics
 from service.runtime import Runtime
 from service.schemas import HealthPublic, ReadinessPublic
 
@@ -87,7 +87,6 @@ def create_app(runtime: Runtime) -> FastAPI:
     settings = runtime.settings
     app = FastAPI(title="PlugWatch", version="1.0", description=API_DESCRIPTION)
     app.state.plugwatch = runtime
-    app.state.metrics = CollectorRegistry()
     app.include_router(router)
     app.include_router(alarm_router)
     app.include_router(webhook_router)
@@ -120,10 +119,10 @@ def _add_health(app: FastAPI) -> None:
         return ReadinessPublic(status="ready")
 
     @app.get("/metrics", tags=["health"], dependencies=[ReadScope])
-    def metrics(request: Request) -> Response:
-        """Prometheus metrics."""
-        return Response(generate_latest(request.app.state.metrics),
-                        media_type=CONTENT_TYPE_LATEST)
+    def metrics(state: State) -> Response:
+        """Prometheus metrics: the plant's state from the database and this process's counters
+        (docs/integrations.md lists them)."""
+        return Response(render_metrics(state), media_type=CONTENT_TYPE_LATEST)
 
 
 def _add_handlers(app: FastAPI) -> None:

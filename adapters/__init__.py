@@ -1,11 +1,12 @@
-"""Adapters bring readings in: CAN-bus drive telemetry, CAN log replay, the simulated plant.
+"""Adapters bring readings in: CAN-bus drive telemetry, MQTT (JSON and Sparkplug B), CAN log
+replay, the simulated plant.
 
 A lazy name → class registry (as python-can's ``can.interfaces``): ``import adapters`` never
 imports a transport, so a missing CAN driver cannot break it. Every adapter hands its readings
 to a :class:`~adapters.base.Sink` — the service's one ingest pipeline, locally or over HTTP.
 
 >>> sorted(ADAPTERS)
-['can', 'replay', 'simulator']
+['can', 'mqtt', 'replay', 'simulator']
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from core.reading import Reading
 
 ADAPTERS: dict[str, str] = {
     "can": "adapters.can:CanAdapter",
+    "mqtt": "adapters.mqtt:MqttAdapter",
     "replay": "adapters.replay:ReplayAdapter",
     "simulator": "adapters.simulator:SimulatorAdapter",
 }

@@ -47,9 +47,10 @@ MOTOR_TORQUE = BY_NAME["motor_torque_pct"]
 REACTOR_PRESSURE = BY_NAME["reactor_pressure_pa"]
 SCREW_SPEED = BY_NAME["screw_speed_rad_s"]
 
-SOURCES: tuple[str, ...] = ("http", "can", "replay", "simulator", "drive")
-"""Where a reading came from; ``drive`` marks screw torque derived from motor torque"""
+SOURCES: tuple[str, ...] = ("http", "can", "replay", "simulator", "drive", "mqtt")
+"""Where a reading came from; ``drive`` marks screw torque derived from motor torque. The
+position is the stored code: new sources go at the end."""
 SOURCE_CODE: dict[str, int] = {name: i for i, name in enumerate(SOURCES)}
 DRIVE_SOURCE = SOURCE_CODE["drive"]
-CLIENT_SOURCES: tuple[str, ...] = SOURCES[:-1]
+CLIENT_SOURCES: tuple[str, ...] = tuple(s for s in SOURCES if s != "drive")
 """Sources a client may name (``drive`` is the service's own)"""

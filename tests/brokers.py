@@ -63,8 +63,9 @@ async def publish_all(port: int, messages: list[tuple[str, bytes]], retain: bool
             await client.publish(topic, payload, qos=1, retain=retain)
 
 
-def publish(messages: list[tuple[str, bytes]], port: int = SHARED[1]) -> None:
-    asyncio.run(publish_all(port, messages))
+def publish(messages: list[tuple[str, bytes]], port: int = SHARED[1], retain: bool = False) -> None:
+    """Publish at QoS 1 (retained, with ``retain``; an empty retained payload clears a topic)."""
+    asyncio.run(publish_all(port, messages, retain))
 
 
 class PrivateBroker:

@@ -18,6 +18,7 @@ from service.auth import create_key
 from service.background import Background
 from service.db import current_revision, downgrade, upgrade
 from service.demo import seed_demo
+from service.integrations.startup import integration_workers, startup_lines
 from service.runtime import Runtime, build_runtime, dispatch_config, start_feeder_adapters
 from service.settings import Settings, load_settings
 from service.webhooks.worker import run_dispatch
@@ -79,6 +80,9 @@ def serve(runtime: Runtime, args: argparse.Namespace) -> int:
         if args.simulate != "none":
             extra.append(demo_simulator(runtime, args.simulate))
     extra += [adapter.run for adapter in start_feeder_adapters(runtime)]
+    extra += integration_workers(runtime)
+    for line in startup_lines(settings, f"http://{host}:{port}"):
+        print(line)
     background = Background(runtime)
     background.start(extra)
     gc.collect()

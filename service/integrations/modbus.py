@@ -16,7 +16,6 @@ import logging
 import math
 import struct
 from dataclasses import dataclass, field
-from typing import Any
 
 from pymodbus.constants import ExcCodes
 from pymodbus.server import ModbusTcpServer
@@ -228,7 +227,3 @@ async def serve_modbus(runtime: Runtime, stopped: asyncio.Event) -> None:
     finally:
         await server.shutdown()  # type: ignore[no-untyped-call]
 
-
-def describe(settings: Any) -> str:
-    mode = "acknowledge register writable" if settings.modbus_writable else "read-only"
-    return f"modbus tcp://{settings.modbus_host}:{settings.modbus_port} unit {UNIT_ID} ({mode})"

@@ -96,7 +96,3 @@ async def _publish_until_lost(client: aiomqtt.Client, feed: LiveFeed, prefix: st
         if await pause(stopped, poll_s):
             return
 
-
-def describe(settings: Any) -> str:
-    return (f"mqtt publisher mqtt://{settings.mqtt_host}:{settings.mqtt_port} "
-            f"topics {settings.mqtt_topic_prefix}/feeders/<id>/state|alarms/<rule>")

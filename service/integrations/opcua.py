@@ -364,6 +364,3 @@ async def serve_opcua(runtime: Runtime, stopped: asyncio.Event) -> None:
             if await pause(stopped, runtime.settings.integrations_poll_s):
                 break
 
-
-def describe(settings: Any) -> str:
-    return f"opc ua {settings.opcua_endpoint} (user name + API key as password)"

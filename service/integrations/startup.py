@@ -1,0 +1,103 @@
+"""Which integrations ``plugwatch serve`` runs, where, and the threads that run them.
+
+An integration that is off is never imported: asyncua, pymodbus and aiomqtt load only for the
+servers the settings turn on, so a disabled integration costs neither start-up time nor memory.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from service.integrations.metrics import SYNC, multiprocess_dir
+from service.integrations.runner import run_until_stopped
+from service.runtime import Runtime
+from service.settings import Settings
+
+Worker = Callable[[threading.Event], object]
+
+COUNTER_SYNC_S = 1.0
+"""How often a worker copies its adapter and model counters to the multiprocess files [s]"""
+
+
+@dataclass(frozen=True)
+class Integration:
+    name: str
+    on: bool
+    where: str
+    """Where it listens or publishes (when on), or the setting that turns it on"""
+
+
+def integrations(settings: Settings, base_url: str) -> list[Integration]:
+    """Every integration with its state, for the start-up lines."""
+    mode = "multiprocess" if multiprocess_dir() else "single process"
+    access = "acknowledge register writable" if settings.modbus_writable else "read-only"
+    return [
+        Integration("metrics", True, f"{base_url}/metrics (read scope; counters {mode})"),
+        Integration("opcua", settings.opcua_enabled,
+                    f"{settings.opcua_endpoint} (user name + API key as password)"
+                    if settings.opcua_enabled else "PLUGWATCH_OPCUA_ENABLED=true"),
+        Integration("modbus", settings.modbus_enabled,
+                    f"tcp://{settings.modbus_host}:{settings.modbus_port} unit 1 ({access})"
+                    if settings.modbus_enabled else "PLUGWATCH_MODBUS_ENABLED=true"),
+        Integration("mqtt publisher", settings.mqtt_publish_enabled,
+                    f"mqtt://{settings.mqtt_host}:{settings.mqtt_port} "
+                    f"{settings.mqtt_topic_prefix}/feeders/<id>/state, .../alarms/<rule>"
+                    if settings.mqtt_publish_enabled else "PLUGWATCH_MQTT_PUBLISH_ENABLED=true"),
+    ]
+
+
+def startup_lines(settings: Settings, base_url: str) -> list[str]:
+    return [f"integration {i.name}: {'on at ' if i.on else 'off; turn on with '}{i.where}"
+            for i in integrations(settings, base_url)]
+
+
+def integration_workers(runtime: Runtime) -> list[Worker]:
+    """The background threads for the integrations that are on."""
+    settings = runtime.settings
+    workers: list[Worker] = []
+    if settings.opcua_enabled:
+        workers.append(_opcua(runtime))
+    if settings.modbus_enabled:
+        workers.append(_modbus(runtime))
+    if settings.mqtt_publish_enabled:
+        workers.append(_mqtt(runtime))
+    if multiprocess_dir():
+        workers.append(_counter_sync(runtime))
+    return workers
+
+
+def _opcua(runtime: Runtime) -> Worker:
+    def opcua_server(stop: threading.Event) -> None:
+        from service.integrations.opcua import serve_opcua  # only when on: asyncua is heavy
+
+        run_until_stopped(lambda stopped: serve_opcua(runtime, stopped), stop)
+
+    return opcua_server
+
+
+def _modbus(runtime: Runtime) -> Worker:
+    def modbus_server(stop: threading.Event) -> None:
+        from service.integrations.modbus import serve_modbus  # only when on: pymodbus
+
+        run_until_stopped(lambda stopped: serve_modbus(runtime, stopped), stop)
+
+    return modbus_server
+
+
+def _mqtt(runtime: Runtime) -> Worker:
+    def mqtt_publisher(stop: threading.Event) -> None:
+        from service.integrations.mqtt_publish import publish_forever  # only when on: aiomqtt
+
+        run_until_stopped(lambda stopped: publish_forever(runtime, stopped), stop)
+
+    return mqtt_publisher
+
+
+def _counter_sync(runtime: Runtime) -> Worker:
+    def metrics_counter_sync(stop: threading.Event) -> None:
+        while not stop.wait(COUNTER_SYNC_S):
+            SYNC.sync(runtime)
+
+    return metrics_counter_sync

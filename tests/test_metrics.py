@@ -17,7 +17,7 @@ from fastapi.testclient import TestClient
 from prometheus_client.parser import text_string_to_metric_families
 
 from adapters.simulator import PlantConfig, SimulatorAdapter
-from alarm_fixtures import UNIT_NM_PER_PA
+from alarm_fixtures import UNIT_NM_PER_PA, healthy, iso, post
 from conftest import DRIVE_JSON
 from core.channels import NAMES
 from service.alarms.rules import BAND_Z, DEFAULT_RULES
@@ -204,3 +204,19 @@ def test_multiprocess_mode_sums_every_worker(client: TestClient, reader: dict[st
               if not s.labels}
     assert values["plugwatch_ingest_readings_stored_total"] == 7
     assert values["plugwatch_ingest_batch_duration_seconds_count"] == 2
+
+
+def test_a_new_calibration_shows_at_the_next_scrape(client: TestClient, reader: dict[str, str],
+                                                    admin: dict[str, str],
+                                                    ingester: dict[str, str],
+                                                    calibrated: dict[str, Any]) -> None:
+    """The scrape caches each feeder's model context; a new calibration must not be missed."""
+    fid = calibrated["id"]
+    before = one(scrape(client, reader), "plugwatch_calibration_factor_ratio", feeder_id=str(fid))
+    post(client, ingester, fid, healthy(600, 1200, factor=1.2))
+    r = client.post(f"/v1/feeders/{fid}/calibration", headers=admin,
+                    json={"start": iso(600), "end": iso(1200)})
+    assert r.status_code == 201, r.text
+    after = one(scrape(client, reader), "plugwatch_calibration_factor_ratio", feeder_id=str(fid))
+    assert before == calibrated["calibration"]["k"]
+    assert after == r.json()["k"] == pytest.approx(1.2 * before, rel=0.02)

@@ -8,7 +8,9 @@ alarm rules never disagree about what "expected torque" means.
 
 from __future__ import annotations
 
+import json
 from collections import defaultdict
+from collections.abc import Hashable
 from dataclasses import dataclass
 
 from sqlalchemy import Connection, select, text
@@ -116,21 +118,23 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return a / b if a is not None and b is not None and b > 0 else None
 
 
+_NEWEST = ("(SELECT x.{column} FROM readings x WHERE x.feeder_id = f.id AND x.channel = c.code"
+           " AND x.ts_us <= :at ORDER BY x.ts_us DESC LIMIT 1)")
 LATEST_SQL = text(
-    "SELECT r.feeder_id, r.channel, r.ts_us, r.value FROM readings r JOIN ("
-    " SELECT f.id AS fid, c.code AS ch, (SELECT max(x.ts_us) FROM readings x"
-    "  WHERE x.feeder_id = f.id AND x.channel = c.code AND x.ts_us <= :at) AS ts"
-    " FROM feeders f CROSS JOIN ("
-    + " UNION ALL ".join(f"SELECT {c.code} AS code" for c in CHANNELS)
-    + ") c) latest ON r.feeder_id = latest.fid AND r.channel = latest.ch AND r.ts_us = latest.ts")
-"""The newest reading at or before ``:at`` of every (feeder, channel): one index probe each, one
-round trip for the whole plant (no LATERAL: SQLite has none)"""
+    f"SELECT f.id AS feeder_id, c.code AS channel, {_NEWEST.format(column='ts_us')} AS ts_us, "
+    f"{_NEWEST.format(column='value')} AS value FROM feeders f CROSS JOIN ("
+    + " UNION ALL ".join(f"SELECT {c.code} AS code" for c in CHANNELS) + ") c")
+"""The newest reading at or before ``:at`` of every (feeder, channel): two index probes each, one
+round trip for the whole plant (no LATERAL or DISTINCT ON: SQLite has neither; no join back to
+``readings``, which SQLite's planner would scan)"""
 
 
 def latest_readings(conn: Connection, at_us: int) -> dict[int, dict[str, ChannelValue]]:
     """feeder id → channel name → its newest reading at or before ``at_us``."""
     found: dict[int, dict[str, ChannelValue]] = defaultdict(dict)
     for row in conn.execute(LATEST_SQL, {"at": at_us}):
+        if row.ts_us is None:
+            continue
         found[row.feeder_id][BY_CODE[row.channel].name] = ChannelValue(
             float(row.value), int(row.ts_us), (at_us - row.ts_us) / 1e6)
     return found
@@ -138,18 +142,57 @@ def latest_readings(conn: Connection, at_us: int) -> dict[int, dict[str, Channel
 
 def live_states(session: Session, at_us: int) -> list[FeederLive]:
     """Every feeder's live state at ``at_us`` (the wall clock, for the REST status's agreement)."""
-    latest = latest_readings(session.connection(), at_us)
+    conn = session.connection()
+    latest = latest_readings(conn, at_us)
     alarms: dict[int, list[AlarmState]] = defaultdict(list)
     for row in session.scalars(select(AlarmRow).order_by(AlarmRow.feeder_id, AlarmRow.rule)):
         alarms[row.feeder_id].append(AlarmState(row.rule, row.state, row.active, row.priority,
                                                 row.changed_us))
-    return [feeder_live(session, feeder, latest.get(feeder.id, {}), alarms[feeder.id], at_us)
+    versions = context_versions(conn, at_us)
+    return [feeder_live(feeder, cached_context(session, feeder, versions, at_us),
+                        latest.get(feeder.id, {}), alarms[feeder.id], at_us)
             for feeder in session.scalars(select(FeederRow).order_by(FeederRow.id))]
 
 
-def feeder_live(session: Session, feeder: FeederRow, channels: dict[str, ChannelValue],
-                alarms: list[AlarmState], at_us: int) -> FeederLive:
+_CONTEXTS: dict[tuple[str, int], tuple[Hashable, FeederContext]] = {}
+"""(database, feeder id) → (what the context was computed from, the context)"""
+
+
+def context_versions(conn: Connection, at_us: int) -> dict[int, Hashable]:
+    """Per feeder, a fingerprint of everything :func:`feeder_context` reads besides the feeder
+    row: its started feedstock assignments, its calibrations, and the feedstocks. Three small
+    aggregate queries for the plant instead of three queries per feeder."""
+    assigned = {r[0]: tuple(r[1:]) for r in conn.execute(text(
+        "SELECT feeder_id, count(*), max(id), max(start_us) FROM feedstock_assignments "
+        "WHERE start_us <= :at GROUP BY feeder_id"), {"at": at_us})}
+    calibrated = {r[0]: tuple(r[1:]) for r in conn.execute(text(
+        "SELECT feeder_id, count(*), max(id), max(created_us) FROM calibrations "
+        "GROUP BY feeder_id"))}
+    feedstocks = tuple(tuple(r) for r in conn.execute(text(
+        "SELECT id, wall_friction_angle_deg, internal_friction_angle_deg, walker_case, "
+        "walker_shaft FROM feedstocks ORDER BY id")))
+    return {fid: (assigned.get(fid), calibrated.get(fid), feedstocks)
+            for fid in set(assigned) | set(calibrated)}
+
+
+def cached_context(session: Session, feeder: FeederRow, versions: dict[int, Hashable],
+                   at_us: int) -> FeederContext:
+    """The alarm engine's :func:`feeder_context`, recomputed only when its inputs changed."""
+    key = (feeder.created_us, json.dumps([feeder.geometry, feeder.bands], sort_keys=True),
+           feeder.motor_rated_torque_nm, feeder.gear_ratio, feeder.drive_efficiency,
+           feeder.rated_screw_speed_rad_s, feeder.trailing_flight, feeder.max_plug_pressure_pa,
+           versions.get(feeder.id))
+    slot = (session.get_bind().engine.url.render_as_string(), feeder.id)
+    cached = _CONTEXTS.get(slot)
+    if cached is not None and cached[0] == key:
+        return cached[1]
     ctx = feeder_context(session, feeder, at_us)
+    _CONTEXTS[slot] = (key, ctx)
+    return ctx
+
+
+def feeder_live(feeder: FeederRow, ctx: FeederContext, channels: dict[str, ChannelValue],
+                alarms: list[AlarmState], at_us: int) -> FeederLive:
     snap = _snapshot(ctx, channels)
     low = high = None
     if snap.expected_nm is not None:

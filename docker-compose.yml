@@ -37,6 +37,39 @@ services:
       - plugwatch-data:/data
     restart: unless-stopped
 
+  # Optional monitoring (docs/integrations.md): `docker compose --profile monitoring up -d`, after
+  # writing a read-scope key to deploy/prometheus/secrets/plugwatch-read.key. Grafana on :3000
+  # (admin / GRAFANA_ADMIN_PASSWORD) has the PlugWatch dashboard provisioned.
+  prometheus:
+    image: prom/prometheus:v2.53.0
+    profiles: ["monitoring"]
+    depends_on:
+      - plugwatch
+    volumes:
+      - ./deploy/prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
+      - ./deploy/prometheus/secrets:/etc/prometheus/secrets:ro
+      - prometheus-data:/prometheus
+    ports:
+      - "9090:9090"
+    restart: unless-stopped
+
+  grafana:
+    image: grafana/grafana:11.1.0
+    profiles: ["monitoring"]
+    depends_on:
+      - prometheus
+    environment:
+      GF_SECURITY_ADMIN_PASSWORD: "${GRAFANA_ADMIN_PASSWORD:-plugwatch}"
+    volumes:
+      - ./deploy/grafana/provisioning:/etc/grafana/provisioning:ro
+      - ./deploy/grafana/dashboards:/var/lib/grafana/dashboards:ro
+      - grafana-data:/var/lib/grafana
+    ports:
+      - "3000:3000"
+    restart: unless-stopped
+
 volumes:
   pgdata: {}
   plugwatch-data: {}
+  prometheus-data: {}
+  grafana-data: {}

@@ -39,10 +39,14 @@ from adapters.sparkplug import (
     rebirth_request,
 )
 from core.channels import NAMES as CHANNELS
+from core.limits import MAX_BATCH_READINGS
 from core.reading import Reading
 
 log = logging.getLogger("plugwatch.adapters.mqtt")
 
+MAX_READINGS_PER_MESSAGE = MAX_BATCH_READINGS // 2
+"""A JSON message may carry this many readings: with a flush's worth buffered it still fits
+one ingest batch"""
 REBIRTH_INTERVAL_S = 5.0
 """At most one rebirth request per this long, however many messages cannot be read [s]"""
 
@@ -183,12 +187,12 @@ class MqttAdapter(Adapter):
         done, _ = await asyncio.wait({self._next}, timeout=timeout_s)
         if not done:
             return readings
-        first, self._next = self._next.result(), None
-        batch = [first]
-        while len(messages) and len(batch) < self.options.batch_size:
-            batch.append(await anext(messages))
-        for message in batch:
+        message, self._next = self._next.result(), None
+        while True:
             readings += self._readings(str(message.topic), bytes(message.payload or b""))
+            if not len(messages) or len(readings) >= self.options.batch_size:
+                break
+            message = await anext(messages)
         if self._rebirth_due:
             await self._request_rebirth(client)
         return readings
@@ -224,6 +228,9 @@ class MqttAdapter(Adapter):
         try:
             body = json.loads(payload)
             items = body["readings"] if isinstance(body, dict) and "readings" in body else [body]
+            if len(items) > MAX_READINGS_PER_MESSAGE:
+                raise ValueError(f"{len(items)} readings in one message; at most "
+                                 f"{MAX_READINGS_PER_MESSAGE}")
             return [self._json_reading(item) for item in items]
         except (ValueError, KeyError, TypeError, AttributeError) as error:
             self._bad("bad_payload:json", self.config.json_topic or "", repr(error))

@@ -41,6 +41,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:  # run as ``python bench/integrations_bench.py``
     sys.path.insert(0, str(REPO_ROOT))
 
+import logging  # noqa: E402
+
 import aiomqtt  # noqa: E402
 from asyncua import Client, ua  # noqa: E402
 from fastapi.testclient import TestClient  # noqa: E402
@@ -172,7 +174,8 @@ def mqtt_case(runtime: Runtime, fid: int, kind: str, per_message: int,
          spark_birth(1, [("screw_torque_nm", 1)]))]
     expected = messages * per_message
     begin = time.perf_counter()
-    asyncio.run(publish(births + [(topic or "", p) for p in payloads]))
+    asyncio.run(publish(births + [(topic or "", p) for p in payloads],
+                        lambda: stored_since(runtime, fid, base_us) // per_message))
     published = time.perf_counter() - begin
     while stored_since(runtime, fid, base_us) < expected:
         time.sleep(0.01)
@@ -210,12 +213,20 @@ def spark_birth(seq: int, metrics: list[tuple[str, int]]) -> bytes:
     return payload.SerializeToString()
 
 
-async def publish(messages: list[tuple[str, bytes]]) -> None:
+AHEAD = 500
+"""The publisher stays at most this many messages ahead of what is stored: the broker keeps
+1000 queued QoS 1 messages per subscriber by default (Mosquitto's max_queued_messages) and drops
+the rest, so an unpaced publisher would measure the broker's queue, not the throughput"""
+
+
+async def publish(messages: list[tuple[str, bytes]], consumed: Callable[[], int]) -> None:
     async with aiomqtt.Client("127.0.0.1", 1883, identifier=f"pwbench-pub-{uuid.uuid4().hex}",
                               max_inflight_messages=100) as client:
-        pending = [client.publish(topic, body, qos=1) for topic, body in messages]
-        for start in range(0, len(pending), 100):
-            await asyncio.gather(*pending[start:start + 100])
+        for start in range(0, len(messages), 100):
+            while start - await asyncio.to_thread(consumed) > AHEAD:
+                await asyncio.sleep(0.005)
+            await asyncio.gather(*(client.publish(topic, body, qos=1)
+                                   for topic, body in messages[start:start + 100]))
 
 
 def stored_since(runtime: Runtime, fid: int, since_us: int) -> int:
@@ -353,6 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "docs" / "benchmarks")
     parser.add_argument("--postgres", help="also time the scrape on this PostgreSQL URL")
     args = parser.parse_args(argv)
+    logging.getLogger("mqtt").setLevel(logging.ERROR)  # aiomqtt's "pending publish calls"
     seconds, repeats = (300, 20) if args.quick else (3600, 100)
     with tempfile.TemporaryDirectory() as tmp:
         scrapes = [scrape_figures(f"sqlite:///{tmp}/scrape.db", seconds, repeats)]

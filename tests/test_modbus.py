@@ -39,6 +39,7 @@ F32 = ModbusTcpClient.DATATYPE.FLOAT32
 def test_the_map_is_one_block_of_sixteen_without_overlaps() -> None:
     taken = [r.offset + i for r in REGISTERS for i in range(2 if r.kind == "float32" else 1)]
     assert sorted(taken) == list(range(BLOCK)) and len(RULE_BITS) <= 16
+    assert set(DEFAULT_RULES) <= set(RULE_BITS), "a new rule needs its bit in RULE_BITS"
 
 
 @contextmanager

@@ -39,8 +39,14 @@ UNIT_ID = 1
 NOT_AVAILABLE = 0xFFFF
 """A scaled register's value when its quantity is unknown"""
 
-RULE_BITS: tuple[str, ...] = tuple(DEFAULT_RULES)
-"""Alarm bit i of the rule words is the i-th rule"""
+RULE_BITS: tuple[str, ...] = (
+    "seizure_torque_high", "seizure_torque_high_high", "seizure_plug_pressure",
+    "seizure_torque_above_model", "blowback_plug_loose", "blowback_torque_below_model",
+    "blowback_blown_plug", "dq_flatline_screw_torque_nm", "dq_flatline_reactor_pressure_pa",
+    "dq_stale_screw_torque_nm", "dq_stale_reactor_pressure_pa",
+)
+"""Alarm bit i of the rule words is rule i: part of the PLC's contract, so a new rule takes the
+next free bit and a retired rule's bit stays reserved"""
 PRIORITY_BITS = {"low": 0, "medium": 1, "high": 2, "critical": 3}
 """Priority word: bit p = an active alarm of that priority; bit p + 8 = an unacknowledged one"""
 STALE_S = DEFAULT_RULES["dq_stale_screw_torque_nm"].limit
@@ -73,7 +79,8 @@ REGISTERS: tuple[Register, ...] = (
              "acknowledgement"),
     Register(11, "priorities", "bits", "", "", "Bits 0-3: an active low / medium / high / "
              "critical alarm; bits 8-11: an unacknowledged one"),
-    Register(12, "data_quality", "bits", "", "", "See DQ_BITS"),
+    Register(12, "data_quality", "bits", "", "", "0 = good; the bits of DQ_BITS say what is "
+             "missing"),
     Register(13, "heartbeat", "uint16", "1", "-", "+1 every refresh (wraps at 65535)"),
     Register(14, "reserved", "uint16", "", "", "0"),
     Register(15, "ack_request", "bits", "", "", "Write a rule mask to acknowledge those alarms "

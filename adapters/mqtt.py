@@ -147,6 +147,11 @@ class MqttAdapter(Adapter):
     def from_config(cls, sink: Sink, config: Mapping[str, Any]) -> MqttAdapter:
         return cls(sink, config=MqttConfig.from_dict(config))
 
+    @property
+    def subscribed(self) -> bool:
+        """Connected, with every subscription acknowledged by the broker."""
+        return self._client is not None
+
     # ------------------------------------------------------------------ the transport
 
     def open(self) -> None:

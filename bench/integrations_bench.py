@@ -123,6 +123,9 @@ def scrape_figures(url: str, seconds: int, repeats: int) -> dict[str, Any]:
     upgrade(url)
     runtime = build_runtime(Settings(database_url=url))
     try:
+        with runtime.sessions() as session:
+            if session.scalar(select(func.count()).select_from(ReadingRow)):
+                raise SystemExit(f"{url}: the benchmark needs an empty database")
         seed_plant(runtime, seconds)
         render(runtime)  # warm: the model's per-pascal result cached, connections pooled
         scrape = timed(lambda: render(runtime), repeats)
@@ -161,7 +164,7 @@ def mqtt_case(runtime: Runtime, fid: int, kind: str, per_message: int,
     stop = threading.Event()
     thread = threading.Thread(target=adapter.run, args=(stop,), daemon=True)
     thread.start()
-    while adapter._client is None:
+    while not adapter.subscribed:
         time.sleep(0.01)
     base_us = int((time.time() - 86400) * 1e6) // 1000 * 1000
     payloads = [encode(kind, base_us + m * per_message * 1000, per_message)

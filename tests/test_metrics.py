@@ -161,13 +161,16 @@ def test_adapter_and_model_counters(client: TestClient, reader: dict[str, str],
     adapter = SimulatorAdapter(runtime.sink(), scenario="steady", duration_s=5.0, speed=0.0,
                                config=PlantConfig(feeder_id=feeder["id"], seed=3))
     adapter.run(threading.Event())
+    labels = {"adapter": "simulator", "feeder_id": str(feeder["id"])}
+    before = scrape(client, reader)["plugwatch_adapter_readings_total"]
+    counted = sum(v for k, v in before.items() if set(labels.items()) <= k)
     runtime.adapters.setdefault(feeder["id"], []).append(adapter)
     assert client.get(f"/v1/feeders/{feeder['id']}/prediction", headers=reader).status_code \
         == 200
     info = unit_result.cache_info()  # the scrape's own lookups come after its counters' copy
     m = scrape(client, reader)
-    labels = {"adapter": "simulator", "feeder_id": str(feeder["id"])}
-    assert one(m, "plugwatch_adapter_readings_total", **labels) == adapter.counters["received"] > 0
+    assert one(m, "plugwatch_adapter_readings_total", **labels) - counted == \
+        adapter.counters["received"] > 0
     assert one(m, "plugwatch_model_evaluations_total") == info.misses >= 1
     assert one(m, "plugwatch_model_cache_hits_total") == info.hits
 

@@ -59,7 +59,7 @@ def running(adapter: MqttAdapter) -> Iterator[MqttAdapter]:
     stop = threading.Event()
     thread = threading.Thread(target=adapter.run, args=(stop,), daemon=True)
     thread.start()
-    wait_for(lambda: adapter._client is not None, 10.0, "the adapter to subscribe")
+    wait_for(lambda: adapter.subscribed, 10.0, "the adapter to subscribe")
     try:
         yield adapter
     finally:

@@ -118,29 +118,30 @@ class CounterSync:
         with self._lock:
             for feeder_id, adapters in list(runtime.adapters.items()):
                 for adapter in adapters:
-                    self._adapter(adapter.name, str(feeder_id), dict(adapter.counters))
+                    self._adapter(id(adapter), adapter.name, str(feeder_id),
+                                  dict(adapter.counters))
             info = unit_result.cache_info()
             self._add(("model", "misses"), info.misses, _model_evaluations)
             self._add(("model", "hits"), info.hits, _model_cache_hits)
 
-    def _adapter(self, name: str, feeder_id: str, counters: dict[str, int]) -> None:
-        key = (name, feeder_id)
-        self._add((*key, "frames"), counters.get("frames", 0),
-                  _adapter_frames.labels(name, feeder_id))
-        self._add((*key, "received"), counters.get("received", 0),
-                  _adapter_readings.labels(name, feeder_id))
-        self._add((*key, "reconnects"), counters.get("reconnects", 0),
-                  _adapter_reconnects.labels(name, feeder_id))
+    def _adapter(self, instance: int, name: str, feeder_id: str, counters: dict[str, int]) -> None:
+        labels = (name, feeder_id)
+        self._add((instance, "frames"), counters.get("frames", 0), _adapter_frames.labels(*labels))
+        self._add((instance, "received"), counters.get("received", 0),
+                  _adapter_readings.labels(*labels))
+        self._add((instance, "reconnects"), counters.get("reconnects", 0),
+                  _adapter_reconnects.labels(*labels))
         for kind, n in counters.items():
-            base = kind.split(":", 1)[0]
-            if base in BAD_KINDS:
-                self._add((*key, kind), n, _adapter_bad.labels(name, feeder_id, kind))
+            if kind.split(":", 1)[0] in BAD_KINDS:
+                self._add((instance, kind), n, _adapter_bad.labels(*labels, kind))
 
     def _add(self, key: tuple[Any, ...], total: float, counter: Any) -> None:
+        """Add what ``total`` grew by since the last copy (keys: one per adapter instance, so a
+        restarted adapter's fresh counters are counted from zero)."""
         delta = total - self._seen.get(key, 0)
         if delta > 0:
             counter.inc(delta)
-        self._seen[key] = max(total, self._seen.get(key, 0))
+        self._seen[key] = total
 
 
 SYNC = CounterSync()

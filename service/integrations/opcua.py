@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import asyncio
 import contextvars
+import copy
 import logging
 import math
 from collections.abc import Callable
@@ -178,6 +179,8 @@ class PlugWatchSpace:
     by_condition: dict[ua.NodeId, tuple[int, str]] = field(default_factory=dict)
     last_event: dict[tuple[int, str], bytes] = field(default_factory=dict)
     events: Any = None
+    """asyncua's generator of AlarmConditionType events from the Server object"""
+    event_template: Any = None
 
     def nid(self, path: str) -> ua.NodeId:
         return ua.NodeId(path, self.idx)
@@ -257,7 +260,9 @@ class PlugWatchSpace:
             return
         live = states.get(row.feeder_id)
         name = live.name if live else str(row.feeder_id)
-        event = self.events.event
+        # a fresh event per entry: asyncua queues the object itself for each subscription, so
+        # filling one shared object for the next entry would rewrite events not yet sent
+        event = self.events.event = copy.deepcopy(self.event_template)
         alarm = next((a for a in live.alarms if a.rule == row.rule), None) if live else None
         hidden = (lifecycle.SHELVED, lifecycle.SUPPRESSED, lifecycle.OUT_OF_SERVICE)
         active = row.state in (lifecycle.UNACK, lifecycle.ACKED) or (
@@ -341,6 +346,7 @@ async def build_server(runtime: Runtime) -> tuple[Server, PlugWatchSpace]:
     space = PlugWatchSpace(runtime, server, idx, feeders)
     space.events = await server.get_event_generator(ua.ObjectIds.AlarmConditionType,
                                                     server.nodes.server)
+    space.event_template = copy.deepcopy(space.events.event)
     server.link_method(server.get_node(ua.NodeId(ua.ObjectIds.AcknowledgeableConditionType_Acknowledge)),
                        space.acknowledge)
     return server, space

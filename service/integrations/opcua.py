@@ -361,10 +361,13 @@ async def serve_opcua(runtime: Runtime, stopped: asyncio.Event) -> None:
     async with server:
         log.info("OPC UA on %s", runtime.settings.opcua_endpoint)
         while True:
+            # the journal before the state: when a client sees an event, the variables it
+            # reads next already show that transition
+            rows = await asyncio.to_thread(feed.journal)
             states = await asyncio.to_thread(feed.states)
             await space.update(states)
             by_id = {f.feeder_id: f for f in states}
-            for row in await asyncio.to_thread(feed.journal):
+            for row in rows:
                 await space.raise_event(row, by_id)
                 feed.consumed(row)
             if await pause(stopped, runtime.settings.integrations_poll_s):

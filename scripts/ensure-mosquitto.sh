@@ -14,20 +14,10 @@ PORT=1883
 WAIT_SECONDS=20
 CONF=/etc/mosquitto/mosquitto.conf
 
-die() {
-    echo "ensure-mosquitto: ERROR: $*" >&2
-    exit 1
-}
+die() { echo "ensure-mosquitto: ERROR: $*" >&2; exit 1; }
 
-as_root() {
-    if [ "$(id -u)" -eq 0 ]; then
-        "$@"
-    elif command -v sudo >/dev/null 2>&1; then
-        sudo "$@"
-    else
-        die "need root (or sudo) to run: $*"
-    fi
-}
+# Run a command as root: directly, or through sudo.
+as_root() { if [ "$(id -u)" -eq 0 ]; then "$@"; else sudo "$@" || die "need root (or sudo): $*"; fi; }
 
 answers() {
     (exec 3<>"/dev/tcp/$HOST/$PORT") >/dev/null 2>&1

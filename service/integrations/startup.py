@@ -6,6 +6,7 @@ servers the settings turn on, so a disabled integration costs neither start-up t
 
 from __future__ import annotations
 
+import importlib
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -53,46 +54,31 @@ def startup_lines(settings: Settings, base_url: str) -> list[str]:
             for i in integrations(settings, base_url)]
 
 
+SERVERS: dict[str, tuple[str, str]] = {
+    "opcua_enabled": ("service.integrations.opcua", "serve_opcua"),
+    "modbus_enabled": ("service.integrations.modbus", "serve_modbus"),
+    "mqtt_publish_enabled": ("service.integrations.mqtt_publish", "publish_forever"),
+}
+"""Setting that turns a server on → (module, its ``main(runtime, stopped)`` coroutine)"""
+
+
 def integration_workers(runtime: Runtime) -> list[Worker]:
     """The background threads for the integrations that are on."""
-    settings = runtime.settings
-    workers: list[Worker] = []
-    if settings.opcua_enabled:
-        workers.append(_opcua(runtime))
-    if settings.modbus_enabled:
-        workers.append(_modbus(runtime))
-    if settings.mqtt_publish_enabled:
-        workers.append(_mqtt(runtime))
+    workers = [_server(runtime, module, main) for setting, (module, main) in SERVERS.items()
+               if getattr(runtime.settings, setting)]
     if multiprocess_dir():
         workers.append(_counter_sync(runtime))
     return workers
 
 
-def _opcua(runtime: Runtime) -> Worker:
-    def opcua_server(stop: threading.Event) -> None:
-        from service.integrations.opcua import serve_opcua  # only when on: asyncua is heavy
+def _server(runtime: Runtime, module: str, main: str) -> Worker:
+    def serve(stop: threading.Event) -> None:
+        # imported only when on: asyncua, pymodbus and aiomqtt cost nothing while off
+        coroutine = getattr(importlib.import_module(module), main)
+        run_until_stopped(lambda stopped: coroutine(runtime, stopped), stop)
 
-        run_until_stopped(lambda stopped: serve_opcua(runtime, stopped), stop)
-
-    return opcua_server
-
-
-def _modbus(runtime: Runtime) -> Worker:
-    def modbus_server(stop: threading.Event) -> None:
-        from service.integrations.modbus import serve_modbus  # only when on: pymodbus
-
-        run_until_stopped(lambda stopped: serve_modbus(runtime, stopped), stop)
-
-    return modbus_server
-
-
-def _mqtt(runtime: Runtime) -> Worker:
-    def mqtt_publisher(stop: threading.Event) -> None:
-        from service.integrations.mqtt_publish import publish_forever  # only when on: aiomqtt
-
-        run_until_stopped(lambda stopped: publish_forever(runtime, stopped), stop)
-
-    return mqtt_publisher
+    serve.__name__ = main
+    return serve
 
 
 def _counter_sync(runtime: Runtime) -> Worker:

@@ -152,6 +152,21 @@ class MqttAdapter(Adapter):
         """Connected, with every subscription acknowledged by the broker."""
         return self._client is not None
 
+    def end_session(self) -> None:
+        """Have the broker forget this adapter's persistent session and what it queued for it
+        (a clean connect with its client id): for a feeder taken out of service. Not while the
+        adapter runs."""
+
+        async def clean() -> None:
+            async with aiomqtt.Client(self.config.host, self.config.port, clean_session=True,
+                                      identifier=self.config.session_id, timeout=5.0):
+                pass
+
+        try:
+            asyncio.run(clean())
+        except aiomqtt.MqttError as error:
+            raise TransportError(f"mqtt: cannot end the session: {error}") from error
+
     # ------------------------------------------------------------------ the transport
 
     def open(self) -> None:

@@ -187,6 +187,7 @@ def mqtt_case(runtime: Runtime, fid: int, kind: str, per_message: int,
     elapsed = time.perf_counter() - begin
     stop.set()
     thread.join(10)
+    adapter.end_session()
     got = stored_since(runtime, fid, base_us)
     delete_since(runtime, fid, base_us)
     return {"payload": f"{kind} × {per_message}", "messages": messages, "readings": got,

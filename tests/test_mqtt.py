@@ -21,7 +21,14 @@ from sqlalchemy import text
 from adapters import AdapterConfigError, AdapterOptions, adapter_class
 from adapters.mqtt import MqttAdapter, MqttConfig
 from adapters.sparkplug import DataType, Payload, decode
-from brokers import PrivateBroker, publish, require_shared_broker, unique, wait_for
+from brokers import (
+    PrivateBroker,
+    answers,
+    publish,
+    require_shared_broker,
+    unique,
+    wait_for,
+)
 from service.runtime import Runtime
 
 T0 = (datetime.now(UTC) - timedelta(minutes=30)).replace(microsecond=0)
@@ -65,6 +72,8 @@ def running(adapter: MqttAdapter) -> Iterator[MqttAdapter]:
     finally:
         stop.set()
         thread.join(10)
+        if answers(adapter.config.host, adapter.config.port):
+            adapter.end_session()
 
 
 def test_registered_and_configured_with_named_errors() -> None:
@@ -98,6 +107,14 @@ def test_json_topics_into_the_pipeline(runtime: Runtime, feeder: dict[str, Any])
         assert stored(runtime, fid, "screw_torque_nm") == [(int(T0.timestamp() * 1e6), 3100.5)]
         assert adapter.counters["bad_payload:json"] == 3
         assert adapter.counters["frames"] == 5
+    # the session was ended on the way out: what is published now is queued for nobody
+    publish([(topic, json.dumps({**one, "value": 1.0}).encode())])
+    with running(MqttAdapter(runtime.sink(), FAST, config=config)) as again:
+        publish([(topic, json.dumps({**one, "value": 2.0, "time": many["readings"][2]["time"]})
+                  .encode())])
+        until_stored(runtime, fid, "screw_torque_nm", 2)
+        assert again.counters["frames"] == 1
+    assert [v for _, v in stored(runtime, fid, "screw_torque_nm")] == [3100.5, 2.0]
 
 
 def birth(seq: int, bd_seq: int, *metrics: tuple[str, int, int]) -> bytes:

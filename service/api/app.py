@@ -11,7 +11,6 @@ from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse
 from fastapi.routing import APIRoute, APIRouter
-from prometheus_client import CollectorRegistry, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 from sqlalchemy import text
 from starlette.responses import Response
@@ -28,6 +27,7 @@ from service.api.routes import router
 from service.api.webhook_routes import router as webhook_router
 from service.db import SchemaNotAtHeadError, check_schema
 from service.errors import InvalidInputError, ServiceError
+from service.integrations.metrics import render as render_metrics
 from service.runtime import Runtime
 from service.schemas import HealthPublic, ReadinessPublic
 
@@ -53,7 +53,6 @@ def create_app(runtime: Runtime) -> FastAPI:
     settings = runtime.settings
     app = FastAPI(title="PlugWatch", version="1.0", description=API_DESCRIPTION)
     app.state.plugwatch = runtime
-    app.state.metrics = CollectorRegistry()
     routers = (router, alarm_router, webhook_router, key_router)
     for included in routers:
         app.include_router(included, dependencies=[Depends(query_checks)])
@@ -101,10 +100,10 @@ def _add_health(app: FastAPI) -> None:
     @app.get("/metrics", tags=["health"], dependencies=[ReadScope],
              response_class=PlainTextResponse,
              responses={200: {"description": "Prometheus text exposition format"}})
-    def metrics(request: Request) -> Response:
-        """Prometheus metrics (text exposition format)."""
-        return Response(generate_latest(request.app.state.metrics),
-                        media_type=CONTENT_TYPE_LATEST)
+    def metrics(state: State) -> Response:
+        """Prometheus metrics: the plant's state from the database and this process's counters
+        (docs/integrations.md lists them)."""
+        return Response(render_metrics(state), media_type=CONTENT_TYPE_LATEST)
 
 
 def _document_conflicts(alarm_routes: APIRouter) -> None:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
+from pydantic import ValidationError
 from sqlalchemy import delete, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -12,11 +14,13 @@ from adapters import AdapterConfigError, adapter_class
 from core.clock import from_us, now_us
 from core.drive import Drive
 from model import Feedstock, Geometry, ModelInputError
-from model.scene_io import GeometryIn
+from model.scene_io import GeometryIn, field_path
+from service.alarms.rules import OVERRIDABLE, RULESET
 from service.errors import ConflictError, FieldProblem, InvalidInputError, NotFoundError
 from service.schemas import (
     AdapterSpec,
     AssignmentPublic,
+    BandsIn,
     DriveIn,
     FeederCreate,
     FeederPublic,
@@ -61,13 +65,61 @@ def _check_geometry(geometry: GeometryIn) -> None:
         raise InvalidInputError([FieldProblem(error.field, error.reason)]) from None
 
 
+_ADAPTER_FIELD = re.compile(r"^[\w ]+?: (?P<field>[\w.\[\]-]+): (?P<reason>.+)$", re.DOTALL)
+"""An adapter's configuration error, ``"can config: signals.X.channel: reason"``"""
+
+
 def _check_adapters(specs: list[AdapterSpec] | None, feeder_id: int) -> None:
+    problems = []
     for i, spec in enumerate(specs or []):
         try:
             adapter_class(spec.type).check_config({**spec.config, "feeder_id": feeder_id})
         except AdapterConfigError as error:
-            raise InvalidInputError([FieldProblem(f"body.adapters[{i}].config",
-                                                  str(error))]) from None
+            found = _ADAPTER_FIELD.match(str(error))
+            path, reason = ((f"body.adapters[{i}].config.{found['field']}", found["reason"])
+                            if found else (f"body.adapters[{i}].config", str(error)))
+            problems.append(FieldProblem(path, reason))
+    if problems:
+        raise InvalidInputError(problems)
+
+
+def check_bands(bands: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A feeder's ``bands`` checked (every problem a 422 item naming its dotted path, e.g.
+    ``body.bands.rules.seizure_torque_high.limit``) and normalised to the fields set."""
+    if bands is None:
+        return None
+    named = bands.get("rules") if isinstance(bands.get("rules"), dict) else {}
+    problems = [FieldProblem(f"body.bands.rules.{name}", "unknown rule; known: "
+                             + ", ".join(RULESET.rules))
+                for name in named or {} if name not in RULESET.rules]
+    try:
+        parsed = BandsIn.model_validate(bands)
+    except ValidationError as error:
+        problems += [_bands_problem(e["loc"], e["type"], e["msg"], e.get("input"))
+                     for e in error.errors()]
+        raise InvalidInputError(problems) from None
+    for name, override in parsed.rules.items():
+        rule = RULESET.rules.get(name)
+        if rule is None:
+            continue
+        low, high = rule.limit_range
+        if override.limit is not None and not low <= override.limit <= high:
+            problems.append(FieldProblem(f"body.bands.rules.{name}.limit",
+                                         f"must be between {low:g} and {high:g} "
+                                         f"({rule.limit_means}); got {override.limit:g}"))
+    if problems:
+        raise InvalidInputError(problems)
+    return parsed.model_dump(exclude_none=True)
+
+
+def _bands_problem(loc: tuple[int | str, ...], kind: str, message: str,
+                   given: Any) -> FieldProblem:
+    path = "body.bands" + ("." + field_path(loc) if loc else "")
+    if kind == "extra_forbidden":
+        known = OVERRIDABLE if len(loc) == 3 else tuple(BandsIn.model_fields)
+        return FieldProblem(path, f"unknown {'field' if len(loc) == 3 else 'setting'}; known: "
+                            + ", ".join(known))
+    return FieldProblem(path, f"{message[0].lower()}{message[1:]}; got {given!r}")
 
 
 def _flush_unique(session: Session, what: str) -> None:
@@ -156,9 +208,10 @@ def feeder_public(session: Session, row: FeederRow) -> FeederPublic:
 
 def create_feeder(session: Session, data: FeederCreate) -> FeederRow:
     _check_geometry(data.geometry)
+    bands = check_bands(data.bands)
     row = FeederRow(name=data.name, geometry=data.geometry.model_dump(mode="json"),
                     trailing_flight=data.trailing_flight,
-                    max_plug_pressure_pa=data.max_plug_pressure_pa, bands=data.bands,
+                    max_plug_pressure_pa=data.max_plug_pressure_pa, bands=bands,
                     adapters=[a.model_dump() for a in data.adapters] if data.adapters else None,
                     created_us=now_us(), **data.drive.model_dump())
     session.add(row)
@@ -178,7 +231,9 @@ def update_feeder(session: Session, feeder_id: int, data: FeederUpdate) -> Feede
     if data.drive is not None:
         for key, value in data.drive.model_dump().items():
             setattr(row, key, value)
-    for key in ("name", "trailing_flight", "max_plug_pressure_pa", "bands"):
+    if "bands" in data.model_fields_set:
+        row.bands = check_bands(data.bands)
+    for key in ("name", "trailing_flight", "max_plug_pressure_pa"):
         if key in data.model_fields_set:
             setattr(row, key, getattr(data, key))
     if "adapters" in data.model_fields_set:

@@ -11,11 +11,12 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 from urllib.parse import urlsplit
 
-from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, AwareDatetime, BaseModel, ConfigDict, Field, field_validator
 
 from core.drive import Drive
 from core.limits import MAX_BATCH_READINGS, MAX_ID
 from model.scene_io import GeometryIn
+from service.alarms.rules import RULESET
 
 
 class _In(BaseModel):
@@ -312,18 +313,63 @@ class FeederStatusPublic(BaseModel):
     adapters: list[AdapterStatus]
     prediction: PredictionPublic | None
     prediction_unavailable: str | None = Field(description="Why there is no prediction")
+    band: BandPublic | None = Field(None, description="The expected-torque band in force")
+    band_unavailable: str | None = Field(None, description="Why there is no band")
 
 
 # ---------------------------------------------------------------------------------- alarms
 
+AlarmPriority = Literal["critical", "high", "medium", "low"]
+AlarmCategory = Literal["process", "data_quality", "system"]
+AlarmState = Literal["normal", "unacknowledged", "acknowledged", "rtn_unacknowledged",
+                     "shelved", "suppressed", "out_of_service"]
+
+
+class _Strict(_In):
+    """Configuration: no coercion (``"0.8"`` is not a number), nothing unknown."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+
+
+class RuleOverrideIn(_Strict):
+    """Per-feeder changes to one rule (``bands.rules.<rule>``); the rest keeps its default."""
+
+    priority: AlarmPriority | None = None
+    on_delay_s: float | None = Field(None, ge=0, le=86400, description="On-delay [s]")
+    off_delay_s: float | None = Field(None, ge=0, le=86400, description="Off-delay [s]")
+    deadband: float | None = Field(None, ge=0, lt=1, description="Clearing deadband, "
+                                   "fraction of the limit [-]")
+    re_alarm_s: float | None = Field(None, ge=0, le=7 * 86400, description="Re-alarm time; "
+                                     "0 = never [s]")
+    limit: float | None = Field(None, description="The rule's main parameter, in the unit the "
+                                "rule table gives (README)")
+
+
+class BandsIn(_Strict):
+    """A feeder's alarm configuration: rule overrides and the calibration from the first
+    healthy seconds (the band itself is learned, see ``/v1/feeders/{id}/band``)."""
+
+    rules: dict[str, RuleOverrideIn] = Field(default_factory=dict,
+                                             description="Rule name → overrides")
+    auto_calibrate_s: float | None = Field(None, gt=0, le=7 * 86400, description="Calibrate "
+                                           "from the first this many seconds of torque when "
+                                           "the feeder has no calibration [s]")
+
 
 class AckIn(_In):
-    comment: str = Field("", max_length=2000)
+    comment: str = Field("", max_length=2000, description="Recorded as a separate comment")
+
+
+class CommentIn(_In):
+    text: str = Field(min_length=1, max_length=2000, description="The operator's note")
 
 
 class ShelveIn(_In):
     reason: str = Field(min_length=1, max_length=2000, description="Why it is shelved")
-    duration_s: float = Field(gt=0, le=7 * 86400, description="How long [s] (≤ 7 days)")
+    duration_s: float | None = Field(None, gt=0, le=7 * 86400, description="How long [s] "
+                                     "(≤ 7 days); required unless one_shot, where it caps it")
+    one_shot: bool = Field(False, description="Shelved until the alarm next returns to normal "
+                           "(OPC UA OneShotShelve)")
 
 
 class ServiceIn(_In):
@@ -342,29 +388,32 @@ class AlarmPublic(BaseModel):
     feeder_id: int
     rule: str
     title: str
-    category: str | None = Field(description="seizure, blowback or data_quality")
+    category: AlarmCategory | None = Field(description="process, data_quality or system")
+    hazard: str | None = Field(None, description="seizure or blowback (process alarms)")
     priority: str = Field(description="critical, high, medium or low")
     state: str = Field(description="normal, unacknowledged, acknowledged, rtn_unacknowledged, "
                        "shelved, suppressed or out_of_service")
     active: bool = Field(description="The condition holds (after on/off delays)")
     value: float | None = Field(description="Value at the last transition, in the rule's unit")
     limit: float | None = Field(description="Limit at the last transition, in the rule's unit")
-    message: str
+    message: str = Field(description="What the condition was at its last change")
     active_since: datetime | None
     changed: datetime | None
     acknowledged: datetime | None
     shelved_until: datetime | None
     shelved_by: str | None
     shelve_reason: str | None
+    shelve_one_shot: bool = Field(False, description="Shelved until it returns to normal")
     out_of_service: bool
 
 
 class JournalEntryPublic(BaseModel):
-    """One line of the append-only journal: a transition or an operator action."""
+    """One line of the append-only journal: a transition, an operator action or a comment."""
 
     id: int
     feeder_id: int
     rule: str
+    category: AlarmCategory | None = Field(None, description="process, data_quality or system")
     event: str
     state: str
     priority: str
@@ -372,7 +421,9 @@ class JournalEntryPublic(BaseModel):
     limit: float | None
     actor: str = Field(description="engine, or the key that acted")
     message: str
-    time: datetime = Field(description="When it happened (event time)")
+    time: datetime = Field(description="When it happened, by the clock of its cause: the "
+                           "readings' time for what readings caused, the server's for "
+                           "operator actions, staleness, shelve expiry and re-alarms")
     recorded: datetime = Field(description="When it was written")
 
 
@@ -406,8 +457,92 @@ class CalibrationPublic(BaseModel):
     samples: int = Field(description="Buckets the median was taken over")
     start: datetime
     end: datetime
+    effective: datetime = Field(description="Event time from which it holds (its window's "
+                                "end)")
     accepted_by: str
     created: datetime
+
+
+class BandPublic(BaseModel):
+    """The feeder's expected-torque band and how it was learned (README: reading the band)."""
+
+    feeder_id: int
+    mode: Literal["provisional", "learned", "frozen", "override"] = Field(
+        description="provisional until learn_time_s of healthy buckets are learned")
+    lower_ratio: float = Field(description="Band bottom / expected torque [-]")
+    upper_ratio: float = Field(description="Band top / expected torque [-]")
+    k: float = Field(description="The calibration: measured / model torque [-]")
+    spread: float = Field(description="The calibration's spread, relative to k [-]")
+    reactor_pressure_pa: float | None = Field(description="Latest reactor pressure [Pa]")
+    expected_torque_nm: float | None = Field(description="k × model torque at it [N·m]")
+    lower_torque_nm: float | None = Field(description="The band's bottom at it [N·m]")
+    upper_torque_nm: float | None = Field(description="The band's top at it [N·m]")
+    plug_loose_fraction: float = Field(description="Plug-loose threshold: torque-inferred plug "
+                                       "pressure / predicted peak [-]")
+    samples: int = Field(description="Learned buckets in the window")
+    held: int = Field(description="Buckets waiting out the hold before they are learned")
+    window_start: datetime | None = Field(description="Oldest learned bucket")
+    window_end: datetime | None = Field(description="End of the newest learned bucket")
+    q_low_level: float = Field(description="Level of the lower quantile [-]")
+    q_low_ratio: float | None = Field(description="That quantile of measured / expected [-]")
+    median_ratio: float | None = Field(description="Median of measured / expected [-]")
+    q_high_level: float = Field(description="Level of the upper quantile [-]")
+    q_high_ratio: float | None = Field(description="That quantile of measured / expected [-]")
+    frozen: bool
+    override: tuple[float, float] | None = Field(description="(lower, upper) set by an admin")
+    clock: datetime | None = Field(description="The feeder's event clock: the band is the one "
+                                   "holding then")
+    bucket_s: float = Field(description="Smoothing bucket [s]")
+    window_s: float = Field(description="History the band is learned over [s]")
+    learn_time_s: float = Field(description="Healthy history needed to leave provisional [s]")
+    hold_s: float = Field(description="Wait before a bucket is learned; an alarm drops it [s]")
+    floor_above: float = Field(description="The top is never below expected × (1 + this) [-]")
+    floor_below: float = Field(description="The bottom is never above expected × (1 − this) "
+                               "[-]")
+    ceiling_above: float = Field(description="The top is never above expected × (1 + this) [-]")
+    ceiling_below: float = Field(description="The bottom is never below expected × (1 − this) "
+                                 "[-]")
+
+
+class BandHistoryEntryPublic(BaseModel):
+    """One line of the band's history: a band that held from ``time``, and how it was learned."""
+
+    feeder_id: int
+    time: datetime = Field(description="Event time from which it held")
+    recorded: datetime
+    mode: str
+    lower_ratio: float | None = Field(description="Band bottom / expected torque [-]")
+    upper_ratio: float | None = Field(description="Band top / expected torque [-]")
+    k: float = Field(description="The calibration then [-]")
+    samples: int = Field(description="Learned buckets then")
+    window_start: datetime
+    window_end: datetime
+    q_low_ratio: float | None
+    median_ratio: float | None
+    q_high_ratio: float | None
+    actor: str = Field(description="engine, or the key that froze, reset or overrode it")
+    note: str
+
+
+class BandOverrideIn(_In):
+    lower_ratio: float = Field(gt=0, lt=1, description="Band bottom / expected torque [-]")
+    upper_ratio: float = Field(gt=1, le=10, description="Band top / expected torque [-]")
+    reason: str = Field(min_length=1, max_length=2000)
+
+
+class BandActionIn(_In):
+    reason: str = Field("", max_length=2000)
+
+
+def known_rule(name: str) -> str:
+    """``name`` if it is an alarm rule; else a ValueError listing them."""
+    if name not in RULESET.rules:
+        raise ValueError(f"unknown rule {name!r}; known: {', '.join(RULESET.rules)}")
+    return name
+
+
+RuleName = Annotated[str, AfterValidator(known_rule)]
+FeederStatusPublic.model_rebuild()
 
 
 # -------------------------------------------------------------------------------- health
@@ -432,10 +567,11 @@ Transition = Literal["activated", "returned_to_normal", "acknowledged", "cleared
 
 
 class Filters(_In):
-    """Which transitions to send; an empty list admits every value."""
+    """Which transitions to send; an empty list admits every value. Rules must exist (feeders
+    too: ``service.webhooks.subscriptions`` checks them)."""
 
-    feeder_ids: list[int] = Field(default_factory=list)
-    rules: list[str] = Field(default_factory=list)
+    feeder_ids: list[RowId] = Field(default_factory=list)
+    rules: list[RuleName] = Field(default_factory=list)
     priorities: list[Priority] = Field(default_factory=list)
     transitions: list[Transition] = Field(default_factory=list)
 

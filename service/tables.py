@@ -110,6 +110,21 @@ class CalibrationRow(Base):
     end_us: Mapped[int] = mapped_column(BigInteger)
     accepted_by: Mapped[str] = mapped_column(String(200))
     created_us: Mapped[int] = mapped_column(BigInteger)
+    kind: Mapped[str] = mapped_column(String(20), default="calibration")
+    """``calibration`` (k from a window) or ``band`` (the learned band, one line of its history)"""
+    effective_us: Mapped[int] = mapped_column(BigInteger)
+    """Event time from which it holds [µs]"""
+    mode: Mapped[str | None] = mapped_column(String(20), nullable=True)
+    """A band's mode: provisional, learned, frozen or override"""
+    lower_ratio: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """A band's bottom, relative to the expected torque [-]"""
+    upper_ratio: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """A band's top, relative to the expected torque [-]"""
+    q_low_ratio: Mapped[float | None] = mapped_column(Float, nullable=True)
+    median_ratio: Mapped[float | None] = mapped_column(Float, nullable=True)
+    q_high_ratio: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """The learned quantiles of measured / expected torque [-]"""
+    note: Mapped[str] = mapped_column(Text, default="")
 
 
 class AlarmRow(Base):
@@ -136,6 +151,8 @@ class AlarmRow(Base):
     shelved_by: Mapped[str | None] = mapped_column(String(200), nullable=True)
     shelve_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
     out_of_service: Mapped[bool] = mapped_column(Boolean)
+    shelve_one_shot: Mapped[bool] = mapped_column(Boolean, default=False)
+    """Shelved until the alarm next returns to normal (OPC UA Part 9 OneShotShelve)"""
     activations: Mapped[str] = mapped_column(Text)
     """Comma-separated recent activation times [µs], for chattering detection"""
 
@@ -168,6 +185,8 @@ class RuleStateRow(Base):
                                            primary_key=True)
     state: Mapped[dict[str, Any]] = mapped_column(JSON)
     updated_us: Mapped[int] = mapped_column(BigInteger)
+    learner: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True, deferred=True)
+    """The band learner's history, written only when it changes (at most once per minute)"""
 
 
 class SubscriptionRow(Base):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from datetime import datetime, timedelta
 from typing import Any
 
 import pytest
@@ -29,8 +30,8 @@ def test_densifying_plug_raises_seizure_then_ack_and_return(client: TestClient,
                                                             ingester: dict[str, str],
                                                             calibrated: dict[str, Any]) -> None:
     fid = calibrated["id"]
-    # the plug densifies at steady reactor pressure: torque climbs 40 % above the model band
-    post(client, ingester, fid, healthy(600, 660, factor=1.4))
+    # the plug densifies at steady reactor pressure: torque doubles, past the provisional band
+    post(client, ingester, fid, healthy(600, 660, factor=2.0))
     active = client.get("/v1/alarms", headers=reader).json()
     assert [(a["rule"], a["state"]) for a in active] == [
         ("seizure_torque_above_model", "unacknowledged")]
@@ -38,10 +39,12 @@ def test_densifying_plug_raises_seizure_then_ack_and_return(client: TestClient,
     ack = client.post(f"/v1/alarms/{fid}/seizure_torque_above_model/acknowledge",
                       headers=reader, json={"comment": "operator reducing feed"})
     assert ack.status_code == 200 and ack.json()["state"] == "acknowledged"
+    assert ack.json()["message"] == active[0]["message"]  # the condition's, not the comment
     post(client, ingester, fid, healthy(660, 700))
     assert client.get("/v1/alarms", headers=reader).json() == []
     assert journal(client, reader, "seizure_torque_above_model") == [
-        ("activated", "unacknowledged"), ("acknowledged", "acknowledged"), ("cleared", "normal")]
+        ("activated", "unacknowledged"), ("acknowledged", "acknowledged"),
+        ("comment", "acknowledged"), ("cleared", "normal")]
     entries = client.get("/v1/alarms/journal", headers=reader, params={
         "rule": "seizure_torque_above_model", "start": iso(0)}).json()
     assert entries[0]["value"] > entries[0]["limit"] and entries[1]["actor"].startswith("key:")
@@ -51,7 +54,7 @@ def test_starved_feed_raises_blowback_while_running(client: TestClient, reader: 
                                                     ingester: dict[str, str],
                                                     calibrated: dict[str, Any]) -> None:
     """A clogging chute: the screw runs free, torque well below the model band."""
-    post(client, ingester, calibrated["id"], healthy(600, 640, factor=0.4))
+    post(client, ingester, calibrated["id"], healthy(600, 640, factor=0.35))
     rules = {a["rule"] for a in client.get("/v1/alarms", headers=reader).json()}
     assert rules == {"blowback_torque_below_model", "blowback_plug_loose"}
 
@@ -66,7 +69,7 @@ def test_shelve_and_out_of_service_need_admin(client: TestClient, admin: dict[st
                        json=body).status_code == 403
     shelved = client.post(f"/v1/alarms/{fid}/{rule}/shelve", headers=admin, json=body)
     assert shelved.json()["state"] == "shelved" and shelved.json()["shelve_reason"]
-    post(client, ingester, fid, healthy(600, 660, factor=1.4))  # hidden while shelved
+    post(client, ingester, fid, healthy(600, 660, factor=2.0))  # hidden while shelved
     assert client.get("/v1/alarms", headers=reader, params={"state": "unacknowledged"}).json() \
         == []
     back = client.post(f"/v1/alarms/{fid}/{rule}/unshelve", headers=admin)
@@ -100,24 +103,17 @@ def test_kpis_count_activations_and_chattering(client: TestClient, reader: dict[
 
 def test_auto_calibration_learns_from_the_first_healthy_minutes(
         client: TestClient, admin: dict[str, str], reader: dict[str, str],
-        ingester: dict[str, str], feeder: dict[str, Any], db_url: str) -> None:
-    """bands.auto_calibrate_s: the wall-clock tick calibrates once, over the first minutes."""
-    from sqlalchemy.orm import Session
-
-    from core.clock import now_us
-    from service.alarms.engine import AlarmEngine
-    from service.db import make_engine
-
+        ingester: dict[str, str], feeder: dict[str, Any]) -> None:
+    """bands.auto_calibrate_s: the engine calibrates once, in the readings' own time, from the
+    first minutes; the calibration holds from the reading that completed the window."""
     fid = feeder["id"]
     client.patch(f"/v1/feeders/{fid}", headers=admin, json={"bands": {"auto_calibrate_s": 120}})
     post(client, ingester, fid, healthy(0, 60))
-    engine = make_engine(db_url)
-    with Session(engine) as session, session.begin():
-        AlarmEngine().tick(session, now_us())
     assert client.get(f"/v1/feeders/{fid}/calibration", headers=reader).status_code == 404
     post(client, ingester, fid, healthy(60, 200))
-    with Session(engine) as session, session.begin():
-        AlarmEngine().tick(session, now_us())
-    engine.dispose()
     cal = client.get(f"/v1/feeders/{fid}/calibration", headers=reader).json()
     assert cal["k"] == pytest.approx(K, rel=5e-3) and cal["accepted_by"].startswith("auto")
+    start, end = (datetime.fromisoformat(cal[k]) for k in ("start", "end"))
+    first = datetime.fromisoformat(iso(0))
+    assert end - start == timedelta(seconds=120) and cal["effective"] == cal["end"]
+    assert start <= first < start + timedelta(seconds=10)  # 10 s buckets on the epoch's grid

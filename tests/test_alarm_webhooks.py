@@ -38,7 +38,7 @@ def test_seizure_reaches_an_alertmanager_receiver_signed(client: TestClient, db_
         secret = made.json()["secret"]
         engine = make_engine(db_url)
         with Dispatcher(engine, DispatchConfig(schedule_s=(0.05, 0.05))) as dispatcher:
-            post(client, ingester, fid, healthy(600, 660, factor=1.4))   # densifying plug
+            post(client, ingester, fid, healthy(600, 660, factor=2.0))   # densifying plug
             deliver_until(dispatcher, receiver, 1)
             client.post(f"/v1/alarms/{fid}/seizure_torque_above_model/acknowledge",
                         headers=reader)

@@ -104,7 +104,8 @@ def test_feeder_adapters_are_validated_and_run_with_counters_in_status(
               if k != "feeder_id"}
     bad = client.patch(f"/v1/feeders/{feeder['id']}", headers=admin, json={
         "adapters": [{"type": "can", "config": {**config, "signals": {}}}]})
-    assert bad.status_code == 422 and bad.json()["detail"][0]["field"] == "body.adapters[0].config"
+    assert bad.status_code == 422 and bad.json()["detail"][0]["field"] == \
+        "body.adapters[0].config.signals"
     ok = client.patch(f"/v1/feeders/{feeder['id']}", headers=admin,
                       json={"adapters": [{"type": "can", "config": config}]})
     assert ok.status_code == 200 and ok.json()["adapters"][0]["type"] == "can"

@@ -18,19 +18,28 @@ import pytest
 from adapters import AdapterConfigError, Reading, adapter_class
 from adapters.base import AdapterOptions
 from adapters.simulator import (
+    PHI_WANDER_STD_DEG,
+    PHI_WANDER_TAU_S,
+    PRESSURE_WANDER_STD,
+    PRESSURE_WANDER_TAU_S,
     SCENARIOS,
     WETTER_STOVER,
     PlantConfig,
     Scenario,
     SimulatorAdapter,
     fault,
+    on_wandering_baseline,
+    ornstein_uhlenbeck,
+    plant_state,
     plant_torque_nm,
     ramp,
     simulate,
+    wander,
 )
 from core.clock import to_us
 from model import Feedstock, Scene, demo_scene, evaluate
-from service.alarms.rules import Evaluator, FeederContext, Outcome, rule_configs
+from service.alarms.evaluator import Calibration, Evaluator
+from service.alarms.rules import FeederContext, Outcome, rule_configs
 
 T0 = datetime(2024, 1, 1, tzinfo=UTC)
 CONFIG = PlantConfig()
@@ -40,6 +49,7 @@ MODEL_TORQUE_NM = evaluate(demo_scene()).torque.total_nm
 """The model (thesis Fig. 5.4 chain) for the demo feeder at 273 kPa, independent of the plant"""
 EXPECTED_ALARMS: dict[str, frozenset[str]] = {
     "steady": frozenset(),
+    "material_wander": frozenset(),
     "feedstock_change": frozenset({"seizure_torque_above_model"}),
     "densification_seizure": frozenset({"seizure_torque_above_model", "seizure_torque_high",
                                         "seizure_torque_high_high"}),
@@ -75,14 +85,14 @@ def series(readings: tuple[Reading, ...], channel: str) -> tuple[np.ndarray, np.
     return np.array(t), np.array(v)
 
 
-def context(feedstock: Feedstock, k: float) -> FeederContext:
+def context(feedstock: Feedstock, **changes: object) -> FeederContext:
     """The service's view of the feeder, built from the model as the service builds it."""
     result = evaluate(Scene(CONFIG.geometry, feedstock, CONFIG.reactor_pressure_pa))
     return FeederContext(rated_torque_nm=CONFIG.rated_screw_torque_nm,
                          rated_speed_rad_s=CONFIG.rated_speed_rad_s, max_plug_pressure_pa=None,
                          torque_per_pa=result.per_unit.torque_nm_per_pa.total_nm,
-                         peak_ratio=result.per_unit.peak_pressure_ratio, k=k, spread=0.01,
-                         rules=rule_configs(None))
+                         peak_ratio=result.per_unit.peak_pressure_ratio,
+                         rules=rule_configs(None), **changes)  # type: ignore[arg-type]
 
 
 def fit_k(readings: tuple[Reading, ...], until_s: float, torque_per_pa: float) -> float:
@@ -98,10 +108,13 @@ def fit_k(readings: tuple[Reading, ...], until_s: float, torque_per_pa: float) -
 
 
 def raised(readings: tuple[Reading, ...], ctx_at: Callable[[float], FeederContext],
-           ) -> dict[str, float]:
+           k: float | None = None) -> dict[str, float]:
     """Rule → when it first went active, feeding the readings as live traffic (the wall clock
-    is event time; staleness checked every second; NaN dropped, as the adapter base does)."""
+    is event time; staleness checked every second; NaN dropped, as the adapter base does),
+    with the calibration ``k`` in force from the start (None: the context's own)."""
     evaluator, t0_us = Evaluator(), to_us(T0)
+    if k is not None:
+        evaluator.calibrate(Calibration(k, 0.01, 60, t0_us), ctx_at(0.0))
     first: dict[str, float] = {}
     checked_us = t0_us
     for r in readings:
@@ -120,13 +133,13 @@ def raised(readings: tuple[Reading, ...], ctx_at: Callable[[float], FeederContex
     return first
 
 
-def calibrated(name: str) -> FeederContext:
-    """A context with k fitted on the scenario's healthy opening (checked ≈ hidden_k)."""
-    ctx = context(CONFIG.feedstock, 1.0)
+def calibrated(name: str) -> tuple[FeederContext, float]:
+    """The context and k fitted on the scenario's healthy opening (checked ≈ hidden_k)."""
+    ctx = context(CONFIG.feedstock)
     assert ctx.torque_per_pa is not None
     k = fit_k(run(name), SCENARIOS[name].healthy_s, ctx.torque_per_pa)
     assert k == pytest.approx(CONFIG.hidden_k, rel=0.01)
-    return replace(ctx, k=k)
+    return ctx, k
 
 
 # ------------------------------------------------------------------------------ determinism
@@ -214,25 +227,25 @@ def test_every_scenario_documents_the_signature_tested_here() -> None:
     assert all(s.doc for s in SCENARIOS.values())
 
 
-@pytest.mark.parametrize("name", list(EXPECTED_ALARMS))
+@pytest.mark.parametrize("name", [n for n in EXPECTED_ALARMS if n != "material_wander"])
 def test_each_scenario_raises_its_signature_through_the_rules(name: str) -> None:
-    ctx = calibrated(name)
-    got = raised(run(name), lambda _: ctx)
+    ctx, k = calibrated(name)
+    got = raised(run(name), lambda _: ctx, k)
     assert EXPECTED_ALARMS[name] <= set(got), got
     assert set(got) - EXPECTED_ALARMS[name] <= TOLERATED_EXTRA.get(name, frozenset()), got
     assert all(t >= SCENARIOS[name].healthy_s for t in got.values()), got
 
 
 def test_a_feedstock_change_the_service_is_told_of_raises_nothing() -> None:
-    old = calibrated("feedstock_change")
-    new = replace(context(WETTER_STOVER, 1.0), k=old.k)
-    assert raised(run("feedstock_change"), lambda t: old if t < 210.0 else new) == {}
+    old, k = calibrated("feedstock_change")
+    new = context(WETTER_STOVER, feedstock_since_us=to_us(T0) + 210 * 1_000_000)
+    assert raised(run("feedstock_change"), lambda t: old if t < 210.0 else new, k) == {}
 
 
 def test_densification_rises_over_minutes_to_seizure() -> None:
     readings = run("densification_seizure")
-    ctx = calibrated("densification_seizure")
-    got = raised(readings, lambda _: ctx)
+    ctx, k = calibrated("densification_seizure")
+    got = raised(readings, lambda _: ctx, k)
     # the calibrated band warns minutes before the rated-torque limits
     assert got["seizure_torque_high"] - got["seizure_torque_above_model"] > 300.0
     _, torque = series(readings, "screw_torque_nm")
@@ -304,6 +317,86 @@ def test_bus_off_emits_nothing_then_nothing_from_one_node() -> None:
     quiet = [r for r in readings if 240.0 <= at_s(r) < 290.0]
     assert quiet and "reactor_pressure_pa" not in {r.channel for r in quiet}
     assert {"screw_torque_nm", "screw_speed_rad_s"} <= {r.channel for r in quiet}
+
+
+# ---------------------------------------------------------------------- material wander
+
+WANDER_CONFIG = PlantConfig(sample_rate_hz=1.0, channels=RULE_CHANNELS)
+"""A plant historian's 1 Hz: a day of it is quick to judge"""
+
+
+def test_an_ornstein_uhlenbeck_path_has_its_spread_and_correlation_time() -> None:
+    """Stationary OU: Var = std², autocorrelation at lag τ = e^-1 (tolerance: 200 correlation
+    times give about ±10 % on the std and ±0.1 on the correlation)."""
+    path = ornstein_uhlenbeck(200_000, 1.0, 2.0, 1000.0,
+                              np.random.default_rng(5))
+    assert path.std() == pytest.approx(2.0, rel=0.1)
+    lag = 1000
+    corr = np.corrcoef(path[:-lag], path[lag:])[0, 1]
+    assert corr == pytest.approx(math.exp(-1.0), abs=0.1)
+    shorter = ornstein_uhlenbeck(500, 1.0, 2.0, 1000.0, np.random.default_rng(5))
+    assert np.array_equal(shorter, path[:500])  # a prefix of the longer path
+
+
+def test_material_wander_moves_torque_as_the_model_says_a_few_degrees_would() -> None:
+    """The internal friction angle wanders with spread σ_φ: the log of true torque / (k ×
+    model at the nominal φ_i × reactor pressure) then has spread |d ln T / d φ_i| × σ_φ, the
+    model's own sensitivity (central difference at 50°; linearisation, tolerance 15 %), and
+    the reactor pressure's log has its own spread (10 %)."""
+    state = plant_state(WANDER_CONFIG, SCENARIOS["material_wander"], 86400.0)
+    unit = evaluate(Scene(CONFIG.geometry, CONFIG.feedstock, 1.0)).torque.total_nm
+    ratio = state.torque_nm / (CONFIG.hidden_k * unit * state.reactor_pressure_pa)
+
+    def torque_at(phi_deg: float) -> float:
+        fs = Feedstock(CONFIG.feedstock.wall_friction_angle_deg, phi_deg)
+        return float(evaluate(Scene(CONFIG.geometry, fs, 1.0)).torque.total_nm)
+
+    sensitivity = abs(math.log(torque_at(50.5) / torque_at(49.5)))  # per degree
+    assert np.log(ratio).std() == pytest.approx(sensitivity * PHI_WANDER_STD_DEG, rel=0.15)
+    assert 0.6 < ratio.min() and ratio.max() < 1.6  # tens of per cent, not a fault
+    log_p = np.log(state.reactor_pressure_pa / CONFIG.reactor_pressure_pa)
+    assert log_p.std() == pytest.approx(PRESSURE_WANDER_STD, rel=0.1)
+    lag = int(PRESSURE_WANDER_TAU_S)
+    assert np.corrcoef(log_p[:-lag], log_p[lag:])[0, 1] == pytest.approx(math.exp(-1), abs=0.15)
+    assert PHI_WANDER_TAU_S == 600.0
+
+
+def test_a_fault_starts_from_the_wandering_baseline_it_was_forked_from() -> None:
+    """on_wandering_baseline: the run is the baseline, reading for reading, until the fault's
+    onset; then the fault's own timeline, shifted."""
+    onset_s = 5000.0
+    plan = on_wandering_baseline("starved_feed", onset_s)
+    assert min(e.at_s for e in plan.events if e.kind != "wander") == onset_s
+    faulty = list(simulate(WANDER_CONFIG, plan, onset_s + 200.0, T0))
+    base = list(simulate(WANDER_CONFIG, "material_wander", onset_s + 200.0, T0))
+    before = [r for r in faulty if at_s(r) <= onset_s]
+    assert before == [r for r in base if at_s(r) <= onset_s]
+    late = [(x.value, y.value) for x, y in zip(faulty, base, strict=True)
+            if x.channel == "screw_torque_nm" and at_s(x) >= onset_s + 150.0]
+    assert all(f < 0.6 * b for f, b in late)  # starved: torque well below the baseline's
+    with pytest.raises(AdapterConfigError, match="at_s"):
+        on_wandering_baseline("starved_feed", 60.0)
+    with pytest.raises(AdapterConfigError, match="quantity"):
+        wander(0.0, "viscosity", 1.0, 10.0)
+
+
+def test_a_day_of_wandering_material_raises_nothing_once_the_band_has_learned() -> None:
+    """24 h at 1 Hz through the rules, the feeder calibrating itself on its first 30 min and
+    learning its band in event time, as the service does: no alarm at all, and a learned band
+    that holds what the material did."""
+    ctx = context(CONFIG.feedstock, auto_calibrate_s=1800.0)
+    readings = tuple(simulate(WANDER_CONFIG, "material_wander", 86400.0, T0))
+    evaluator, t0_us = Evaluator(), to_us(T0)
+    activations = []
+    for r in readings:
+        ts = to_us(r.time)
+        activations += [o for o in evaluator.step(ctx, r.channel, ts, r.value, ts)
+                        if o.kind == "condition" and o.active]
+    assert activations == []
+    assert evaluator.calibration is not None and evaluator.calibration.effective_us == \
+        t0_us + 1800 * 1_000_000
+    band = evaluator.limits(ctx)
+    assert band.mode == "learned" and band.lower < 0.8 and band.upper > 1.25
 
 
 # ----------------------------------------------------------------------------- the adapter

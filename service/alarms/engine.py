@@ -1,77 +1,124 @@
 """The alarm engine: the ingest pipeline's hook, and the only writer of alarm rows.
 
-For each feeder in a stored batch it loads the feeder's rule state (row-locked on PostgreSQL, so
-one process owns a feeder's alarms at a time), steps the rules through the readings in event
-time, turns condition changes into ISA-18.2 transitions, and writes the alarm rows, the journal
-and the webhook outbox in the batch's own transaction.
+For each feeder in a stored batch it locks the feeder's rule state (creating it race-free:
+insert-if-absent, then lock), steps the evaluator through the readings in event time with the
+feedstock and the calibration holding at each reading's own time, turns condition changes into
+ISA-18.2 transitions, and writes the alarm rows, the journal, the webhook outbox, and what was
+learned (a calibration from the first healthy seconds, the band's history) in the batch's own
+transaction.
+
+No alarm failure costs a reading: each feeder is evaluated inside a SAVEPOINT; if that raises,
+its alarm writes are rolled back, the readings stay stored and acknowledged, the failure is
+logged with the feeder and the rule, and the feeder gets ``dq_alarms_not_evaluated`` until an
+evaluation succeeds again.
 """
 
 from __future__ import annotations
 
+import logging
 import uuid
 from collections import defaultdict
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
-from sqlalchemy import Connection, func, select, update
+from sqlalchemy import Connection, select, update
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
-from core.channels import BY_CODE, SCREW_TORQUE
+from core.channels import BY_CODE
 from core.clock import iso_z, now_us
 from service.alarms import lifecycle
-from service.alarms.calibration import MIN_BUCKETS, calibrate
+from service.alarms.band import Limits
+from service.alarms.evaluator import Calibration, Evaluator, Learned, RuleError
 from service.alarms.rules import (
-    DEFAULT_RULES,
-    Evaluator,
+    NOT_EVALUATED,
+    RULESET,
     FeederContext,
     Outcome,
     RuleConfig,
     rule_configs,
 )
-from service.errors import InvalidInputError
-from service.feeders import assignment_at, drive_of, model_feedstock, model_geometry
+from service.feeders import drive_of, model_feedstock, model_geometry
 from service.ingest import Reading
 from service.predictions import unit_result
 from service.tables import (
     AlarmRow,
     CalibrationRow,
     FeederRow,
+    FeedstockAssignmentRow,
     FeedstockRow,
     JournalRow,
-    ReadingRow,
     RuleStateRow,
 )
 from service.webhooks.outbox import enqueue
 
+log = logging.getLogger("plugwatch.alarms")
+
 CHATTER_COUNT = 3
 """Activations within :data:`CHATTER_WINDOW_US` that make an alarm chattering"""
 CHATTER_WINDOW_US = 60_000_000
+Clock = Callable[[], int]
 
 
-def feeder_context(session: Session, feeder: FeederRow, at_us: int) -> FeederContext:
-    """Drive rating, limits, model (per Pa, for the feedstock at ``at_us``) and calibration."""
-    rated = drive_of(feeder).rated_screw_torque_nm
-    torque_per_pa = peak_ratio = None
-    assignment = assignment_at(session, feeder.id, at_us)
-    if assignment is not None:
-        feedstock = session.get(FeedstockRow, assignment.feedstock_id)
-        if feedstock is not None:
-            unit = unit_result(model_geometry(feeder), model_feedstock(feedstock),
-                               feeder.trailing_flight)
-            torque_per_pa, peak_ratio = unit.torque.total_nm, unit.peak_pressure_pa
-    calibration = latest_calibration(session, feeder.id)
-    return FeederContext(rated, feeder.rated_screw_speed_rad_s, feeder.max_plug_pressure_pa,
-                         torque_per_pa, peak_ratio,
-                         calibration.k if calibration else None,
-                         calibration.spread if calibration else None,
-                         rule_configs(feeder.bands))
+# ------------------------------------------------------------------------- the context
+
+
+def base_context(feeder: FeederRow) -> FeederContext:
+    """The feeder's context without a feedstock (drive, limits, rule configuration)."""
+    bands = feeder.bands or {}
+    auto = bands.get("auto_calibrate_s")
+    return FeederContext(drive_of(feeder).rated_screw_torque_nm, feeder.rated_screw_speed_rad_s,
+                         feeder.max_plug_pressure_pa, None, None, rule_configs(bands),
+                         auto_calibrate_s=float(auto) if auto else None)
+
+
+def contexts(session: Session, feeder: FeederRow, start_us: int,
+             end_us: int) -> list[tuple[int, FeederContext]]:
+    """(from [µs], context) for every feedstock holding within [start, end], in time order:
+    each reading is judged with the model of the feedstock loaded at its own time."""
+    base = base_context(feeder)
+    rows = list(session.scalars(
+        select(FeedstockAssignmentRow).where(FeedstockAssignmentRow.feeder_id == feeder.id,
+                                             FeedstockAssignmentRow.start_us <= end_us)
+        .order_by(FeedstockAssignmentRow.start_us, FeedstockAssignmentRow.id)))
+    holding = [r for r in rows if r.start_us <= start_us][-1:]
+    later = [r for r in rows if r.start_us > start_us]
+    out: list[tuple[int, FeederContext]] = [] if holding else [(start_us, base)]
+    for row in holding + later:
+        feedstock = session.get(FeedstockRow, row.feedstock_id)
+        if feedstock is None:
+            continue
+        unit = unit_result(model_geometry(feeder), model_feedstock(feedstock),
+                           feeder.trailing_flight)
+        out.append((row.start_us, replace(base, torque_per_pa=unit.torque.total_nm,
+                                          peak_ratio=unit.peak_pressure_pa,
+                                          feedstock_since_us=row.start_us)))
+    return out or [(start_us, base)]
 
 
 def latest_calibration(session: Session, feeder_id: int) -> CalibrationRow | None:
-    return session.scalars(select(CalibrationRow).where(CalibrationRow.feeder_id == feeder_id)
-                           .order_by(CalibrationRow.created_us.desc(),
-                                     CalibrationRow.id.desc()).limit(1)).first()
+    """The calibration holding last in event time (the latest posted among equals)."""
+    return session.scalars(select(CalibrationRow).where(
+        CalibrationRow.feeder_id == feeder_id, CalibrationRow.kind == "calibration")
+        .order_by(CalibrationRow.effective_us.desc(), CalibrationRow.id.desc()).limit(1)).first()
+
+
+def calibration_of(row: CalibrationRow) -> Calibration:
+    return Calibration(row.k, row.spread, row.samples, row.effective_us, row.id)
+
+
+def new_calibrations(session: Session, feeder_id: int,
+                     current: Calibration | None) -> list[CalibrationRow]:
+    """Calibrations stored since the one the evaluator holds, in event-time order."""
+    query = select(CalibrationRow).where(CalibrationRow.feeder_id == feeder_id,
+                                         CalibrationRow.kind == "calibration")
+    if current is not None and current.source_id is not None:
+        query = query.where(CalibrationRow.id > current.source_id)
+    return list(session.scalars(query.order_by(CalibrationRow.effective_us, CalibrationRow.id)))
+
+
+# --------------------------------------------------------------------------- the alarms
 
 
 @dataclass
@@ -82,27 +129,31 @@ class FeederAlarms:
     feeder: FeederRow
     rules: dict[str, RuleConfig]
     rows: dict[str, AlarmRow]
+    clock: Clock = now_us
 
     @classmethod
-    def load(cls, session: Session, feeder: FeederRow) -> FeederAlarms:
+    def load(cls, session: Session, feeder: FeederRow, clock: Clock = now_us) -> FeederAlarms:
         rows = {r.rule: r for r in session.scalars(
             select(AlarmRow).where(AlarmRow.feeder_id == feeder.id))}
-        return cls(session, feeder, rule_configs(feeder.bands), rows)
+        return cls(session, feeder, rule_configs(feeder.bands), rows, clock)
 
     def row(self, rule: str, at_us: int) -> AlarmRow:
         if rule not in self.rows:
-            config = self.rules.get(rule, DEFAULT_RULES.get(rule))
+            config = self.rules.get(rule)
             row = AlarmRow(feeder_id=self.feeder.id, rule=rule, state=lifecycle.NORMAL,
                            active=False, priority=config.priority if config else "low",
-                           message="", changed_us=at_us, out_of_service=False, activations="")
+                           message="", changed_us=at_us, out_of_service=False,
+                           shelve_one_shot=False, activations="")
             self.session.add(row)
             self.rows[rule] = row
         return self.rows[rule]
 
     def apply(self, rule: str, transition: lifecycle.Transition | None, at_us: int, actor: str,
               value: float | None = None, limit: float | None = None, message: str = "",
-              notify: bool = True) -> None:
-        """Write a transition to the alarm row, the journal and (if ``notify``) the outbox."""
+              notify: bool = True, of_condition: bool = True) -> None:
+        """Write a transition to the alarm row, the journal and (if ``notify``) the outbox;
+        ``of_condition``: the message describes the condition (an operator's words do not
+        replace it on the alarm, only in the journal)."""
         if transition is None:
             return
         row, a = self.row(rule, at_us), transition.alarm
@@ -110,31 +161,33 @@ class FeederAlarms:
         row.activated_us, row.acked_us, row.changed_us = a.activated_us, a.acked_us, at_us
         if value is not None:
             row.value, row.limit_value = value, limit
-        if message:
+        if message and of_condition:
             row.message = message
         event = transition.event
-        self.session.add(JournalRow(feeder_id=self.feeder.id, rule=rule, event=event,
-                                    state=a.state, priority=row.priority, value=row.value,
-                                    limit_value=row.limit_value, actor=actor,
-                                    message=message or row.message, event_us=at_us,
-                                    recorded_us=now_us()))
+        self.journal(row, event, actor, message or row.message, at_us)
         if event == "activated":
             self._count_activation(row, rule, at_us)
         if notify and event != "condition_changed_hidden":
             self.session.flush()
             enqueue(self.session.connection(), alarm_event(self.feeder, row, event, actor,
-                                                             at_us, self.rules))
+                                                             at_us))
+
+    def journal(self, row: AlarmRow, event: str, actor: str, message: str,
+                at_us: int) -> JournalRow:
+        entry = JournalRow(feeder_id=self.feeder.id, rule=row.rule, event=event,
+                           state=row.state, priority=row.priority, value=row.value,
+                           limit_value=row.limit_value, actor=actor, message=message,
+                           event_us=at_us, recorded_us=self.clock())
+        self.session.add(entry)
+        return entry
 
     def _count_activation(self, row: AlarmRow, rule: str, at_us: int) -> None:
         recent = [int(t) for t in row.activations.split(",") if t]
         recent = [t for t in recent if at_us - t < CHATTER_WINDOW_US] + [at_us]
         row.activations = ",".join(str(t) for t in recent[-10:])
         if len(recent) == CHATTER_COUNT:
-            self.session.add(JournalRow(
-                feeder_id=self.feeder.id, rule=rule, event="chattering", state=row.state,
-                priority=row.priority, value=row.value, limit_value=row.limit_value,
-                actor="engine", message=f"{len(recent)} activations within 60 s",
-                event_us=at_us, recorded_us=now_us()))
+            self.journal(row, "chattering", "engine", f"{len(recent)} activations within 60 s",
+                         at_us)
 
     def lifecycle_of(self, rule: str) -> lifecycle.Alarm:
         row = self.rows.get(rule)
@@ -142,109 +195,32 @@ class FeederAlarms:
             return lifecycle.Alarm()
         return lifecycle.Alarm(row.state, row.active, row.activated_us, row.acked_us)
 
+    def unshelve(self, rule: str, at_us: int, actor: str, message: str) -> bool:
+        """Take the alarm off the shelf (manual, expired, or one-shot cleared)."""
+        transition = lifecycle.unhide(self.lifecycle_of(rule), lifecycle.SHELVED, at_us)
+        if transition is None:
+            return False
+        row = self.row(rule, at_us)
+        row.shelved_until_us = row.shelved_by = row.shelve_reason = None
+        row.shelve_one_shot = False
+        self.apply(rule, transition, at_us, actor, message=message, of_condition=False)
+        return True
 
-def alarm_event(feeder: FeederRow, row: AlarmRow, transition: str, actor: str, at_us: int,
-                rules: dict[str, RuleConfig]) -> dict[str, Any]:
+
+def alarm_event(feeder: FeederRow, row: AlarmRow, transition: str, actor: str,
+                at_us: int) -> dict[str, Any]:
     """The webhook / journal event for one transition (see service/webhooks)."""
-    config = rules.get(row.rule) or DEFAULT_RULES.get(row.rule)
+    rule = RULESET.rules.get(row.rule)
     return {
         "type": "alarm.transition", "event_id": f"evt_{uuid.uuid4().hex}",
         "time": iso_z(at_us), "feeder": {"id": feeder.id, "name": feeder.name},
-        "alarm": {"rule": row.rule, "title": config.title if config else row.rule,
-                  "category": config.category if config else "data_quality",
-                  "priority": row.priority},
+        "alarm": {"rule": row.rule, "title": rule.title if rule else row.rule,
+                  "category": rule.category if rule else "system",
+                  "hazard": rule.hazard if rule else None, "priority": row.priority},
         "transition": transition, "state": row.state, "active": row.active,
         "value": row.value, "limit": row.limit_value, "message": row.message,
         "active_since": iso_z(row.activated_us) if row.activated_us else None, "actor": actor,
     }
-
-
-class AlarmEngine:
-    """Evaluates the rules on every stored batch (an :class:`IngestPipeline` hook)."""
-
-    def __call__(self, conn: Connection, readings: Sequence[Reading]) -> None:
-        by_feeder: dict[int, list[Reading]] = defaultdict(list)
-        for r in readings:
-            by_feeder[r.feeder_id].append(r)
-        session = Session(bind=conn)
-        for feeder_id, batch in by_feeder.items():
-            batch.sort(key=lambda r: r.ts_us)
-            self._feeder_batch(session, feeder_id, batch)
-        session.flush()
-
-    def _feeder_batch(self, session: Session, feeder_id: int, batch: list[Reading]) -> None:
-        feeder = session.get(FeederRow, feeder_id)
-        if feeder is None:
-            return
-        state_row = _locked_state(session, feeder_id)
-        evaluator = Evaluator.load(state_row.state)
-        ctx = feeder_context(session, feeder, batch[-1].ts_us)
-        alarms = FeederAlarms.load(session, feeder)
-        wall = now_us()
-        for reading in batch:
-            channel = BY_CODE[reading.channel].name
-            for outcome in evaluator.step(ctx, channel, reading.ts_us, reading.value, wall):
-                apply_outcome(alarms, outcome)
-        for rule, config in ctx.rules.items():
-            alarms.apply(rule, lifecycle.re_alarm(alarms.lifecycle_of(rule), evaluator.clock_us,
-                                                  int(config.re_alarm_s * 1e6)),
-                         evaluator.clock_us, "engine")
-        state_row.state, state_row.updated_us = evaluator.dump(), wall
-
-    def tick(self, session: Session, wall_us: int) -> None:
-        """Wall-clock work: stale channels and expired shelves, for every feeder."""
-        for feeder_id in list(session.scalars(select(RuleStateRow.feeder_id))):
-            self._tick_feeder(session, feeder_id, wall_us)
-        session.flush()
-
-    def _tick_feeder(self, session: Session, feeder_id: int, wall_us: int) -> None:
-        # Take the feeder's state under its lock *before* reading it, as ingest does: a tick
-        # working from a stale copy would overwrite a batch that committed in between. (On
-        # SQLite the no-op UPDATE takes the write lock; on PostgreSQL FOR UPDATE the row's.)
-        session.execute(update(RuleStateRow).where(RuleStateRow.feeder_id == feeder_id)
-                        .values(updated_us=RuleStateRow.updated_us))
-        state_row = _locked_state(session, feeder_id)
-        feeder = session.get(FeederRow, feeder_id)
-        if feeder is None:
-            return
-        auto_calibrate(session, feeder)
-        evaluator = Evaluator.load(state_row.state)
-        ctx = feeder_context(session, feeder, evaluator.clock_us or wall_us)
-        alarms = FeederAlarms.load(session, feeder)
-        outcomes = evaluator.check_stale(ctx, wall_us)
-        for outcome in outcomes:
-            apply_outcome(alarms, outcome)
-        for rule, row in list(alarms.rows.items()):
-            if row.state == lifecycle.SHELVED and row.shelved_until_us is not None \
-                    and row.shelved_until_us <= wall_us:
-                row.shelved_until_us = row.shelved_by = row.shelve_reason = None
-                alarms.apply(rule, lifecycle.unhide(alarms.lifecycle_of(rule),
-                                                    lifecycle.SHELVED, wall_us),
-                             wall_us, "engine", message="shelve expired")
-        if outcomes:
-            state_row.state = evaluator.dump()
-
-
-def auto_calibrate(session: Session, feeder: FeederRow) -> CalibrationRow | None:
-    """Learn a calibration from the feeder's first ``bands["auto_calibrate_s"]`` seconds of
-    torque, once, if it has none (the first minutes after commissioning are taken as healthy)."""
-    window_s = (feeder.bands or {}).get("auto_calibrate_s")
-    if not isinstance(window_s, int | float) or window_s <= 0:
-        return None
-    if latest_calibration(session, feeder.id) is not None:
-        return None
-    first, last = session.execute(
-        select(func.min(ReadingRow.ts_us), func.max(ReadingRow.ts_us)).where(
-            ReadingRow.feeder_id == feeder.id,
-            ReadingRow.channel == SCREW_TORQUE.code)).one()
-    if first is None or last - first < window_s * 1e6:
-        return None
-    bucket_us = max(1, int(window_s * 1e6 / (4 * MIN_BUCKETS)))
-    try:
-        return calibrate(session, feeder.id, first, first + int(window_s * 1e6), bucket_us,
-                         "auto: first healthy minutes")
-    except InvalidInputError:
-        return None
 
 
 def apply_outcome(alarms: FeederAlarms, outcome: Outcome) -> None:
@@ -256,15 +232,201 @@ def apply_outcome(alarms: FeederAlarms, outcome: Outcome) -> None:
         transition = lifecycle.on_condition(current, outcome.active, outcome.at_us)
     alarms.apply(outcome.rule, transition, outcome.at_us, "engine", outcome.value,
                  outcome.limit, outcome.message)
+    row = alarms.rows.get(outcome.rule)
+    if (outcome.kind == "condition" and not outcome.active and row is not None
+            and row.state == lifecycle.SHELVED and row.shelve_one_shot):
+        alarms.unshelve(outcome.rule, outcome.at_us, "engine",
+                        "one-shot shelve cleared: returned to normal")
 
 
-def _locked_state(session: Session, feeder_id: int) -> RuleStateRow:
-    """The feeder's rule-state row, created if missing, locked FOR UPDATE on PostgreSQL."""
+# ------------------------------------------------------------------------- the rule state
+
+
+def locked_state(session: Session, feeder_id: int, wall_us: int) -> RuleStateRow:
+    """The feeder's rule-state row, locked (FOR UPDATE on PostgreSQL; SQLite serialises
+    writers), created race-free: insert-if-absent, then lock."""
     query = (select(RuleStateRow).where(RuleStateRow.feeder_id == feeder_id).with_for_update()
              .execution_options(populate_existing=True))
     row = session.scalars(query).first()
-    if row is None:
-        row = RuleStateRow(feeder_id=feeder_id, state={}, updated_us=now_us())
+    if row is not None:
+        return row
+    dialect = postgresql if session.get_bind().dialect.name == "postgresql" else sqlite
+    session.execute(dialect.insert(RuleStateRow).values(
+        feeder_id=feeder_id, state={}, updated_us=wall_us).on_conflict_do_nothing(
+        index_elements=["feeder_id"]))
+    return session.scalars(query).one()
+
+
+def load_evaluator(row: RuleStateRow) -> Evaluator:
+    return Evaluator.load(row.state, row.learner)
+
+
+def save_evaluator(row: RuleStateRow, evaluator: Evaluator, wall_us: int) -> None:
+    row.state, row.updated_us = evaluator.dump(), wall_us
+    if evaluator.learner_changed:
+        row.learner = evaluator.dump_learner()
+        evaluator.learner_changed = False
+
+
+def store_learned(session: Session, feeder: FeederRow, evaluator: Evaluator, item: Learned,
+                  wall_us: int, actor: str = "engine", note: str = "") -> None:
+    """Store a calibration learned in event time, or a line of the band's history."""
+    calibration = evaluator.calibration
+    if item.kind == "calibration" and item.fit is not None:
+        row = CalibrationRow(feeder_id=feeder.id, k=item.fit.k, spread=item.fit.spread,
+                             samples=item.fit.samples, start_us=item.start_us or item.at_us,
+                             end_us=item.end_us or item.at_us,
+                             accepted_by="auto: first healthy minutes", created_us=wall_us,
+                             kind="calibration", effective_us=item.at_us, note=note)
         session.add(row)
         session.flush()
-    return row
+        if calibration is not None and calibration.source_id is None:
+            evaluator.calibration = replace(calibration, source_id=row.id)
+        return
+    if item.band is None or calibration is None:
+        return
+    session.add(band_row(feeder.id, evaluator, item.band, item.at_us, wall_us, actor, note))
+
+
+def band_row(feeder_id: int, evaluator: Evaluator, band: Limits, at_us: int, wall_us: int,
+             actor: str, note: str) -> CalibrationRow:
+    """One line of the band's history: the band, and how it was learned."""
+    calibration = evaluator.calibration
+    assert calibration is not None
+    stats, k = evaluator.learner.stats, calibration.k
+    return CalibrationRow(
+        feeder_id=feeder_id, kind="band", k=k, spread=calibration.spread,
+        samples=stats.samples if stats else 0,
+        start_us=stats.window_start_us if stats else at_us,
+        end_us=stats.window_end_us if stats else at_us, accepted_by=actor, created_us=wall_us,
+        effective_us=at_us, mode=band.mode, lower_ratio=band.lower, upper_ratio=band.upper,
+        q_low_ratio=stats.q_low / k if stats else None,
+        median_ratio=stats.median / k if stats else None,
+        q_high_ratio=stats.q_high / k if stats else None, note=note)
+
+
+# ---------------------------------------------------------------------------- the engine
+
+
+class AlarmEngine:
+    """Evaluates the rules on every stored batch (an :class:`IngestPipeline` hook).
+
+    ``clock`` is the wall clock (µs); a test or a replay harness may pass its own."""
+
+    def __init__(self, clock: Clock = now_us) -> None:
+        self.clock = clock
+
+    def __call__(self, conn: Connection, readings: Sequence[Reading]) -> None:
+        by_feeder: dict[int, list[Reading]] = defaultdict(list)
+        for r in readings:
+            by_feeder[r.feeder_id].append(r)
+        session = Session(bind=conn)
+        for feeder_id, batch in by_feeder.items():
+            batch.sort(key=lambda r: r.ts_us)
+            self._guarded(session, feeder_id, batch)
+        session.close()
+
+    def _guarded(self, session: Session, feeder_id: int, batch: list[Reading]) -> None:
+        try:
+            with session.begin_nested():
+                self._feeder_batch(session, feeder_id, batch)
+                session.flush()
+        except Exception as error:
+            rule = error.rule if isinstance(error, RuleError) else None
+            log.exception("feeder %s: alarm rules not evaluated (rule %s); its %d readings are "
+                          "stored", feeder_id, rule or "-", len(batch))
+            self._not_evaluated(session, feeder_id, rule, error)
+
+    def _not_evaluated(self, session: Session, feeder_id: int, rule: str | None,
+                       error: Exception) -> None:
+        wall = self.clock()
+        message = (f"alarms of this feeder are not being evaluated: "
+                   f"{'rule ' + rule if rule else 'the engine'} failed "
+                   f"({type(error).__name__}: {error}); readings are stored")
+        try:
+            with session.begin_nested():
+                feeder = session.get(FeederRow, feeder_id)
+                if feeder is None:
+                    return
+                locked_state(session, feeder_id, wall)
+                alarms = FeederAlarms.load(session, feeder, self.clock)
+                transition = lifecycle.on_condition(alarms.lifecycle_of(NOT_EVALUATED), True,
+                                                    wall)
+                alarms.apply(NOT_EVALUATED, transition, wall, "engine", message=message)
+                session.flush()
+        except Exception:
+            log.exception("feeder %s: could not raise %s either", feeder_id, NOT_EVALUATED)
+
+    def _feeder_batch(self, session: Session, feeder_id: int, batch: list[Reading]) -> None:
+        feeder = session.get(FeederRow, feeder_id)
+        if feeder is None:
+            return
+        wall = self.clock()
+        state_row = locked_state(session, feeder_id, wall)
+        evaluator = load_evaluator(state_row)
+        timeline = contexts(session, feeder, batch[0].ts_us, batch[-1].ts_us)
+        calibrations = new_calibrations(session, feeder_id, evaluator.calibration)
+        alarms = FeederAlarms.load(session, feeder, self.clock)
+        segment, ctx = 0, timeline[0][1]
+        for reading in batch:
+            ts = reading.ts_us
+            while segment + 1 < len(timeline) and ts >= timeline[segment + 1][0]:
+                segment += 1
+                ctx = timeline[segment][1]
+            while calibrations and ts >= calibrations[0].effective_us:
+                evaluator.calibrate(calibration_of(calibrations.pop(0)), ctx)
+            channel = BY_CODE[reading.channel].name
+            for outcome in evaluator.step(ctx, channel, ts, reading.value, wall):
+                apply_outcome(alarms, outcome)
+            if evaluator.learned:
+                for item in evaluator.learned:
+                    store_learned(session, feeder, evaluator, item, wall)
+                evaluator.learned.clear()
+        self._evaluated(alarms, wall)
+        save_evaluator(state_row, evaluator, wall)
+
+    def _evaluated(self, alarms: FeederAlarms, wall_us: int) -> None:
+        """An evaluation succeeded: a standing ``dq_alarms_not_evaluated`` returns to normal."""
+        row = alarms.rows.get(NOT_EVALUATED)
+        if row is not None and row.active:
+            alarms.apply(NOT_EVALUATED, lifecycle.on_condition(alarms.lifecycle_of(
+                NOT_EVALUATED), False, wall_us), wall_us, "engine",
+                message="alarms are evaluated again")
+
+    # ------------------------------------------------------------------- the wall clock
+
+    def tick(self, session: Session, wall_us: int) -> None:
+        """Wall-clock work, for every feeder: stale channels, expired shelves, re-alarms."""
+        for feeder_id in list(session.scalars(select(RuleStateRow.feeder_id))):
+            self._tick_feeder(session, feeder_id, wall_us)
+        session.flush()
+
+    def _tick_feeder(self, session: Session, feeder_id: int, wall_us: int) -> None:
+        # Take the feeder's state under its lock *before* reading it, as ingest does: a tick
+        # working from a stale copy would overwrite a batch that committed in between. (On
+        # SQLite the no-op UPDATE takes the write lock; on PostgreSQL FOR UPDATE the row's.)
+        session.execute(update(RuleStateRow).where(RuleStateRow.feeder_id == feeder_id)
+                        .values(updated_us=RuleStateRow.updated_us))
+        state_row = locked_state(session, feeder_id, wall_us)
+        feeder = session.get(FeederRow, feeder_id)
+        if feeder is None:
+            return
+        evaluator = Evaluator.load(state_row.state)
+        ctx = base_context(feeder)
+        alarms = FeederAlarms.load(session, feeder, self.clock)
+        outcomes = evaluator.check_stale(ctx, wall_us)
+        for outcome in outcomes:
+            apply_outcome(alarms, outcome)
+        for rule, row in list(alarms.rows.items()):
+            if row.state == lifecycle.SHELVED and row.shelved_until_us is not None \
+                    and row.shelved_until_us <= wall_us:
+                alarms.unshelve(rule, row.shelved_until_us, "engine", "shelve expired")
+            config = ctx.rules.get(rule)
+            if config is not None and config.re_alarm_s > 0 and row.acked_us is not None:
+                due_us = row.acked_us + int(config.re_alarm_s * 1e6)
+                alarms.apply(rule, lifecycle.re_alarm(alarms.lifecycle_of(rule), wall_us,
+                                                      int(config.re_alarm_s * 1e6)),
+                             due_us, "engine", message="still active: annunciated again",
+                             of_condition=False)
+        if outcomes:
+            state_row.state = evaluator.dump()

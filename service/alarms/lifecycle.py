@@ -8,6 +8,17 @@ The condition (is the process outside the limit?) is judged by the rules with on
 off-delay and deadband already applied; this machine only turns condition changes and operator
 actions into transitions. Every transition names its event, which the journal and the webhooks
 carry.
+
+Shelving, checked against ANSI/ISA-18.2-2016 (the alarm state transition diagram: shelved,
+suppressed-by-design and out-of-service alarms return to *normal*, and are re-evaluated there)
+and IEC 62682:2014, which has the same diagram: a manual unshelve and a shelve expiry do the
+same thing. An alarm whose condition is still active when it leaves the shelf is annunciated
+again as a new alarm, *unacknowledged* (its activation time is the moment it left the shelf);
+one whose condition has gone is *normal*, with nothing to acknowledge (a return to normal
+while shelved needs no acknowledgement). Shelving drops a pending acknowledgement. One-shot
+shelving (OPC UA Part 9, ShelvedStateMachineType ``OneShotShelve``) holds an alarm for its
+current activation, or if inactive its next one, and clears itself when the alarm returns to
+normal: the engine unshelves it then (:func:`unhide`, which finds it inactive: *normal*).
 """
 
 from __future__ import annotations

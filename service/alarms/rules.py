@@ -1,32 +1,61 @@
-"""Alarm rules: pure functions of (rule config, rule state, readings in event time, the model).
+"""The alarm rules as data: one :class:`Rule` record per rule, and every table derived from them.
 
-Each rule judges a condition from the latest value of every channel at the feeder's event clock
-(the newest reading time seen), with on-delay, off-delay and deadband applied in event time, so a
-replay at any speed raises exactly what live traffic would. A reading older than the last one of
-its channel is *late*: it is stored, but it moves no rule (rules never rewrite the past).
-Staleness alone is judged by the wall clock (:meth:`Evaluator.check_stale`).
+A rule is its configuration (:class:`RuleConfig`, named fields, overridable per feeder in the
+feeder's ``bands``), its judge (a pure function of the evaluator's state at one instant, the
+feeder's context and the rule's configuration, returning a :class:`Judgement`), the channels
+whose readings can change its verdict, whether it uses the model, the clock it is judged by and
+its category. :class:`RuleSet` derives the tables the evaluator walks (defaults, dependencies,
+judges, model rules, the data-quality rules that suppress them, the wall-clock rules, the plan
+per channel) from that one list, :data:`RULES`.
+
+**Per-reading semantics** (what a vectorised evaluation must reproduce). Each reading, in the
+order of its batch sorted by time (stable), first updates its channel's latest value, then
+judges exactly the rules of :attr:`RuleSet.plans` for its channel at the event clock (the
+newest reading time seen): the rule's judge reads the latest value of every channel, and its
+verdict goes through :func:`service.alarms.debounce.debounce`. A reading older than the last
+one of its channel is *late*: stored, never judged. Only staleness is judged by the wall clock.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
-from typing import Any, NamedTuple
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields, replace
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+from service.alarms.band import Limits
+
+if TYPE_CHECKING:
+    from service.alarms.evaluator import Evaluator
 
 TORQUE = "screw_torque_nm"
 PRESSURE = "reactor_pressure_pa"
 SPEED = "screw_speed_rad_s"
 PLUG = "plug_pressure_pa"
+CHANNELS = (TORQUE, PRESSURE, SPEED, PLUG, "motor_torque_pct", "motor_current_a")
+"""Channels a plan exists for (every channel the service stores)"""
+
+CATEGORIES = ("process", "data_quality", "system")
+"""process: the feeder; data_quality: its instruments; system: PlugWatch itself"""
+PRIORITIES = ("critical", "high", "medium", "low")
+CLOCKS = ("event", "wall")
+
+PLUG_MIN_RATIO = 1.2
+"""Torque-inferred plug pressure must exceed this × reactor pressure to seal [-]"""
+LOOSE_BELOW_BAND = 0.75
+"""The plug-loose threshold never lies above this × the band's bottom [-]"""
+RUNNING_FRACTION = 0.1
+"""The screw counts as running above this fraction of its rated speed [-]"""
+DIVE_WINDOW_S = 5.0
+"""Window for the blown-plug torque dive and reactor-pressure fall [s]"""
+PRESSURE_FALL = 0.1
+"""Fractional reactor-pressure fall that, with a torque dive, means a blown plug [-]"""
 
 
 @dataclass(frozen=True, slots=True)
 class RuleConfig:
-    """How one rule alarms (all times in event time)."""
+    """How one rule alarms: the fields a feeder's ``bands["rules"][rule]`` may override."""
 
-    title: str
-    category: str
-    """seizure, blowback or data_quality"""
     priority: str
     """critical, high, medium or low"""
     on_delay_s: float
@@ -38,69 +67,17 @@ class RuleConfig:
     re_alarm_s: float
     """An acknowledged alarm still active after this long annunciates again; 0 = never [s]"""
     limit: float
-    """The rule's main parameter (its meaning is in :data:`DEFAULT_RULES`)"""
+    """The rule's main parameter; its meaning and unit are the rule's ``limit_means``"""
 
 
-DEFAULT_RULES: dict[str, RuleConfig] = {
-    # limit: fraction of the drive's rated screw torque
-    "seizure_torque_high": RuleConfig("Screw torque high", "seizure", "high", 2.0, 5.0, 0.05,
-                                      600.0, 0.80),
-    "seizure_torque_high_high": RuleConfig("Screw torque high-high", "seizure", "critical", 0.5,
-                                           5.0, 0.03, 300.0, 0.95),
-    # limit: fraction of the feeder's maximum plug pressure
-    "seizure_plug_pressure": RuleConfig("Plug pressure above maximum", "seizure", "high", 2.0,
-                                        5.0, 0.05, 600.0, 1.0),
-    # limit: band floor, the smallest half-width of the calibrated band (fraction of expected)
-    "seizure_torque_above_model": RuleConfig("Torque above calibrated model", "seizure",
-                                             "medium", 10.0, 10.0, 0.02, 1800.0, 0.15),
-    # limit: floor of torque-inferred plug pressure as a fraction of the predicted
-    "blowback_plug_loose": RuleConfig("Plug too loose", "blowback", "high", 5.0, 5.0, 0.05,
-                                      600.0, 0.5),
-    "blowback_torque_below_model": RuleConfig("Torque below calibrated model", "blowback",
-                                              "medium", 10.0, 10.0, 0.02, 1800.0, 0.15),
-    # limit: fraction the torque must dive by within the window (with reactor pressure falling)
-    "blowback_blown_plug": RuleConfig("Blown plug", "blowback", "critical", 0.0, 30.0, 0.0,
-                                      300.0, 0.5),
-    # limit: seconds a channel may read exactly the same value (flat line)
-    "dq_flatline_screw_torque_nm": RuleConfig("Screw torque flat-lined", "data_quality", "low",
-                                              0.0, 0.0, 0.0, 0.0, 30.0),
-    "dq_flatline_reactor_pressure_pa": RuleConfig("Reactor pressure flat-lined", "data_quality",
-                                                  "low", 0.0, 0.0, 0.0, 0.0, 30.0),
-    # limit: seconds without a new reading, by the wall clock
-    "dq_stale_screw_torque_nm": RuleConfig("Screw torque stale", "data_quality", "low", 0.0, 0.0,
-                                           0.0, 0.0, 30.0),
-    "dq_stale_reactor_pressure_pa": RuleConfig("Reactor pressure stale", "data_quality", "low",
-                                               0.0, 0.0, 0.0, 0.0, 30.0),
-}
-
-MODEL_RULES = ("seizure_plug_pressure", "seizure_torque_above_model", "blowback_plug_loose",
-               "blowback_torque_below_model")
-"""Rules that use the model; suppressed by design while a model input's data is bad"""
-BAND_Z = 3.0
-"""Half-width of the calibrated band in calibration spreads [-]"""
-PLUG_MIN_RATIO = 1.2
-"""Torque-inferred plug pressure must exceed this × reactor pressure to seal [-]"""
-RUNNING_FRACTION = 0.1
-"""The screw counts as running above this fraction of its rated speed [-]"""
-DIVE_WINDOW_S = 5.0
-"""Window for the blown-plug torque dive and reactor-pressure fall [s]"""
-PRESSURE_FALL = 0.1
-"""Fractional reactor-pressure fall that, with a torque dive, means a blown plug [-]"""
-
-
-def rule_configs(overrides: Mapping[str, Any] | None) -> dict[str, RuleConfig]:
-    """Defaults merged with a feeder's ``bands["rules"]`` overrides (field by field)."""
-    merged = dict(DEFAULT_RULES)
-    for name, changes in ((overrides or {}).get("rules") or {}).items():
-        if name in merged and isinstance(changes, Mapping):
-            known = {k: v for k, v in changes.items() if k in RuleConfig.__dataclass_fields__}
-            merged[name] = replace(merged[name], **known)
-    return merged
+OVERRIDABLE = tuple(f.name for f in fields(RuleConfig))
+"""Fields of a rule a feeder may override"""
 
 
 @dataclass(frozen=True, slots=True)
 class FeederContext:
-    """What the rules need to know about a feeder besides its readings."""
+    """What the rules need to know about a feeder besides its readings, for one stretch of event
+    time (its feedstock then)."""
 
     rated_torque_nm: float
     """Motor rated torque × gear ratio × efficiency [N·m]"""
@@ -109,19 +86,23 @@ class FeederContext:
     max_plug_pressure_pa: float | None
     """Plug pressure limit [Pa]"""
     torque_per_pa: float | None
-    """Model torque per pascal of reactor pressure for the current feedstock [N·m/Pa]"""
+    """Model torque per pascal of reactor pressure for the feedstock of this stretch [N·m/Pa]"""
     peak_ratio: float | None
     """Model peak plug pressure per pascal of reactor pressure [-]"""
-    k: float | None
-    """Calibration: measured / model torque [-]"""
-    spread: float | None
-    """Calibration spread, relative to k [-]"""
     rules: dict[str, RuleConfig]
+    """Every rule's configuration for this feeder (:func:`rule_configs`)"""
+    feedstock_since_us: int | None = None
+    """When the feedstock of this stretch was loaded [µs]"""
+    auto_calibrate_s: float | None = None
+    """Calibrate from the first healthy seconds when there is no calibration [s]"""
+    ruleset: RuleSet | None = None
+    """The rules evaluated (None: :data:`RULESET`)"""
 
 
 @dataclass(frozen=True, slots=True)
 class Outcome:
-    """A rule's debounced condition changed, or its suppression did."""
+    """A rule's debounced condition changed, or its suppression did, at ``at_us`` [µs] of the
+    clock that caused it."""
 
     rule: str
     kind: str
@@ -156,191 +137,94 @@ class Judgement:
         return f"{self.what} {self.value:.4g} {self.unit} against limit {self.limit:.4g}"
 
 
-@dataclass
-class Evaluator:
-    """Per-feeder rule state, JSON-serialisable through :meth:`dump` / :meth:`load`."""
-
-    clock_us: int = 0
-    last: dict[str, tuple[int, float]] = field(default_factory=dict)
-    """channel → (time [µs], value) of its newest reading"""
-    windows: dict[str, list[tuple[int, float]]] = field(default_factory=dict)
-    """channel → recent (time, value) pairs for the blown-plug window"""
-    flat_since: dict[str, int] = field(default_factory=dict)
-    """channel → since when its value has not changed [µs]"""
-    arrived_wall_us: dict[str, int] = field(default_factory=dict)
-    """channel → wall-clock time its newest reading arrived [µs]"""
-    active: dict[str, bool] = field(default_factory=dict)
-    """rule → debounced condition"""
-    pending_us: dict[str, int] = field(default_factory=dict)
-    """rule → since when the raw verdict has disagreed with the debounced condition [µs]"""
-    suppressed: dict[str, bool] = field(default_factory=dict)
-    late: int = 0
-    """Late readings seen (stored, not evaluated)"""
-    _any_dq_changed: bool = True
-    snap: Snapshot | None = None
-    """The derived quantities at the current evaluation (computed once, read by every rule)"""
-
-    def dump(self) -> dict[str, Any]:
-        return {"clock_us": self.clock_us, "last": self.last, "windows": self.windows,
-                "flat_since": self.flat_since, "arrived_wall_us": self.arrived_wall_us,
-                "active": self.active, "pending_us": self.pending_us,
-                "suppressed": self.suppressed, "late": self.late}
-
-    @classmethod
-    def load(cls, data: Mapping[str, Any] | None) -> Evaluator:
-        if not data:
-            return cls()
-        return cls(clock_us=int(data["clock_us"]),
-                   last={k: (int(v[0]), float(v[1])) for k, v in data["last"].items()},
-                   windows={k: [(int(t), float(x)) for t, x in v]
-                            for k, v in data["windows"].items()},
-                   flat_since={k: int(v) for k, v in data["flat_since"].items()},
-                   arrived_wall_us={k: int(v) for k, v in data["arrived_wall_us"].items()},
-                   active=dict(data["active"]), pending_us=dict(data["pending_us"]),
-                   suppressed=dict(data["suppressed"]), late=int(data["late"]))
-
-    # ------------------------------------------------------------------------ readings
-
-    def step(self, ctx: FeederContext, channel: str, ts_us: int, value: float,
-             wall_us: int) -> list[Outcome]:
-        """Take one reading (in event time) and return what changed."""
-        previous = self.last.get(channel)
-        if previous is not None and ts_us < previous[0]:
-            self.late += 1
-            return []
-        self.arrived_wall_us[channel] = wall_us
-        if previous is None or previous[1] != value:
-            self.flat_since[channel] = ts_us
-        self.last[channel] = (ts_us, value)
-        if channel in (TORQUE, PRESSURE):
-            _slide_max(self.windows.setdefault(channel, []), ts_us, value)
-        self.clock_us = max(self.clock_us, ts_us)
-        return self.evaluate(ctx, channel)
-
-    def evaluate(self, ctx: FeederContext, channel: str | None = None) -> list[Outcome]:
-        """Judge the rules that depend on ``channel`` (all when None) at the event clock."""
-        plan = PLANS.get(channel, PLAN_CLOCK) if channel else PLAN_ALL
-        self.snap = Snapshot.of(self, ctx) if channel in MODEL_INPUTS or not channel else None
-        outcomes = self._suppressions(ctx) if self._any_dq_changed else []
-        self._any_dq_changed = False
-        active, suppressed, rules = self.active, self.suppressed, ctx.rules
-        for rule, judge, watched in plan:
-            if watched is not None and watched != channel and not active.get(rule, False):
-                # a flat-line verdict changes only on its own channel or past its deadline
-                since = self.flat_since.get(watched)
-                if since is None or self.clock_us < since + rules[rule].limit * 1e6:
-                    continue
-            if suppressed.get(rule, False):
-                continue
-            outcome = self._debounce(rule, rules[rule], judge(self, ctx))
-            if outcome is not None:
-                outcomes.append(outcome)
-                if watched is not None:
-                    outcomes += self._suppressions(ctx)
-        return outcomes
-
-    def check_stale(self, ctx: FeederContext, wall_us: int) -> list[Outcome]:
-        """Staleness, judged by the wall clock (no reading has to arrive for it)."""
-        outcomes = []
-        for channel in (TORQUE, PRESSURE):
-            rule = f"dq_stale_{channel}"
-            config = ctx.rules.get(rule)
-            arrived = self.arrived_wall_us.get(channel)
-            if config is None or arrived is None:
-                continue
-            age_s = (wall_us - arrived) / 1e6
-            stale = age_s > config.limit
-            if stale != self.active.get(rule, False):
-                self.active[rule] = stale
-                outcomes.append(Outcome(rule, "condition", stale, wall_us, age_s, config.limit,
-                                        f"no {channel} reading for {age_s:.0f} s (limit "
-                                        f"{config.limit:g} s)"))
-        return outcomes + self._suppressions(ctx)
-
-    # -------------------------------------------------------------------------- helpers
-
-    def _debounce(self, rule: str, config: RuleConfig, j: Judgement) -> Outcome | None:
-        active = self.active.get(rule, False)
-        verdict = j.tripped if not active else (not j.cleared if j.cleared is not None else None)
-        if verdict is None or verdict == active:
-            if rule in self.pending_us:
-                del self.pending_us[rule]
-            return None
-        since = self.pending_us.setdefault(rule, self.clock_us)
-        delay_s = config.on_delay_s if verdict else config.off_delay_s
-        if self.clock_us - since < delay_s * 1e6:
-            return None
-        self.pending_us.pop(rule, None)
-        self.active[rule] = verdict
-        return Outcome(rule, "condition", verdict, self.clock_us, j.value, j.limit, j.message)
-
-    def _suppressions(self, ctx: FeederContext) -> list[Outcome]:
-        bad = [r for r in ("dq_flatline_screw_torque_nm", "dq_flatline_reactor_pressure_pa",
-                           "dq_stale_screw_torque_nm", "dq_stale_reactor_pressure_pa")
-               if self.active.get(r, False)]
-        outcomes = []
-        for rule in MODEL_RULES:
-            if rule not in ctx.rules:
-                continue
-            now = bool(bad)
-            if now != self.suppressed.get(rule, False):
-                self.suppressed[rule] = now
-                self.pending_us.pop(rule, None)
-                reason = (f"suppressed by design: model input bad ({', '.join(bad)})" if now
-                          else "model inputs good again")
-                outcomes.append(Outcome(rule, "suppression", now, self.clock_us, None, None,
-                                        reason))
-        return outcomes
-
-    def value(self, channel: str) -> float | None:
-        point = self.last.get(channel)
-        return point[1] if point else None
-
-    def running(self, ctx: FeederContext) -> bool:
-        speed = self.value(SPEED)
-        return speed is None or abs(speed) > RUNNING_FRACTION * ctx.rated_speed_rad_s
+UNJUDGED = Judgement(None, None)
+Judge = Callable[["Evaluator", FeederContext, RuleConfig], Judgement]
 
 
-# ---------------------------------------------------------------------------- the rules
+@dataclass(frozen=True, slots=True)
+class Rule:
+    """One alarm rule, as data."""
+
+    name: str
+    title: str
+    config: RuleConfig
+    """Its default configuration"""
+    limit_means: str
+    """What ``config.limit`` is, with its unit in brackets"""
+    category: str
+    """process, data_quality or system (:data:`CATEGORIES`)"""
+    hazard: str | None
+    """seizure or blowback for a process rule"""
+    judge: Judge | None
+    """None: judged outside the plan (staleness by the wall clock, the engine's health)"""
+    depends: tuple[str, ...] | None
+    """Channels whose readings can change its verdict; None: every reading (it reads the event
+    clock)"""
+    uses_model: bool = False
+    """Judged against the calibrated model: suppressed while a model input's data is bad"""
+    clock: str = "event"
+    """event (the readings' time) or wall (the server's clock)"""
+    watches: str | None = None
+    """The channel a data-quality rule watches"""
+    limit_range: tuple[float, float] = (0.0, math.inf)
+    """Values a feeder may set ``limit`` to (inclusive), in its unit"""
 
 
-def _slide_max(window: list[tuple[int, float]], ts_us: int, value: float) -> None:
-    """Keep ``window`` a decreasing deque of (time, value): its head is the maximum of the
-    last DIVE_WINDOW_S (amortised O(1) per reading)."""
-    while window and window[-1][1] <= value:
-        window.pop()
-    window.append((ts_us, value))
-    horizon = ts_us - int(DIVE_WINDOW_S * 1e6)
-    while window[0][0] < horizon:
-        window.pop(0)
+class Step(NamedTuple):
+    """One rule of a plan: its name, judge and the channel it watches (flat-line rules)."""
+
+    rule: str
+    judge: Judge
+    watches: str | None
 
 
-def _above(value: float | None, limit: float | None, deadband: float, what: str,
-           unit: str) -> Judgement:
-    if value is None or limit is None or not math.isfinite(limit):
-        return Judgement(None, None)
-    return Judgement(value > limit, value < limit * (1.0 - deadband), value, limit, what, unit)
+class RuleSet:
+    """Every table the evaluator and the service need, derived from one list of rules."""
+
+    def __init__(self, rules: Sequence[Rule]) -> None:
+        self.rules: dict[str, Rule] = {r.name: r for r in rules}
+        self.defaults: dict[str, RuleConfig] = {r.name: r.config for r in rules}
+        self.depends: dict[str, tuple[str, ...]] = {
+            r.name: r.depends for r in rules if r.depends is not None}
+        self.judges: dict[str, Judge] = {r.name: r.judge for r in rules if r.judge is not None}
+        self.model_rules: tuple[str, ...] = tuple(r.name for r in rules if r.uses_model)
+        self.process_rules: frozenset[str] = frozenset(
+            r.name for r in rules if r.category == "process")
+        self.suppressors: tuple[str, ...] = tuple(
+            r.name for r in rules if r.category == "data_quality" and r.watches is not None)
+        """Data-quality rules whose activity suppresses the model rules"""
+        self.wall_rules: tuple[Rule, ...] = tuple(
+            r for r in rules if r.clock == "wall" and r.watches is not None)
+        """Staleness: judged by the wall clock, per watched channel"""
+        self.stale_of: dict[str, str] = {r.watches: r.name for r in self.wall_rules
+                                         if r.watches is not None}
+        self.plan_all: tuple[Step, ...] = self._plan(None)
+        self.plan_clock: tuple[Step, ...] = tuple(
+            s for s in self.plan_all if s.rule not in self.depends)
+        self.plans: dict[str, tuple[Step, ...]] = {c: self._plan(c) for c in CHANNELS}
+
+    def _plan(self, channel: str | None) -> tuple[Step, ...]:
+        return tuple(Step(r.name, r.judge, r.watches if r.clock == "event" else None)
+                     for r in self.rules.values() if r.judge is not None and r.clock == "event"
+                     and (channel is None or r.depends is None or channel in r.depends))
+
+    def configs(self, bands: Mapping[str, Any] | None) -> dict[str, RuleConfig]:
+        """Defaults merged with a feeder's ``bands["rules"]`` overrides, field by field (the API
+        validated them; an unknown rule or field here is ignored)."""
+        merged = dict(self.defaults)
+        for name, changes in ((bands or {}).get("rules") or {}).items():
+            if name in merged and isinstance(changes, Mapping):
+                known = {k: v for k, v in changes.items() if k in OVERRIDABLE}
+                merged[name] = replace(merged[name], **known)
+        return merged
 
 
-def _below(value: float | None, limit: float | None, deadband: float, what: str,
-           unit: str) -> Judgement:
-    if value is None or limit is None or not math.isfinite(limit):
-        return Judgement(None, None)
-    return Judgement(value < limit, value > limit * (1.0 + deadband), value, limit, what, unit)
-
-
-def torque_high(rule: str) -> Any:
-    def judge(s: Evaluator, ctx: FeederContext) -> Judgement:
-        config = ctx.rules[rule]
-        return _above(_snap(s, ctx).torque_nm, config.limit * ctx.rated_torque_nm, config.deadband,
-                      "screw torque", "N·m")
-
-    return judge
+# ---------------------------------------------------------------------------- the snapshot
 
 
 class Snapshot(NamedTuple):
     """The values every model rule reads, at one instant of the event clock (a tuple: one is
-    made per reading)."""
+    made per reading of a model input)."""
 
     torque_nm: float | None
     pressure_pa: float | None
@@ -351,96 +235,106 @@ class Snapshot(NamedTuple):
     inferred_pa: float | None
     """Torque-inferred plug pressure: model peak × measured / expected torque [Pa]"""
     running: bool
+    band: Limits | None
+    """The band in force, relative to k (None without a calibration)"""
 
     @classmethod
     def of(cls, s: Evaluator, ctx: FeederContext) -> Snapshot:
         t, p, w = s.last.get(TORQUE), s.last.get(PRESSURE), s.last.get(SPEED)
         torque, pressure = (t[1] if t else None), (p[1] if p else None)
         expected = peak = inferred = None
+        calibration = s.calibration
+        band = s.limits(ctx) if calibration is not None else None
         if pressure is not None:
             if ctx.peak_ratio is not None:
                 peak = ctx.peak_ratio * max(pressure, 0.0)
-            if ctx.k is not None and ctx.torque_per_pa is not None and pressure > 0:
-                expected = ctx.k * ctx.torque_per_pa * pressure
+            if calibration is not None and ctx.torque_per_pa is not None and pressure > 0:
+                expected = calibration.k * ctx.torque_per_pa * pressure
         if expected is not None and peak is not None and torque is not None and expected > 0:
             inferred = peak * torque / expected
         running = w is None or abs(w[1]) > RUNNING_FRACTION * ctx.rated_speed_rad_s
-        return cls(torque, pressure, expected, peak, inferred, running)
+        return cls(torque, pressure, expected, peak, inferred, running, band)
 
 
-def _snap(s: Evaluator, ctx: FeederContext) -> Snapshot:
+def snapshot(s: Evaluator, ctx: FeederContext) -> Snapshot:
+    """The snapshot of the current evaluation (made once per reading, read by every rule)."""
     return s.snap if s.snap is not None else Snapshot.of(s, ctx)
 
 
-def expected_torque(s: Evaluator, ctx: FeederContext) -> float | None:
-    """k × model torque per Pa × reactor pressure [N·m], or None without a calibration."""
-    return _snap(s, ctx).expected_nm
+# ------------------------------------------------------------------------------ the judges
 
 
-def predicted_peak(s: Evaluator, ctx: FeederContext) -> float | None:
-    return _snap(s, ctx).peak_pa
+def _above(value: float | None, limit: float | None, deadband: float, what: str,
+           unit: str) -> Judgement:
+    if value is None or limit is None or not math.isfinite(limit):
+        return UNJUDGED
+    return Judgement(value > limit, value < limit * (1.0 - deadband), value, limit, what, unit)
 
 
-def inferred_peak(s: Evaluator, ctx: FeederContext) -> float | None:
-    """Torque-inferred plug pressure: model peak × measured / expected torque [Pa]."""
-    return _snap(s, ctx).inferred_pa
+def _below(value: float | None, limit: float | None, deadband: float, what: str,
+           unit: str) -> Judgement:
+    if value is None or limit is None or not math.isfinite(limit):
+        return UNJUDGED
+    return Judgement(value < limit, value > limit * (1.0 + deadband), value, limit, what, unit)
 
 
-def half_band(ctx: FeederContext, rule: str) -> float:
-    floor = ctx.rules[rule].limit
-    return max(BAND_Z * (ctx.spread or 0.0), floor)
+def torque_high(s: Evaluator, ctx: FeederContext, config: RuleConfig) -> Judgement:
+    return _above(snapshot(s, ctx).torque_nm, config.limit * ctx.rated_torque_nm,
+                  config.deadband, "screw torque", "N·m")
 
 
-def plug_pressure(s: Evaluator, ctx: FeederContext) -> Judgement:
-    config = ctx.rules["seizure_plug_pressure"]
+def plug_pressure(s: Evaluator, ctx: FeederContext, config: RuleConfig) -> Judgement:
     if ctx.max_plug_pressure_pa is None:
-        return Judgement(None, None)
-    snap = _snap(s, ctx)
+        return UNJUDGED
+    snap = snapshot(s, ctx)
     candidates = [v for v in (snap.peak_pa, snap.inferred_pa) if v is not None]
     value = max(candidates) if candidates else None
     return _above(value, config.limit * ctx.max_plug_pressure_pa, config.deadband,
                   "peak plug pressure", "Pa")
 
 
-def torque_above_model(s: Evaluator, ctx: FeederContext) -> Judgement:
-    snap = _snap(s, ctx)
-    expected = snap.expected_nm
-    if expected is None:
-        return Judgement(None, None)
-    rule = "seizure_torque_above_model"
-    return _above(snap.torque_nm, expected * (1 + half_band(ctx, rule)),
-                  ctx.rules[rule].deadband, "screw torque", "N·m (calibrated band top)")
+def torque_above_model(s: Evaluator, ctx: FeederContext, config: RuleConfig) -> Judgement:
+    snap = snapshot(s, ctx)
+    if snap.expected_nm is None or snap.band is None:
+        return UNJUDGED
+    return _above(snap.torque_nm, snap.expected_nm * snap.band.upper, config.deadband,
+                  "screw torque", f"N·m (top of the {snap.band.mode} band)")
 
 
-def torque_below_model(s: Evaluator, ctx: FeederContext) -> Judgement:
-    snap = _snap(s, ctx)
-    expected = snap.expected_nm
-    if expected is None:
-        return Judgement(None, None)
+def torque_below_model(s: Evaluator, ctx: FeederContext, config: RuleConfig) -> Judgement:
+    snap = snapshot(s, ctx)
+    if snap.expected_nm is None or snap.band is None:
+        return UNJUDGED
     if not snap.running:
         return Judgement(False, True)
-    rule = "blowback_torque_below_model"
-    return _below(snap.torque_nm, expected * (1 - half_band(ctx, rule)),
-                  ctx.rules[rule].deadband, "screw torque", "N·m (calibrated band bottom)")
+    return _below(snap.torque_nm, snap.expected_nm * snap.band.lower, config.deadband,
+                  "screw torque", f"N·m (bottom of the {snap.band.mode} band)")
 
 
-def plug_loose(s: Evaluator, ctx: FeederContext) -> Judgement:
-    snap = _snap(s, ctx)
-    inferred, peak, pressure = snap.inferred_pa, snap.peak_pa, snap.pressure_pa
-    if inferred is None or peak is None or pressure is None:
-        return Judgement(None, None)
+def plug_loose_floor(config: RuleConfig, band: Limits, peak_pa: float,
+                     pressure_pa: float) -> float:
+    """The plug-loose threshold [Pa]: ``limit`` × the predicted peak, lowered to stay a quarter
+    below the band's bottom where the feeder's healthy band reaches low, and never below what
+    seals against the reactor."""
+    fraction = min(config.limit, LOOSE_BELOW_BAND * band.lower)
+    return max(fraction * peak_pa, PLUG_MIN_RATIO * pressure_pa)
+
+
+def plug_loose(s: Evaluator, ctx: FeederContext, config: RuleConfig) -> Judgement:
+    snap = snapshot(s, ctx)
+    inferred, peak, pressure, band = snap.inferred_pa, snap.peak_pa, snap.pressure_pa, snap.band
+    if inferred is None or peak is None or pressure is None or band is None:
+        return UNJUDGED
     if not snap.running:
         return Judgement(False, True)
-    config = ctx.rules["blowback_plug_loose"]
-    floor = max(config.limit * peak, PLUG_MIN_RATIO * pressure)
-    return _below(inferred, floor, config.deadband, "torque-inferred plug pressure", "Pa")
+    return _below(inferred, plug_loose_floor(config, band, peak, pressure), config.deadband,
+                  "torque-inferred plug pressure", "Pa")
 
 
-def blown_plug(s: Evaluator, ctx: FeederContext) -> Judgement:
-    config = ctx.rules["blowback_blown_plug"]
+def blown_plug(s: Evaluator, ctx: FeederContext, config: RuleConfig) -> Judgement:
     torque, pressure = s.windows.get(TORQUE), s.windows.get(PRESSURE)
     if not torque or not pressure:
-        return Judgement(None, None)
+        return UNJUDGED
     # windows are monotone (sliding-maximum) deques: the first element is the window's peak
     torque_peak, pressure_peak = torque[0][1], pressure[0][1]
     torque_now, pressure_now = s.last[TORQUE][1], s.last[PRESSURE][1]
@@ -455,57 +349,93 @@ def blown_plug(s: Evaluator, ctx: FeederContext) -> Judgement:
                      f"{pressure_peak:.4g} Pa within {DIVE_WINDOW_S:g} s")
 
 
-def flatline(channel: str) -> Any:
-    def judge(s: Evaluator, ctx: FeederContext) -> Judgement:
+def flatline(channel: str) -> Judge:
+    def judge(s: Evaluator, ctx: FeederContext, config: RuleConfig) -> Judgement:
         since = s.flat_since.get(channel)
         if since is None:
-            return Judgement(None, None)
-        config = ctx.rules[f"dq_flatline_{channel}"]
+            return UNJUDGED
         age_s = (s.clock_us - since) / 1e6
         flat = age_s >= config.limit
-        return Judgement(flat, not flat, age_s, config.limit, f"{channel} unchanged for",
-                         "s")
+        return Judgement(flat, not flat, age_s, config.limit, f"{channel} unchanged for", "s")
 
     return judge
 
 
-DEPENDS: dict[str, tuple[str, ...]] = {
-    "seizure_torque_high": (TORQUE,),
-    "seizure_torque_high_high": (TORQUE,),
-    "seizure_plug_pressure": (TORQUE, PRESSURE),
-    "seizure_torque_above_model": (TORQUE, PRESSURE),
-    "blowback_plug_loose": (TORQUE, PRESSURE, SPEED),
-    "blowback_torque_below_model": (TORQUE, PRESSURE, SPEED),
-    "blowback_blown_plug": (TORQUE, PRESSURE),
-}
-"""Channels whose readings can change each rule's verdict; flat-line rules depend on the clock,
-so every reading judges them"""
-
-JUDGES: dict[str, Any] = {
-    "seizure_torque_high": torque_high("seizure_torque_high"),
-    "seizure_torque_high_high": torque_high("seizure_torque_high_high"),
-    "seizure_plug_pressure": plug_pressure,
-    "seizure_torque_above_model": torque_above_model,
-    "blowback_plug_loose": plug_loose,
-    "blowback_torque_below_model": torque_below_model,
-    "blowback_blown_plug": blown_plug,
-    "dq_flatline_screw_torque_nm": flatline(TORQUE),
-    "dq_flatline_reactor_pressure_pa": flatline(PRESSURE),
-}
+# ------------------------------------------------------------------------------- the rules
 
 
-FLATLINE = {f"dq_flatline_{c}": c for c in (TORQUE, PRESSURE)}
-MODEL_INPUTS = frozenset({TORQUE, PRESSURE, SPEED})
-Plan = tuple[tuple[str, Any, str | None], ...]
-"""(rule, judge, the channel a flat-line rule watches or None)"""
+def _config(priority: str, on_delay_s: float, off_delay_s: float, deadband: float,
+            re_alarm_s: float, limit: float) -> RuleConfig:
+    return RuleConfig(priority=priority, on_delay_s=on_delay_s, off_delay_s=off_delay_s,
+                      deadband=deadband, re_alarm_s=re_alarm_s, limit=limit)
 
 
-def _plan(channel: str | None) -> Plan:
-    return tuple((rule, judge, FLATLINE.get(rule)) for rule, judge in JUDGES.items()
-                 if channel is None or channel in DEPENDS.get(rule, (channel,)))
+_RATED = "fraction of the drive's rated screw torque [-]"
+_FLOOR = ("floor of the band's half-width: the band never lies inside expected × (1 ± limit) "
+          "[-]")
+_FLAT = "seconds a channel may read exactly the same value [s]"
+_STALE = "seconds without a new reading, by the wall clock [s]"
+
+RULES: tuple[Rule, ...] = (
+    Rule("seizure_torque_high", "Screw torque high",
+         _config("high", 2.0, 5.0, 0.05, 600.0, 0.80), _RATED, "process", "seizure",
+         torque_high, (TORQUE,), limit_range=(0.01, 4.0)),
+    Rule("seizure_torque_high_high", "Screw torque high-high",
+         _config("critical", 0.5, 5.0, 0.03, 300.0, 0.95), _RATED, "process", "seizure",
+         torque_high, (TORQUE,), limit_range=(0.01, 4.0)),
+    Rule("seizure_plug_pressure", "Plug pressure above maximum",
+         _config("high", 2.0, 5.0, 0.05, 600.0, 1.0),
+         "fraction of the feeder's max_plug_pressure_pa [-]", "process", "seizure",
+         plug_pressure, (TORQUE, PRESSURE), uses_model=True, limit_range=(0.01, 10.0)),
+    Rule("seizure_torque_above_model", "Torque above the feeder's band",
+         _config("medium", 10.0, 10.0, 0.02, 1800.0, 0.10), _FLOOR, "process", "seizure",
+         torque_above_model, (TORQUE, PRESSURE), uses_model=True, limit_range=(0.0, 0.99)),
+    Rule("blowback_plug_loose", "Plug too loose",
+         _config("high", 5.0, 5.0, 0.05, 600.0, 0.5),
+         "threshold of torque-inferred plug pressure as a fraction of the predicted peak, "
+         f"at most {LOOSE_BELOW_BAND:g} × the band's bottom [-]", "process", "blowback",
+         plug_loose, (TORQUE, PRESSURE, SPEED), uses_model=True, limit_range=(0.0, 1.0)),
+    Rule("blowback_torque_below_model", "Torque below the feeder's band",
+         _config("medium", 10.0, 10.0, 0.02, 1800.0, 0.10), _FLOOR, "process", "blowback",
+         torque_below_model, (TORQUE, PRESSURE, SPEED), uses_model=True,
+         limit_range=(0.0, 0.99)),
+    Rule("blowback_blown_plug", "Blown plug",
+         _config("critical", 0.0, 30.0, 0.0, 300.0, 0.5),
+         f"fraction the torque must dive by within {DIVE_WINDOW_S:g} s while reactor pressure "
+         f"falls by {PRESSURE_FALL:.0%} [-]", "process", "blowback", blown_plug,
+         (TORQUE, PRESSURE), limit_range=(0.01, 0.99)),
+    Rule("dq_flatline_screw_torque_nm", "Screw torque flat-lined",
+         _config("low", 0.0, 0.0, 0.0, 0.0, 30.0), _FLAT, "data_quality", None,
+         flatline(TORQUE), None, watches=TORQUE, limit_range=(1.0, 86400.0)),
+    Rule("dq_flatline_reactor_pressure_pa", "Reactor pressure flat-lined",
+         _config("low", 0.0, 0.0, 0.0, 0.0, 30.0), _FLAT, "data_quality", None,
+         flatline(PRESSURE), None, watches=PRESSURE, limit_range=(1.0, 86400.0)),
+    Rule("dq_stale_screw_torque_nm", "Screw torque stale",
+         _config("low", 0.0, 0.0, 0.0, 0.0, 30.0), _STALE, "data_quality", None, None, (),
+         clock="wall", watches=TORQUE, limit_range=(1.0, 86400.0)),
+    Rule("dq_stale_reactor_pressure_pa", "Reactor pressure stale",
+         _config("low", 0.0, 0.0, 0.0, 0.0, 30.0), _STALE, "data_quality", None, None, (),
+         clock="wall", watches=PRESSURE, limit_range=(1.0, 86400.0)),
+    Rule("dq_alarms_not_evaluated", "Alarms not evaluated",
+         _config("high", 0.0, 0.0, 0.0, 0.0, 0.0),
+         "unused: active while evaluating the feeder's rules fails [-]", "system", None, None,
+         (), clock="wall", limit_range=(0.0, 0.0)),
+)
+"""Every rule, once. Add a rule here and every table follows."""
+
+RULESET = RuleSet(RULES)
+DEFAULT_RULES: dict[str, RuleConfig] = RULESET.defaults
+DEPENDS: dict[str, tuple[str, ...]] = RULESET.depends
+JUDGES: dict[str, Judge] = RULESET.judges
+MODEL_RULES: tuple[str, ...] = RULESET.model_rules
+NOT_EVALUATED = "dq_alarms_not_evaluated"
+"""The system rule the engine raises when evaluating a feeder's rules fails"""
 
 
-PLAN_ALL = _plan(None)
-PLAN_CLOCK = tuple(step for step in PLAN_ALL if step[0] not in DEPENDS)
-PLANS: dict[str, Plan] = {c: _plan(c) for c in (TORQUE, PRESSURE, SPEED, PLUG,
-                                                "motor_torque_pct", "motor_current_a")}
+def rule_configs(bands: Mapping[str, Any] | None) -> dict[str, RuleConfig]:
+    """Defaults merged with a feeder's ``bands["rules"]`` overrides (field by field)."""
+    return RULESET.configs(bands)
+
+
+def rule_named(name: str) -> Rule | None:
+    return RULESET.rules.get(name)

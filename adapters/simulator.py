@@ -3,6 +3,8 @@
 True screw torque is a hidden calibration factor × the model's torque for the current feedstock
 and reactor pressure, times the plug state a scenario sets (densification, feed starvation, the
 breakaway of a restart with the system full), through the drive's first-order dynamics. The
+material may wander: its internal friction angle and the reactor pressure following slow random
+(Ornstein-Uhlenbeck) processes, as real feedstock does. The
 drive reports it with noise, quantised to per-mille of rated torque (CiA 402 object 0x6077).
 A :class:`Scenario` is a list of :class:`Event` on simulated time; :func:`simulate` turns one
 into readings, vectorised per channel with numpy and deterministic for a seed;
@@ -17,7 +19,7 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from functools import lru_cache
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -26,7 +28,15 @@ from scipy.signal import lfilter, lfilter_zi
 from adapters.base import Adapter, AdapterConfigError, AdapterOptions, Sink
 from core.drive import DEMO_DRIVE
 from core.reading import Reading
-from model import Feedstock, Geometry, Scene, demo_feedstock, demo_geometry, evaluate
+from model import (
+    Feedstock,
+    Geometry,
+    Scene,
+    demo_feedstock,
+    demo_geometry,
+    evaluate,
+    evaluate_batch,
+)
 
 Array = npt.NDArray[np.float64]
 Mask = npt.NDArray[np.bool_]
@@ -39,13 +49,19 @@ LEVELS = ("reactor_pressure_ratio", "densification", "starvation", "speed_ratio"
 to the config's setpoints, densification and starvation multiplying true torque [-]"""
 FAULTS = ("stuck", "spikes", "nan", "dropout", "bus_off")
 """Sensor-fault overlays: they change what is reported, never the plant"""
-KINDS = (*LEVELS, "feedstock", "breakaway", *FAULTS)
+WANDERS = ("internal_friction_angle_deg", "reactor_pressure")
+"""What a ``wander`` event moves: the feedstock's internal friction angle φ_i (added, [deg]) or
+the reactor pressure (multiplied by exp of the process, [-])"""
+KINDS = (*LEVELS, "feedstock", "breakaway", "wander", *FAULTS)
 SHAPES = ("linear", "geometric", "first_order")
 """How a level moves to its target: linearly or geometrically over ``over_s``, or as a first-order
 approach with time constant ``tau_s``"""
 _NOISE_STREAM = {"torque": 0, "pressure": 1, "speed": 2}
 """RNG stream per measured quantity, so choosing channels or adding faults keeps the noise"""
 _FAULT_STREAM = 1000
+_WANDER_STREAM = {"internal_friction_angle_deg": 2000, "reactor_pressure": 2100}
+"""RNG stream per wandering quantity (+ n for its n-th event), independent of the other events,
+so adding a fault to a wandering run leaves the wander as it was"""
 _SAME_READING = {"screw_torque_nm": ("screw_torque_nm", "motor_torque_pct"),
                  "motor_torque_pct": ("screw_torque_nm", "motor_torque_pct")}
 """Channels that are one drive reading (one per-mille count): a fault on one hits both"""
@@ -122,6 +138,8 @@ class Event:
     - a level (:data:`LEVELS`): ``to`` [-], ``shape`` (:data:`SHAPES`), ``over_s`` or ``tau_s``;
     - ``feedstock``: ``feedstock`` (a :class:`~model.Feedstock`), ``over_s`` to blend in [s];
     - ``breakaway``: ``peak_fraction_of_rated`` [-], ``hold_s``, ``decay_s`` [s];
+    - ``wander``: ``quantity`` (:data:`WANDERS`), ``std`` (stationary standard deviation, in
+      the quantity's unit), ``tau_s`` (correlation time [s]);
     - a fault (:data:`FAULTS`): ``channel`` (None: all, bus_off only; either torque channel
       means both, one drive reading), ``for_s`` [s], ``probability`` per sample [-],
       ``factor`` (spikes) [-].
@@ -136,6 +154,12 @@ class Event:
                  f"{', '.join(KINDS)}")
         _require("event.at_s", math.isfinite(self.at_s) and self.at_s >= 0,
                  f"must be finite and >= 0, got {self.at_s}")
+        if self.kind == "wander":
+            _require("event.quantity", self.params.get("quantity") in WANDERS,
+                     f"wander needs one of {', '.join(WANDERS)}, got "
+                     f"{self.params.get('quantity')!r}")
+            _require("event.tau_s", float(self.params.get("tau_s", 0)) > 0, "must be > 0")
+            _require("event.std", float(self.params.get("std", -1)) >= 0, "must be >= 0")
         channel = self.params.get("channel")
         if self.kind in FAULTS and not (channel is None and self.kind == "bus_off"):
             _require("event.channel", channel in SIMULATED_CHANNELS,
@@ -209,6 +233,13 @@ def restart_full(at_s: float, peak_fraction_of_rated: float = 0.88, hold_s: floa
                                       "hold_s": hold_s, "decay_s": decay_s}))
 
 
+def wander(at_s: float, quantity: str, std: float, tau_s: float) -> Event:
+    """From ``at_s`` [s] on, ``quantity`` (:data:`WANDERS`) follows an Ornstein-Uhlenbeck
+    process: stationary from its start, standard deviation ``std`` (φ_i: [deg]; reactor
+    pressure: of the log, [-]), correlation time ``tau_s`` [s]."""
+    return Event(at_s, "wander", {"quantity": quantity, "std": std, "tau_s": tau_s})
+
+
 def fault(at_s: float, kind: str, for_s: float, channel: str | None = None,
           probability: float = 1.0, factor: float = 5.0) -> Event:
     """A sensor fault on ``channel`` from ``at_s`` for ``for_s`` [s], hitting each sample with
@@ -254,7 +285,8 @@ def plant_state(config: PlantConfig, scenario: Scenario, duration_s: float) -> P
     t = np.arange(max(1, math.ceil(duration_s * config.sample_rate_hz - 1e-9)))
     t_s = t / config.sample_rate_hz
     events = [e for e in sorted(scenario.events, key=lambda e: e.at_s) if e.at_s < duration_s]
-    pressure = config.reactor_pressure_pa * _level(t_s, events, "reactor_pressure_ratio")
+    pressure = (config.reactor_pressure_pa * _level(t_s, events, "reactor_pressure_ratio")
+                * np.exp(_wander(config, t_s, events, "reactor_pressure")))
     unit = _torque_per_pa(config, t_s, events)
     base = (config.hidden_k * unit * pressure * _level(t_s, events, "densification")
             * _level(t_s, events, "starvation"))
@@ -302,12 +334,66 @@ def _move(level: Array, t_s: Array, event: Event, to: float) -> None:
 
 
 def _torque_per_pa(config: PlantConfig, t_s: Array, events: list[Event]) -> Array:
-    unit = np.full(t_s.shape, model_torque_nm_per_pa(config.geometry, config.feedstock))
+    """The model's torque per Pa of the material in the screw at each sample: each feedstock
+    blended in over its ``over_s``, its φ_i wandering if a wander event says so."""
+    phi_offset_deg = _wander(config, t_s, events, "internal_friction_angle_deg")
+    unit = _unit_per_pa(config, config.feedstock, t_s, phi_offset_deg)
     for event in events:
         if event.kind == "feedstock":
-            target = model_torque_nm_per_pa(config.geometry, event.params["feedstock"])
-            _move(unit, t_s, event, target)
+            target = _unit_per_pa(config, event.params["feedstock"], t_s, phi_offset_deg)
+            weight = np.zeros_like(t_s)
+            _move(weight, t_s, event, 1.0)
+            unit = unit + (target - unit) * weight
     return unit
+
+
+def _unit_per_pa(config: PlantConfig, feedstock: Feedstock, t_s: Array,
+                 phi_offset_deg: Array | None) -> Array:
+    if phi_offset_deg is None:
+        return np.full(t_s.shape, model_torque_nm_per_pa(config.geometry, feedstock))
+    batch = evaluate_batch(config.geometry, 1.0, feedstock.wall_friction_angle_deg,
+                           feedstock.internal_friction_angle_deg + phi_offset_deg,
+                           feedstock.walker_case, feedstock.walker_shaft)
+    return np.asarray(batch.total_torque_nm, dtype=np.float64)
+
+
+@overload
+def _wander(config: PlantConfig, t_s: Array, events: list[Event],
+            quantity: Literal["reactor_pressure"]) -> Array: ...
+@overload
+def _wander(config: PlantConfig, t_s: Array, events: list[Event],
+            quantity: str) -> Array | None: ...
+def _wander(config: PlantConfig, t_s: Array, events: list[Event],
+            quantity: str) -> Array | None:
+    """The sum of the quantity's wander processes on the sample grid (None or zeros without
+    any: the reactor pressure always gets an array)."""
+    total: Array | None = None
+    mine = [e for e in events if e.kind == "wander" and e.params["quantity"] == quantity]
+    for n, event in enumerate(mine):
+        i0 = _first_at(t_s, event.at_s)
+        path = np.zeros_like(t_s)
+        rng = np.random.default_rng((config.seed, _WANDER_STREAM[quantity] + n))
+        path[i0:] = ornstein_uhlenbeck(len(t_s) - i0, 1.0 / config.sample_rate_hz,
+                                       float(event.params["std"]),
+                                       float(event.params["tau_s"]), rng)
+        total = path if total is None else total + path
+    if total is None and quantity == "reactor_pressure":
+        return np.zeros_like(t_s)
+    return total
+
+
+def ornstein_uhlenbeck(n: int, dt_s: float, std: float, tau_s: float,
+                       rng: np.random.Generator) -> Array:
+    """An exact Ornstein-Uhlenbeck path of ``n`` samples ``dt_s`` apart [s], stationary from
+    its first sample: x[0] ~ N(0, std²), x[i] = a x[i-1] + std √(1 − a²) ε[i], a = e^(−dt/τ).
+    A shorter path is a prefix of a longer one from the same generator."""
+    if n <= 0:
+        return np.zeros(0)
+    a = math.exp(-dt_s / tau_s)
+    shocks = rng.standard_normal(n) * std
+    shocks[1:] *= math.sqrt(1.0 - a * a)
+    path, _ = lfilter([1.0], [1.0, -a], shocks, zi=np.zeros(1))
+    return np.asarray(path, dtype=np.float64)
 
 
 def _breakaway(config: PlantConfig, t_s: Array, events: list[Event], base: Array) -> Array:
@@ -523,10 +609,21 @@ class SimulatorAdapter(Adapter):
 
 # ------------------------------------------------------------------------------ scenarios
 
-WETTER_STOVER = Feedstock(wall_friction_angle_deg=22.5, internal_friction_angle_deg=49.0,
-                          name="wetter corn stover (illustrative: φ_w 22.5°, φ_i 49°)")
-"""The feedstock_change batch (not a measured material): the model gives it 1.25 × the demo
-stover's torque, beyond the calibrated band's ±15 % but within it from the blend's midpoint"""
+WETTER_STOVER = Feedstock(wall_friction_angle_deg=22.5, internal_friction_angle_deg=46.0,
+                          name="wetter corn stover (illustrative: φ_w 22.5°, φ_i 46°)")
+"""The feedstock_change batch (not a measured material): the model gives it 1.84 × the demo
+stover's torque, past the band's ceiling (+60 %), but within the band from the blend's
+midpoint once the service is told"""
+
+PHI_WANDER_STD_DEG = 1.0
+"""material_wander: stationary spread of the internal friction angle [deg] (±2° covers 95 %:
+the model's torque moves by about ±20 % around the demo stover's 50°)"""
+PHI_WANDER_TAU_S = 600.0
+"""material_wander: its correlation time [s]"""
+PRESSURE_WANDER_STD = 0.03
+"""material_wander: stationary spread of the log of the reactor pressure [-]"""
+PRESSURE_WANDER_TAU_S = 1200.0
+"""material_wander: its correlation time [s]"""
 
 _LOOSE = frozenset({"blowback_torque_below_model", "blowback_plug_loose"})
 
@@ -535,11 +632,22 @@ def _scenarios() -> dict[str, Scenario]:
     shipped = (
         Scenario("steady", "Steady running at the setpoints for 10 min: noise only. Raises "
                  "nothing.", (), 600.0, 600.0, frozenset()),
-        Scenario("feedstock_change", "Healthy for 3 min, then a wetter stover (1.25 × the "
+        Scenario("material_wander", "24 h of healthy running on real-looking feedstock: the "
+                 f"internal friction angle wanders around its value (Ornstein-Uhlenbeck, "
+                 f"spread {PHI_WANDER_STD_DEG:g}°, correlation time {PHI_WANDER_TAU_S:g} s: "
+                 "torque moves by about ±20 % over tens of minutes) and so does the reactor "
+                 f"pressure (spread {PRESSURE_WANDER_STD:.0%}, {PRESSURE_WANDER_TAU_S:g} s). "
+                 "Healthy throughout; calibrate on its first 30 min. Raises nothing once the "
+                 "band has learned the feeder; the faults of the other scenarios start from it "
+                 "through on_wandering_baseline().",
+                 (wander(0.0, "internal_friction_angle_deg", PHI_WANDER_STD_DEG,
+                         PHI_WANDER_TAU_S),
+                  wander(0.0, "reactor_pressure", PRESSURE_WANDER_STD, PRESSURE_WANDER_TAU_S)),
+                 86400.0, 1800.0, frozenset()),
+        Scenario("feedstock_change", "Healthy for 3 min, then a wetter stover (1.84 × the "
                  "model torque) blends in over 60 s and runs on to 8 min. With the old "
-                 "feedstock's model the torque leaves the calibrated band "
-                 "(seizure_torque_above_model); told of the new feedstock from the blend's "
-                 "midpoint (210 s) on, nothing.",
+                 "feedstock's model the torque leaves the band (seizure_torque_above_model); "
+                 "told of the new feedstock from the blend's midpoint (210 s) on, nothing.",
                  (change_feedstock(180.0, WETTER_STOVER, over_s=60.0),), 480.0, 180.0,
                  frozenset({"seizure_torque_above_model"})),
         Scenario("densification_seizure", "Healthy for 2 min, then the plug densifies: torque "
@@ -593,8 +701,27 @@ def _scenarios() -> dict[str, Scenario]:
 SCENARIOS: dict[str, Scenario] = _scenarios()
 """The shipped scenarios by name; each one's ``doc`` is its timeline (docs/simulator.md)"""
 
-__all__ = ["FAULTS", "KINDS", "LEVELS", "SCENARIOS", "SIMULATED_CHANNELS", "WETTER_STOVER",
-           "Event", "PlantConfig", "PlantState", "Scenario", "SimulatorAdapter",
-           "change_feedstock", "default_start", "fault", "measure", "model_torque_nm_per_pa",
+
+def on_wandering_baseline(scenario: Scenario | str, at_s: float,
+                          baseline: Scenario | str = "material_wander") -> Scenario:
+    """``scenario``'s events from ``at_s`` [s] on (its healthy opening dropped), on a wandering
+    baseline that runs from 0: a fault that starts from real-looking feedstock. The run lasts
+    until the shifted scenario ends; its healthy part, to calibrate on, is the baseline's."""
+    fault_plan = scenario_named(scenario) if isinstance(scenario, str) else scenario
+    base = scenario_named(baseline) if isinstance(baseline, str) else baseline
+    first_s = min((e.at_s for e in fault_plan.events), default=fault_plan.healthy_s)
+    shift_s = at_s - first_s
+    _require("at_s", shift_s >= 0, f"must be at least the fault's first event ({first_s:g} s)")
+    events = tuple(sorted(base.events + tuple(e.shifted(shift_s) for e in fault_plan.events),
+                          key=lambda e: e.at_s))
+    return Scenario(f"{fault_plan.name}@{at_s:g}s+{base.name}",
+                    f"{fault_plan.doc} (from {at_s:g} s, on {base.name})", events,
+                    fault_plan.duration_s + shift_s, min(base.healthy_s, at_s),
+                    fault_plan.alarms)
+
+__all__ = ["FAULTS", "KINDS", "LEVELS", "SCENARIOS", "SIMULATED_CHANNELS", "WANDERS",
+           "WETTER_STOVER", "Event", "PlantConfig", "PlantState", "Scenario",
+           "SimulatorAdapter", "change_feedstock", "default_start", "fault", "measure",
+           "model_torque_nm_per_pa", "on_wandering_baseline", "ornstein_uhlenbeck",
            "plant_state", "plant_torque_nm", "ramp", "restart_full", "scenario_named",
-           "settle", "simulate", "simulate_timed", "stop"]
+           "settle", "simulate", "simulate_timed", "stop", "wander"]

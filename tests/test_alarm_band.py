@@ -40,12 +40,13 @@ EXPECTED_NM = K * TORQUE_PER_PA * PRESSURE_PA
 HOUR_S = 3600
 
 
-def context(**changes: object) -> FeederContext:
-    base = FeederContext(rated_torque_nm=2000.0, rated_speed_rad_s=6.0,
+def context(feedstock_since_us: int | None = None,
+            auto_calibrate_s: float | None = None) -> FeederContext:
+    return FeederContext(rated_torque_nm=2000.0, rated_speed_rad_s=6.0,
                          max_plug_pressure_pa=None, torque_per_pa=TORQUE_PER_PA,
-                         peak_ratio=8.6, rules=rule_configs(None))
-    return FeederContext(**{**{f: getattr(base, f) for f in base.__slots__},  # type: ignore[arg-type]
-                            **changes})
+                         peak_ratio=8.6, rules=rule_configs(None),
+                         feedstock_since_us=feedstock_since_us,
+                         auto_calibrate_s=auto_calibrate_s)
 
 
 def calibrated(ctx: FeederContext) -> Evaluator:
@@ -119,10 +120,9 @@ def test_the_band_reflects_the_feeders_own_variability_within_floor_and_ceiling(
 def test_band_limits_keep_floor_and_ceiling() -> None:
     narrow = BandStats(400, True, 0.2499, 0.25, 0.2501, 0, 1)
     wide = BandStats(400, True, 0.05, 0.25, 2.0, 0, 1)
-    assert band_limits(narrow, K, 0.01, 0.1, 0.2) == pytest.approx(
-        band_limits(narrow, K, 0.01, 0.1, 0.2))
     n = band_limits(narrow, K, 0.01, 0.1, 0.2)
-    assert (n.lower, n.upper, n.mode) == (pytest.approx(0.8), pytest.approx(1.1), "learned")
+    assert n.mode == "learned"
+    assert (n.lower, n.upper) == pytest.approx((0.8, 1.1))
     w = band_limits(wide, K, 0.01, 0.1, 0.1, frozen=True)
     assert (w.lower, w.upper, w.mode) == (1 - CEILING_BELOW, 1 + CEILING_ABOVE, "frozen")
     o = band_limits(wide, K, 0.01, 0.1, 0.1, override=(0.7, 1.8))

@@ -69,10 +69,10 @@ def conditions(outcomes: list[Outcome], rule: str) -> list[tuple[float, bool]]:
 
 def test_every_table_is_derived_from_the_one_list_of_rules() -> None:
     assert list(DEFAULT_RULES) == [r.name for r in RULES]
-    assert DEFAULT_RULES == {r.name: r.config for r in RULES}
-    assert DEPENDS == {r.name: r.depends for r in RULES if r.depends is not None}
+    assert {r.name: r.config for r in RULES} == DEFAULT_RULES
+    assert {r.name: r.depends for r in RULES if r.depends is not None} == DEPENDS
     assert set(JUDGES) == {r.name for r in RULES if r.judge is not None}
-    assert MODEL_RULES == tuple(r.name for r in RULES if r.uses_model)
+    assert tuple(r.name for r in RULES if r.uses_model) == MODEL_RULES
     assert set(RULESET.suppressors) == {"dq_flatline_screw_torque_nm",
                                         "dq_flatline_reactor_pressure_pa",
                                         "dq_stale_screw_torque_nm",

@@ -353,7 +353,7 @@ def test_material_wander_moves_torque_as_the_model_says_a_few_degrees_would() ->
 
     sensitivity = abs(math.log(torque_at(50.5) / torque_at(49.5)))  # per degree
     assert np.log(ratio).std() == pytest.approx(sensitivity * PHI_WANDER_STD_DEG, rel=0.15)
-    assert 0.6 < ratio.min() and ratio.max() < 1.6  # tens of per cent, not a fault
+    assert ratio.min() > 0.6 and ratio.max() < 1.6  # tens of per cent, not a fault
     log_p = np.log(state.reactor_pressure_pa / CONFIG.reactor_pressure_pa)
     assert log_p.std() == pytest.approx(PRESSURE_WANDER_STD, rel=0.1)
     lag = int(PRESSURE_WANDER_TAU_S)

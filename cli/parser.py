@@ -14,7 +14,7 @@ from service.webhooks.dispatcher import DispatchConfig
 
 BENCHES: dict[str, str] = {"model": "model_bench.py", "ingest": "ingest_bench.py",
                            "can": "can_bench.py", "alarms": "alarm_bench.py",
-                           "tuning": "tuning_chart.py"}
+                           "tuning": "tuning/main.py", "alarm-quality": "alarm_quality.py"}
 """``plugwatch bench TARGET`` → the script in bench/ it runs"""
 
 

@@ -651,8 +651,8 @@ def _scenarios() -> dict[str, Scenario]:
                  (change_feedstock(180.0, WETTER_STOVER, over_s=60.0),), 480.0, 180.0,
                  frozenset({"seizure_torque_above_model"})),
         Scenario("densification_seizure", "Healthy for 2 min, then the plug densifies: torque "
-                 "grows geometrically to 25 × over 8 min, leaving the calibrated band within "
-                 "half a minute, passing 80 % then 95 % of rated after ~7 min, and seizes at "
+                 "grows geometrically to 25 × over 8 min, leaving the provisional band within "
+                 "a minute and a half, passing 80 % then 95 % of rated after ~7 min, and seizes at "
                  "the drive's torque limit (speed falls to 0) at ~9.6 min.",
                  (ramp(120.0, "densification", 25.0, over_s=480.0, shape="geometric"),), 660.0,
                  120.0, frozenset({"seizure_torque_above_model", "seizure_torque_high",
@@ -673,7 +673,7 @@ def _scenarios() -> dict[str, Scenario]:
                  _LOOSE),
         Scenario("restart_full", "Healthy for 2 min; the screw stops for 1 min, then restarts "
                  "with the system full: torque jumps to 88 % of rated, holds 10 s and decays "
-                 "with 15 s (above the band for ~80 s). Runs to 7 min.",
+                 "with 15 s (above the provisional band for ~45 s). Runs to 7 min.",
                  (stop(120.0), *restart_full(180.0)), 420.0, 120.0,
                  frozenset({"seizure_torque_above_model", "seizure_torque_high"})),
         Scenario("sensor_faults", "Healthy for 2 min, then: torque stuck 120-170 s; torque "

@@ -288,6 +288,9 @@ def test_the_band_with_how_it_was_learned_and_its_admin_actions(
                          json={"reason": "commissioning"}).json()
     assert frozen["frozen"] is True
     assert client.post(f"/v1/feeders/{fid}/band/freeze", headers=reader).status_code == 403
+    assert client.post(f"/v1/feeders/{fid}/band/melt", headers=admin).status_code == 422
+    assert client.post(f"/v1/feeders/{fid}/band/unfreeze", headers=admin).json()["frozen"] \
+        is False
     override = client.put(f"/v1/feeders/{fid}/band/override", headers=admin, json={
         "lower_ratio": 0.8, "upper_ratio": 1.3, "reason": "vendor limits"}).json()
     assert (override["mode"], override["lower_ratio"], override["upper_ratio"]) == (
@@ -303,7 +306,7 @@ def test_the_band_with_how_it_was_learned_and_its_admin_actions(
                          params={"start": iso(0), "end": iso(7200)}).json()
     notes = [(h["mode"], h["actor"].split(":")[0], h["note"].split(":")[0]) for h in history]
     assert notes[0][:2] == ("provisional", "engine")  # the calibration's band
-    assert [n[2] for n in notes[1:]] == ["frozen", "override 0.8 … 1.3", "reset"]
+    assert [n[2] for n in notes[1:]] == ["freeze", "unfreeze", "override 0.8 … 1.3", "reset"]
     assert all(datetime.fromisoformat(h["time"]) <= datetime.fromisoformat(iso(680))
                + timedelta(seconds=1) for h in history)
 

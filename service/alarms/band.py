@@ -137,6 +137,15 @@ class Bucket:
     pressure_sum: float = 0.0
     pressure_n: int = 0
 
+    def add(self, torque: bool, value: float) -> None:
+        """A torque (else a reactor-pressure) reading."""
+        if torque:
+            self.torque_sum += value
+            self.torque_n += 1
+        else:
+            self.pressure_sum += value
+            self.pressure_n += 1
+
     def ratio(self, torque_per_pa: float | None) -> float | None:
         if not (self.torque_n and self.pressure_n):
             return None

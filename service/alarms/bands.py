@@ -126,21 +126,17 @@ def _act(session: Session, feeder_id: int, actor: str, note: str,
     return band_of(session, feeder, evaluator)
 
 
-def freeze(session: Session, feeder_id: int, actor: str, frozen: bool,
-           reason: str) -> BandPublic:
-    """Stop (or resume) learning: the band stays as it is."""
-    return _act(session, feeder_id, actor, f"{'frozen' if frozen else 'unfrozen'}: {reason}",
-                lambda learner: learner.set_frozen(frozen))
+def act(session: Session, feeder_id: int, actor: str, action: str,
+        reason: str) -> BandPublic:
+    """``freeze`` (learning stops, the band stays), ``unfreeze``, or ``reset`` (history, held
+    buckets, freeze and override forgotten: provisional again)."""
+    def change(learner: BandLearner) -> None:
+        if action == "reset":
+            learner.reset()
+            learner.set_override(None)
+        learner.set_frozen(action == "freeze")
 
-
-def reset(session: Session, feeder_id: int, actor: str, reason: str) -> BandPublic:
-    """Forget what was learned (history, held buckets, freeze, override): provisional again."""
-    def forget(learner: BandLearner) -> None:
-        learner.reset()
-        learner.set_frozen(False)
-        learner.set_override(None)
-
-    return _act(session, feeder_id, actor, f"reset: {reason}", forget)
+    return _act(session, feeder_id, actor, f"{action}: {reason}" if reason else action, change)
 
 
 def override(session: Session, feeder_id: int, actor: str,

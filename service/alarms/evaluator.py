@@ -235,6 +235,12 @@ class Evaluator:
                 judgement = judge(self, ctx, config)
             except Exception as error:
                 raise RuleError(rule, error) from error
+            if not judgement.tripped and not active.get(rule, False):
+                # the common case, what debounce() does for it: an inactive alarm not
+                # tripped has nothing pending
+                if rule in self.pending_us:
+                    del self.pending_us[rule]
+                continue
             outcome = self._debounce(ruleset, rule, config, judgement, self.clock_us)
             if outcome is not None:
                 outcomes.append(outcome)
@@ -344,7 +350,7 @@ class Evaluator:
             if bucket is not None:
                 self._close_band_bucket(ctx, bucket)
             bucket = self.band_bucket = Bucket(ts_us - ts_us % SMOOTH_US)
-        _add(bucket, channel, value)
+        bucket.add(channel == TORQUE, value)
         if self.calibration is None and ctx.auto_calibrate_s:
             self._auto_calibrate(ctx, channel, ts_us, value)
 
@@ -396,7 +402,7 @@ class Evaluator:
                 if self.calibration is not None:
                     return
             bucket = self.cal_bucket = Bucket(ts_us - ts_us % CALIBRATION_BUCKET_US)
-        _add(bucket, channel, value)
+        bucket.add(channel == TORQUE, value)
 
     def _close_calibration_bucket(self, ctx: FeederContext, bucket: Bucket) -> None:
         ratio = bucket.ratio(ctx.torque_per_pa)
@@ -419,15 +425,6 @@ class Evaluator:
     def value(self, channel: str) -> float | None:
         point = self.last.get(channel)
         return point[1] if point else None
-
-
-def _add(bucket: Bucket, channel: str, value: float) -> None:
-    if channel == TORQUE:
-        bucket.torque_sum += value
-        bucket.torque_n += 1
-    else:
-        bucket.pressure_sum += value
-        bucket.pressure_n += 1
 
 
 def _slide_max(window: list[tuple[int, float]], ts_us: int, value: float) -> None:

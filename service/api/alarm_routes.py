@@ -6,7 +6,7 @@ Each handler translates HTTP to one domain call (``service.alarms``)."""
 from __future__ import annotations
 
 from datetime import UTC, datetime, timedelta
-from typing import Annotated
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request, Response
 from pydantic import AwareDatetime
@@ -49,6 +49,7 @@ router = APIRouter(prefix="/v1", tags=["alarms"])
 Start = Annotated[AwareDatetime | None, Query(description="From; end − 24 h if absent")]
 End = Annotated[AwareDatetime | None, Query(description="To; now if absent")]
 Rule = Annotated[str, "rule name"]
+BandAction = Literal["freeze", "unfreeze", "reset"]
 NEXT_CURSOR = "X-Next-Cursor"
 
 
@@ -188,28 +189,12 @@ def band_history(feeder_id: PathId, session: SessionDep, start: Start = None,
     return bands.band_history(session, feeder_id, *_window(start, end))
 
 
-@router.post("/feeders/{feeder_id}/band/freeze")
-def band_freeze(feeder_id: PathId, session: SessionDep, actor: AdminActor,
+@router.post("/feeders/{feeder_id}/band/{action}")
+def band_action(feeder_id: PathId, action: BandAction, session: SessionDep, actor: AdminActor,
                 body: BandActionIn | None = None) -> BandPublic:
-    """Stop learning: the band stays as it is until unfrozen."""
-    band = bands.freeze(session, feeder_id, actor, True, body.reason if body else "")
-    session.commit()
-    return band
-
-
-@router.post("/feeders/{feeder_id}/band/unfreeze")
-def band_unfreeze(feeder_id: PathId, session: SessionDep, actor: AdminActor,
-                  body: BandActionIn | None = None) -> BandPublic:
-    band = bands.freeze(session, feeder_id, actor, False, body.reason if body else "")
-    session.commit()
-    return band
-
-
-@router.post("/feeders/{feeder_id}/band/reset")
-def band_reset(feeder_id: PathId, session: SessionDep, actor: AdminActor,
-               body: BandActionIn | None = None) -> BandPublic:
-    """Forget what was learned: the band is provisional again and learns afresh."""
-    band = bands.reset(session, feeder_id, actor, body.reason if body else "")
+    """``freeze``: stop learning, the band stays as it is; ``unfreeze``: learn again;
+    ``reset``: forget what was learned, provisional again."""
+    band = bands.act(session, feeder_id, actor, action, body.reason if body else "")
     session.commit()
     return band
 

@@ -567,8 +567,8 @@ Transition = Literal["activated", "returned_to_normal", "acknowledged", "cleared
 
 
 class Filters(_In):
-    """Which transitions to send; an empty list admits every value. Rules must exist (feeders
-    too: ``service.webhooks.subscriptions`` checks them)."""
+    """Which transitions to send; an empty list admits every value. Rules must exist; a feeder
+    id may name a feeder not yet created (a subscription made before commissioning)."""
 
     feeder_ids: list[RowId] = Field(default_factory=list)
     rules: list[RuleName] = Field(default_factory=list)

@@ -96,26 +96,24 @@ def test_adapter_configuration_errors_name_the_dotted_path(client: TestClient,
     assert list(fields(unknown)) == ["body.adapters[0].type"]
 
 
-def test_webhook_filters_refuse_unknown_rules_feeders_and_priorities(
+def test_webhook_filters_refuse_unknown_rules_priorities_and_bad_ids(
         client: TestClient, admin: dict[str, str], feeder: dict[str, Any]) -> None:
     url = "http://127.0.0.1:9/hook"
-    bad = {"feeder_ids": [feeder["id"], 999], "priorities": ["urgent"],
+    bad = {"feeder_ids": [feeder["id"], 0], "priorities": ["urgent"],
            "rules": ["seizure_torque_high", "seizure_torque_above_modle"]}
     made = client.post("/v1/webhooks", headers=admin, json={"url": url, "filters": bad})
     got = fields(made)
-    assert set(got) == {"body.filters.rules[1]", "body.filters.priorities[0]"}
+    assert set(got) == {"body.filters.rules[1]", "body.filters.priorities[0]",
+                        "body.filters.feeder_ids[1]"}
     assert got["body.filters.rules[1]"].startswith(
         "Value error, unknown rule 'seizure_torque_above_modle'; known: seizure_torque_high")
-    no_feeder = client.post("/v1/webhooks", headers=admin, json={
-        "url": url, "filters": {"feeder_ids": [feeder["id"], 999]}})
-    assert fields(no_feeder) == {"body.filters.feeder_ids[1]": "unknown feeder 999"}
     good = client.post("/v1/webhooks", headers=admin, json={
         "url": url, "filters": {"feeder_ids": [feeder["id"]], "rules": ["seizure_torque_high"]}})
     assert good.status_code == 201, good.text
     hook = good.json()["id"]
     for filters, field in (({"rules": ["nope"]}, "body.filters.rules[0]"),
-                           ({"feeder_ids": [12345]}, "body.filters.feeder_ids[0]"),
-                           ({"feeder_ids": [0]}, "body.filters.feeder_ids[0]")):
+                           ({"transitions": ["exploded"]}, "body.filters.transitions[0]"),
+                           ({"feeder_ids": [2**31]}, "body.filters.feeder_ids[0]")):
         patched = client.patch(f"/v1/webhooks/{hook}", headers=admin, json={"filters": filters})
         assert list(fields(patched)) == [field]
     assert client.get(f"/v1/webhooks/{hook}", headers=admin).json()["filters"]["rules"] == [

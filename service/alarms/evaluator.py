@@ -204,13 +204,12 @@ class Evaluator:
         if previous is None or previous[1] != value:
             self.flat_since[channel] = ts_us
         self.last[channel] = (ts_us, value)
+        if ts_us > self.clock_us:
+            self.clock_us = ts_us
         if channel in MODEL_INPUTS:
             if channel != SPEED:
                 _slide_max(self.windows.setdefault(channel, []), ts_us, value)
-            self.clock_us = max(self.clock_us, ts_us)
             self._learn(ctx, channel, ts_us, value)
-        else:
-            self.clock_us = max(self.clock_us, ts_us)
         return outcomes + self.evaluate(ctx, channel) if outcomes else \
             self.evaluate(ctx, channel)
 
@@ -328,15 +327,15 @@ class Evaluator:
         """The band in force relative to k (the calibration must exist)."""
         calibration = self.calibration
         assert calibration is not None
-        above, below = ctx.rules.get(ABOVE), ctx.rules.get(BELOW)
         key, learner = self._limits_key, self.learner
         if (key is None or key[0] != learner.version or key[1] is not calibration
-                or key[2] is not above or key[3] is not below or self._limits is None):
+                or key[2] is not ctx or self._limits is None):
+            above, below = ctx.rules.get(ABOVE), ctx.rules.get(BELOW)
             self._limits = band_limits(learner.stats, calibration.k, calibration.spread,
                                        above.limit if above else 0.0,
                                        below.limit if below else 0.0, frozen=learner.frozen,
                                        override=learner.override)
-            self._limits_key = (learner.version, calibration, above, below)
+            self._limits_key = (learner.version, calibration, ctx)
         return self._limits
 
     def _learn(self, ctx: FeederContext, channel: str, ts_us: int, value: float) -> None:

@@ -10,7 +10,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from core.clock import from_us, now_us
-from service.errors import FieldProblem, InvalidInputError, NotFoundError
+from service.errors import NotFoundError
 from service.schemas import (
     AttemptPublic,
     DeliveryPublic,
@@ -20,7 +20,7 @@ from service.schemas import (
     WebhookPublic,
     WebhookUpdate,
 )
-from service.tables import DeliveryAttemptRow, FeederRow, OutboxRow, SubscriptionRow
+from service.tables import DeliveryAttemptRow, OutboxRow, SubscriptionRow
 from service.webhooks.outbox import UNDELIVERED, replay
 from service.webhooks.signing import generate_secret
 
@@ -33,16 +33,6 @@ def webhook_public(row: SubscriptionRow) -> WebhookPublic:
                          created_at=from_us(row.created_us))
 
 
-def check_filters(session: Session, filters: Filters) -> None:
-    """Every feeder a filter names must exist (the schema checked rules and priorities)."""
-    known = set(session.scalars(select(FeederRow.id).where(
-        FeederRow.id.in_(filters.feeder_ids)))) if filters.feeder_ids else set()
-    problems = [FieldProblem(f"body.filters.feeder_ids[{i}]", f"unknown feeder {fid}")
-                for i, fid in enumerate(filters.feeder_ids) if fid not in known]
-    if problems:
-        raise InvalidInputError(problems)
-
-
 def get_subscription(session: Session, webhook_id: int) -> SubscriptionRow:
     row = session.get(SubscriptionRow, webhook_id)
     if row is None:
@@ -52,7 +42,6 @@ def get_subscription(session: Session, webhook_id: int) -> SubscriptionRow:
 
 def create_subscription(session: Session, body: WebhookCreate) -> WebhookCreated:
     """Subscribe a receiver; the result holds its signing secret (shown only now)."""
-    check_filters(session, body.filters)
     row = SubscriptionRow(url=body.url, secret=generate_secret(), format=body.format,
                           filters=body.filters.model_dump(), enabled=True, created_us=now_us())
     session.add(row)
@@ -73,7 +62,6 @@ def update_subscription(session: Session, webhook_id: int, body: WebhookUpdate) 
     if body.format is not None:
         row.format = body.format
     if body.filters is not None:
-        check_filters(session, body.filters)
         row.filters = body.filters.model_dump()
     if body.enabled is not None:
         row.enabled = body.enabled

@@ -15,8 +15,8 @@ learned. Targets:
 - a blown plug raised as critical ≤ 5 s after it blows;
 - a starved feed raised (any blowback alarm) ≤ 2 min after the true torque has sagged 25 %.
 
-The first fault of seed 0 is also posted, with the whole day before it, through the real
-ingest pipeline and alarm engine (SQLite, batches of 5,000): its journal must hold the same
+Every fault of seed 0 is also posted, with the whole day before it, through the real ingest
+pipeline and alarm engine (SQLite, batches of 5,000): each journal must hold the same
 transitions, at the same event times, as the evaluator gave here.
 
 Writes ``alarm_quality.md``, ``alarm_quality.csv`` and ``alarm_quality.png`` to ``--out``
@@ -25,7 +25,7 @@ Writes ``alarm_quality.md``, ``alarm_quality.csv`` and ``alarm_quality.png`` to 
     python bench/alarm_quality.py [--quick] [--out DIR] [--seeds N] [--jobs N]
     plugwatch bench alarm-quality [--quick] [--out DIR]
 
-Default: 20 seeds, about 1.5 minutes on 2 cores; ``--quick``: 3 seeds of 10 h (a smoke test).
+Default: 30 seeds, about 2 minutes on 2 cores; ``--quick``: 3 seeds of 10 h (a smoke test).
 """
 
 from __future__ import annotations
@@ -160,9 +160,16 @@ class EngineCheck:
     """Through the whole pipeline (validate, store, alarms), SQLite, batches of 5,000"""
 
 
-def engine_check(run: SeedRun) -> EngineCheck:
-    """Seed 0's first fault, the day before it included, through the real engine."""
-    fault = min(run.faults, key=lambda f: f.onset_us)
+def engine_checks(run: SeedRun) -> EngineCheck:
+    """Every fault of the seed, the day before it included, through the real engine."""
+    checks = [engine_check(run, fault) for fault in run.faults]
+    seconds = sum(c.readings / c.readings_per_s for c in checks)
+    return EngineCheck(sum(c.readings for c in checks), sum(c.transitions for c in checks),
+                       all(c.equal for c in checks), sum(c.readings for c in checks) / seconds)
+
+
+def engine_check(run: SeedRun, fault: FaultRun) -> EngineCheck:
+    """One fault of the seed, the day before it included, through the real engine."""
     case = FAULTS[fault.fault]
     at_s = (fault.onset_us - T0_US) / 1e6
     columns = readings(run.seed, on_wandering_baseline(case.scenario, at_s, BASELINE),
@@ -345,11 +352,12 @@ def markdown(result: Result, command: str, jobs: int) -> str:
         + ", ".join(f"{n} {mode}" for mode, n in Counter(b[2] for b in bands).items())
         + ").", "",
         "## The engine agrees", "",
-        f"Seed 0's first fault with the day before it, {check.readings:,} readings, posted "
-        f"through the real ingest pipeline and alarm engine (SQLite, batches of {BATCH:,}, "
-        f"{check.readings_per_s:,.0f} readings/s with alarms): the journal holds "
-        f"{'the same' if check.equal else '**different**'} {check.transitions} transitions "
-        "(rule, event time, active) as the evaluator gave here.", "",
+        f"Each of seed 0's {len(FAULTS)} faults with the day before it, {check.readings:,} "
+        f"readings in all, posted through the real ingest pipeline and alarm engine (SQLite, "
+        f"batches of {BATCH:,}, {check.readings_per_s:,.0f} readings/s with alarms): the "
+        f"journals hold {'the same' if check.equal else '**different**'} "
+        f"{check.transitions} transitions (rule, event time, active) as the evaluator gave "
+        "here.", "",
         "## Method", "",
         f"- {len(result.runs)} seeds (0–{len(result.runs) - 1}), each a feeder of the demo "
         f"plant at 1 Hz (`bench/tuning/runs.py`); {result.days:.0f} healthy feeder-days of "
@@ -380,7 +388,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                         help="worker processes (default: os.cpu_count())")
     args = parser.parse_args(argv)
-    seeds = args.seeds or (3 if args.quick else 20)
+    seeds = args.seeds or (3 if args.quick else 30)
     day_s = 10 * 3600.0 if args.quick else DAY_S
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -392,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
             runs = list(pool.map(seed_task, tasks))
     measures = [measure(run.seed, fault) for run in runs for fault in run.faults]
-    check = engine_check(runs[0])
+    check = engine_checks(runs[0])
     result = Result(runs, measures, check, seeds * day_s / DAY_S, time.perf_counter() - began)
     command = "plugwatch bench alarm-quality" + (" --quick" if args.quick else "")
     write_csv(result, out / f"{STEM}.csv")

@@ -8,8 +8,8 @@ Writes ``tuning_chart.png``, ``tuning_chart.csv`` and ``tuning_chart.md`` to ``-
     python bench/tuning/main.py [--quick] [--out DIR] [--seeds N] [--jobs N]
     plugwatch bench tuning [--quick] [--out DIR]
 
-Default: 20 seeds × 10 settings, about 3 minutes on 2 cores; ``--quick``: 2 seeds of 10 h × 2
-settings (under a minute; a smoke test).
+Default: 20 seeds × 10 settings (every rule's default among them), about 10 minutes on 2
+shared cores; ``--quick``: 2 seeds of 10 h × 2 settings (under a minute; a smoke test).
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def parse_args(argv: list[str] | None) -> tuple[Config, Path]:
     if args.quick:
         return Config(True, args.seeds or 2, 10 * 3600.0, (0.0, 10.0), (0.02,), 2,
                       max(1, args.jobs)), out
-    return Config(False, args.seeds or 20, DAY_S, (0.0, 2.0, 5.0, 10.0, 30.0), (0.0, 0.05), 5,
+    return Config(False, args.seeds or 20, DAY_S, (0.0, 2.0, 5.0, 10.0, 30.0), (0.02, 0.05), 5,
                   max(1, args.jobs)), out
 
 

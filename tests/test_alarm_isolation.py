@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from dataclasses import replace
 from datetime import timedelta
 from typing import Any
 
@@ -16,6 +17,19 @@ from sqlalchemy.orm import Session
 
 from alarm_fixtures import T0, healthy, iso, post
 from core.reading import Reading
+from service.alarms.engine import AlarmEngine
+from service.alarms.evaluator import Evaluator
+from service.alarms.rules import (
+    DEFAULT_RULES,
+    RULES,
+    UNJUDGED,
+    FeederContext,
+    Judgement,
+    Rule,
+    RuleConfig,
+    RuleSet,
+)
+from service.api.app import create_app
 from service.db import make_engine
 from service.runtime import build_runtime
 from service.settings import Settings
@@ -31,48 +45,79 @@ def stored(db_url: str, feeder_id: int) -> int:
     return int(count or 0)
 
 
-def test_a_rule_that_raises_costs_no_reading(client: TestClient, admin: dict[str, str],
-                                              reader: dict[str, str], ingester: dict[str, str],
-                                              feeder: dict[str, Any], db_url: str,
+def raising_rules() -> RuleSet:
+    """The shipped rules and one whose judge raises once torque exceeds 1,000 N·m."""
+    def judge(s: Evaluator, ctx: FeederContext, config: RuleConfig) -> Judgement:
+        torque = s.value("screw_torque_nm")
+        if torque is not None and torque > config.limit:
+            raise ZeroDivisionError("made to raise")
+        return UNJUDGED
+
+    broken = Rule("seizure_broken", "Broken on purpose", replace(
+        DEFAULT_RULES["seizure_torque_high"], limit=1000.0), "screw torque [N·m]", "process",
+        "seizure", judge, ("screw_torque_nm",))
+    return RuleSet((*RULES, broken))
+
+
+def test_a_rule_that_raises_costs_no_reading(client: TestClient, reader: dict[str, str],
+                                              ingester: dict[str, str], feeder: dict[str, Any],
+                                              settings: Settings, db_url: str,
                                               caplog: pytest.LogCaptureFixture) -> None:
-    """A feeder whose stored ``bands`` an older version accepted unchecked (``"0.8"`` as the
-    torque-high limit) makes that rule's judge raise on every reading: the readings are stored
-    and acknowledged all the same, the log names the feeder and the rule, and the feeder's
-    alarms say they are not evaluated, until the configuration is fixed."""
+    """The real app and pipeline, with an engine whose rules include one made to raise: the
+    batch is stored and acknowledged all the same, the log names the feeder and the rule, and
+    the feeder's alarms say they are not evaluated, until an evaluation succeeds again."""
+    runtime = build_runtime(settings, alarms=False)
+    runtime.pipeline.hooks.append(AlarmEngine(ruleset=raising_rules()))
     fid = feeder["id"]
-    engine = make_engine(db_url)
-    with Session(engine) as session:  # as the database of an older version holds it
-        row = session.get(FeederRow, fid)
-        assert row is not None
-        row.bands = {"rules": {"seizure_torque_high": {"limit": "0.8"}}}
-        session.commit()
-    engine.dispose()
-    rows = healthy(0, 20)
-    with caplog.at_level(logging.ERROR, logger="plugwatch.alarms"):
-        answer = client.post("/v1/readings", headers=ingester, json={"readings": [
-            {"feeder_id": fid, "time": iso(t), "channel": c, "value": v} for t, c, v in rows]})
-    assert answer.status_code == 200, answer.text
-    assert answer.json()["stored"] == len(rows) == stored(db_url, fid)
-    logged = [r for r in caplog.records if r.name == "plugwatch.alarms"]
-    assert logged and f"feeder {fid}" in logged[0].getMessage()
-    assert "rule seizure_torque_high" in logged[0].getMessage()
+    with TestClient(create_app(runtime)) as broken:
+        post(broken, ingester, fid, healthy(0, 20))  # 76 N·m: judged, does not raise
+        rows = healthy(20, 40, factor=15.0)  # 1,140 N·m: the rule raises
+        with caplog.at_level(logging.ERROR, logger="plugwatch.alarms"):
+            answer = broken.post("/v1/readings", headers=ingester, json={"readings": [
+                {"feeder_id": fid, "time": iso(t), "channel": c, "value": v}
+                for t, c, v in rows]})
+        assert answer.status_code == 200, answer.text
+        assert answer.json()["stored"] == len(rows) and stored(db_url, fid) == 3 * 40
+        post(broken, ingester, fid, healthy(40, 60, factor=15.0))  # still failing
+    runtime.close()
+    logged = [r.getMessage() for r in caplog.records if r.name == "plugwatch.alarms"]
+    assert logged and f"feeder {fid}" in logged[0] and "rule seizure_broken" in logged[0]
     (alarm,) = client.get("/v1/alarms", headers=reader).json()
     assert (alarm["rule"], alarm["state"], alarm["category"]) == (
         "dq_alarms_not_evaluated", "unacknowledged", "system")
     assert "not being evaluated" in alarm["message"]
-    assert "rule seizure_torque_high" in alarm["message"]
-    post(client, ingester, fid, healthy(20, 40))  # still failing: no second activation
+    assert "rule seizure_broken" in alarm["message"]
     events = [j["event"] for j in client.get("/v1/alarms/journal", headers=reader, params={
         "rule": "dq_alarms_not_evaluated", "start": iso(0)}).json()]
-    assert events == ["activated"]
-    fixed = client.patch(f"/v1/feeders/{fid}", headers=admin,
-                         json={"bands": {"rules": {"seizure_torque_high": {"limit": 0.8}}}})
-    assert fixed.status_code == 200, fixed.text
-    post(client, ingester, fid, healthy(40, 60, factor=20.0))  # now judged: torque high
+    assert events == ["activated"]  # raised once, not per batch
+    post(client, ingester, fid, healthy(60, 80, factor=20.0))  # the shipped rules: judged
     alarms = {a["rule"]: a["state"] for a in client.get("/v1/alarms", headers=reader).json()}
     assert alarms["dq_alarms_not_evaluated"] == "rtn_unacknowledged"
     assert alarms["seizure_torque_high"] == "unacknowledged"
-    assert stored(db_url, fid) == 3 * 60
+    assert stored(db_url, fid) == 3 * 80
+
+
+def test_bands_an_older_version_stored_unchecked_are_ignored_not_fatal(
+        client: TestClient, reader: dict[str, str], ingester: dict[str, str],
+        feeder: dict[str, Any], db_url: str, caplog: pytest.LogCaptureFixture) -> None:
+    """``"0.8"`` as the torque-high limit, stored before the API checked ``bands``: the value
+    is ignored with a warning naming its path; readings, status and band all answer."""
+    fid = feeder["id"]
+    engine = make_engine(db_url)
+    with Session(engine) as session:
+        row = session.get(FeederRow, fid)
+        assert row is not None
+        row.bands = {"rules": {"seizure_torque_high": {"limit": "0.8"}, "nope": 1}}
+        session.commit()
+    engine.dispose()
+    with caplog.at_level(logging.WARNING, logger="plugwatch.alarms"):
+        post(client, ingester, fid, healthy(0, 20, factor=20.0))
+    warned = " ".join(r.getMessage() for r in caplog.records)
+    assert "bands.rules.seizure_torque_high.limit: stored value '0.8' ignored" in warned
+    alarm = next(a for a in client.get("/v1/alarms", headers=reader).json()
+                 if a["rule"] == "seizure_torque_high")
+    assert alarm["limit"] == pytest.approx(0.8 * feeder["rated_screw_torque_nm"])  # default
+    assert client.get(f"/v1/feeders/{fid}/status", headers=reader).status_code == 200
 
 
 def test_first_batches_for_new_feeders_arriving_together_all_succeed(

@@ -37,7 +37,7 @@ from service.alarms.rules import (
     FeederContext,
     Outcome,
     RuleConfig,
-    rule_configs,
+    RuleSet,
 )
 from service.feeders import drive_of, model_feedstock, model_geometry
 from service.ingest import Reading
@@ -64,20 +64,21 @@ Clock = Callable[[], int]
 # ------------------------------------------------------------------------- the context
 
 
-def base_context(feeder: FeederRow) -> FeederContext:
+def base_context(feeder: FeederRow, ruleset: RuleSet = RULESET) -> FeederContext:
     """The feeder's context without a feedstock (drive, limits, rule configuration)."""
     bands = feeder.bands or {}
     auto = bands.get("auto_calibrate_s")
     return FeederContext(drive_of(feeder).rated_screw_torque_nm, feeder.rated_screw_speed_rad_s,
-                         feeder.max_plug_pressure_pa, None, None, rule_configs(bands),
-                         auto_calibrate_s=float(auto) if auto else None)
+                         feeder.max_plug_pressure_pa, None, None, ruleset.configs(bands),
+                         auto_calibrate_s=float(auto) if isinstance(auto, int | float)
+                         and auto > 0 else None, ruleset=ruleset)
 
 
-def contexts(session: Session, feeder: FeederRow, start_us: int,
-             end_us: int) -> list[tuple[int, FeederContext]]:
+def contexts(session: Session, feeder: FeederRow, start_us: int, end_us: int,
+             ruleset: RuleSet = RULESET) -> list[tuple[int, FeederContext]]:
     """(from [µs], context) for every feedstock holding within [start, end], in time order:
     each reading is judged with the model of the feedstock loaded at its own time."""
-    base = base_context(feeder)
+    base = base_context(feeder, ruleset)
     rows = list(session.scalars(
         select(FeedstockAssignmentRow).where(FeedstockAssignmentRow.feeder_id == feeder.id,
                                              FeedstockAssignmentRow.start_us <= end_us)
@@ -132,10 +133,11 @@ class FeederAlarms:
     clock: Clock = now_us
 
     @classmethod
-    def load(cls, session: Session, feeder: FeederRow, clock: Clock = now_us) -> FeederAlarms:
+    def load(cls, session: Session, feeder: FeederRow, clock: Clock = now_us,
+             ruleset: RuleSet = RULESET) -> FeederAlarms:
         rows = {r.rule: r for r in session.scalars(
             select(AlarmRow).where(AlarmRow.feeder_id == feeder.id))}
-        return cls(session, feeder, rule_configs(feeder.bands), rows, clock)
+        return cls(session, feeder, ruleset.configs(feeder.bands), rows, clock)
 
     def row(self, rule: str, at_us: int) -> AlarmRow:
         if rule not in self.rows:
@@ -311,10 +313,12 @@ def band_row(feeder_id: int, evaluator: Evaluator, band: Limits, at_us: int, wal
 class AlarmEngine:
     """Evaluates the rules on every stored batch (an :class:`IngestPipeline` hook).
 
-    ``clock`` is the wall clock (µs); a test or a replay harness may pass its own."""
+    ``clock`` is the wall clock (µs), ``ruleset`` the rules (default :data:`RULESET`); a test
+    or a replay harness may pass its own."""
 
-    def __init__(self, clock: Clock = now_us) -> None:
+    def __init__(self, clock: Clock = now_us, ruleset: RuleSet = RULESET) -> None:
         self.clock = clock
+        self.ruleset = ruleset
 
     def __call__(self, conn: Connection, readings: Sequence[Reading]) -> None:
         by_feeder: dict[int, list[Reading]] = defaultdict(list)
@@ -349,7 +353,7 @@ class AlarmEngine:
                 if feeder is None:
                     return
                 locked_state(session, feeder_id, wall)
-                alarms = FeederAlarms.load(session, feeder, self.clock)
+                alarms = FeederAlarms.load(session, feeder, self.clock, self.ruleset)
                 transition = lifecycle.on_condition(alarms.lifecycle_of(NOT_EVALUATED), True,
                                                     wall)
                 alarms.apply(NOT_EVALUATED, transition, wall, "engine", message=message)
@@ -364,9 +368,9 @@ class AlarmEngine:
         wall = self.clock()
         state_row = locked_state(session, feeder_id, wall)
         evaluator = load_evaluator(state_row)
-        timeline = contexts(session, feeder, batch[0].ts_us, batch[-1].ts_us)
+        timeline = contexts(session, feeder, batch[0].ts_us, batch[-1].ts_us, self.ruleset)
         calibrations = new_calibrations(session, feeder_id, evaluator.calibration)
-        alarms = FeederAlarms.load(session, feeder, self.clock)
+        alarms = FeederAlarms.load(session, feeder, self.clock, self.ruleset)
         segment, ctx = 0, timeline[0][1]
         for reading in batch:
             ts = reading.ts_us
@@ -396,9 +400,14 @@ class AlarmEngine:
     # ------------------------------------------------------------------- the wall clock
 
     def tick(self, session: Session, wall_us: int) -> None:
-        """Wall-clock work, for every feeder: stale channels, expired shelves, re-alarms."""
+        """Wall-clock work, for every feeder: stale channels, expired shelves, re-alarms (one
+        feeder failing is logged and leaves the others ticking)."""
         for feeder_id in list(session.scalars(select(RuleStateRow.feeder_id))):
-            self._tick_feeder(session, feeder_id, wall_us)
+            try:
+                with session.begin_nested():
+                    self._tick_feeder(session, feeder_id, wall_us)
+            except Exception:
+                log.exception("feeder %s: wall-clock alarm work failed", feeder_id)
         session.flush()
 
     def _tick_feeder(self, session: Session, feeder_id: int, wall_us: int) -> None:
@@ -412,8 +421,8 @@ class AlarmEngine:
         if feeder is None:
             return
         evaluator = Evaluator.load(state_row.state)
-        ctx = base_context(feeder)
-        alarms = FeederAlarms.load(session, feeder, self.clock)
+        ctx = base_context(feeder, self.ruleset)
+        alarms = FeederAlarms.load(session, feeder, self.clock, self.ruleset)
         outcomes = evaluator.check_stale(ctx, wall_us)
         for outcome in outcomes:
             apply_outcome(alarms, outcome)

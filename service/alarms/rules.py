@@ -18,6 +18,7 @@ one of its channel is *late*: stored, never judged. Only staleness is judged by 
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
@@ -27,6 +28,8 @@ from service.alarms.band import Limits
 
 if TYPE_CHECKING:
     from service.alarms.evaluator import Evaluator
+
+log = logging.getLogger("plugwatch.alarms")
 
 TORQUE = "screw_torque_nm"
 PRESSURE = "reactor_pressure_pa"
@@ -209,14 +212,28 @@ class RuleSet:
                      and (channel is None or r.depends is None or channel in r.depends))
 
     def configs(self, bands: Mapping[str, Any] | None) -> dict[str, RuleConfig]:
-        """Defaults merged with a feeder's ``bands["rules"]`` overrides, field by field (the API
-        validated them; an unknown rule or field here is ignored)."""
+        """Defaults merged with a feeder's ``bands["rules"]`` overrides, field by field. The API
+        checks them; a value stored before it did that the rules cannot use (a string for a
+        number, an unknown rule or field) is ignored with a warning, never judged."""
         merged = dict(self.defaults)
-        for name, changes in ((bands or {}).get("rules") or {}).items():
-            if name in merged and isinstance(changes, Mapping):
-                known = {k: v for k, v in changes.items() if k in OVERRIDABLE}
-                merged[name] = replace(merged[name], **known)
+        rules = (bands or {}).get("rules") if isinstance(bands, Mapping) else None
+        for name, changes in (rules.items() if isinstance(rules, Mapping) else ()):
+            if name not in merged or not isinstance(changes, Mapping):
+                log.warning("bands.rules.%s: ignored (not a rule's overrides)", name)
+                continue
+            usable = {k: v for k, v in changes.items() if _usable(k, v)}
+            for field_name in set(changes) - set(usable):
+                log.warning("bands.rules.%s.%s: stored value %r ignored", name, field_name,
+                            changes[field_name])
+            merged[name] = replace(merged[name], **usable)
         return merged
+
+
+def _usable(field_name: str, value: Any) -> bool:
+    if field_name == "priority":
+        return value in PRIORITIES
+    return (field_name in OVERRIDABLE and isinstance(value, int | float)
+            and not isinstance(value, bool) and math.isfinite(value))
 
 
 # ---------------------------------------------------------------------------- the snapshot

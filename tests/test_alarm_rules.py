@@ -157,8 +157,8 @@ def _judgements() -> st.SearchStrategy[list[tuple[int, bool | None, bool | None]
 @given(_judgements(), st.sampled_from([0.0, 1.0, 3.0]), st.sampled_from([0.0, 2.0, 5.0]))
 def test_debounce_needs_calling_only_where_the_verdict_changes_and_at_deadlines(
         steps: list[tuple[int, bool | None, bool | None]], on_s: float, off_s: float) -> None:
-    """The tuning study calls the debounce only on verdict changes and at deadlines; that must
-    give what calling it at every judgement gives (idempotence between changes)."""
+    """A vectorised evaluation may call the debounce only where the verdict changes and at
+    deadlines; that must give what calling it at every judgement gives (idempotence)."""
     times = []
     t = 0
     for dt, _, _ in steps:

@@ -12,8 +12,8 @@ condition into the debounced condition, with its pending timer:
 
 Times are the clock the rule is judged by (event time for every rule but staleness). Calling
 :func:`debounce` again with the same verdict before the delay has passed changes nothing, so it
-may be called once per judgement or only where the verdict changes and at the deadline (the
-tuning study does the latter), with the same result.
+may be called once per judgement or only where the verdict changes and at the deadline (what a
+vectorised evaluation over a batch's arrays would do), with the same result.
 
 >>> hysteresis(105.0, 100.0, 0.05, above=True)
 (True, False)

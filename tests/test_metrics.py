@@ -20,7 +20,6 @@ from adapters.simulator import PlantConfig, SimulatorAdapter
 from alarm_fixtures import UNIT_NM_PER_PA, healthy, iso, post
 from conftest import DRIVE_JSON
 from core.channels import NAMES
-from service.alarms.rules import BAND_Z, DEFAULT_RULES
 from service.integrations.metrics import CHANNEL_METRICS
 from service.predictions import unit_result
 from service.runtime import Runtime
@@ -78,12 +77,14 @@ def test_feeder_state_matches_what_was_posted(client: TestClient, reader: dict[s
     expected = one(m, "plugwatch_expected_screw_torque_newton_meters", feeder_id=fid)
     assert expected == pytest.approx(k * UNIT_NM_PER_PA * pressure, rel=1e-9)
     assert expected == pytest.approx(k * prediction["torque_nm"]["total"], rel=1e-9)
-    half_high = max(BAND_Z * spread, DEFAULT_RULES["seizure_torque_above_model"].limit)
-    half_low = max(BAND_Z * spread, DEFAULT_RULES["blowback_torque_below_model"].limit)
+    # the band: the one the alarm rules use, as GET /v1/feeders/{id}/band reports it
+    band = client.get(f"/v1/feeders/{fid}/band", headers=reader).json()
+    assert band["k"] == k and band["spread"] == spread
     assert one(m, "plugwatch_screw_torque_band_high_newton_meters", feeder_id=fid) == \
-        pytest.approx(expected * (1 + half_high), rel=1e-9)
+        pytest.approx(expected * band["upper_ratio"], rel=1e-9) == band["upper_torque_nm"]
     assert one(m, "plugwatch_screw_torque_band_low_newton_meters", feeder_id=fid) == \
-        pytest.approx(expected * (1 - half_low), rel=1e-9)
+        pytest.approx(expected * band["lower_ratio"], rel=1e-9) == band["lower_torque_nm"]
+    assert band["lower_ratio"] < 1.0 < band["upper_ratio"]
     assert one(m, "plugwatch_screw_torque_expected_ratio", feeder_id=fid) == \
         pytest.approx(torque / expected, rel=1e-9)
     assert one(m, "plugwatch_screw_torque_load_ratio", feeder_id=fid) == \
@@ -217,13 +218,17 @@ def test_a_new_calibration_shows_at_the_next_scrape(client: TestClient, reader: 
                                                     admin: dict[str, str],
                                                     ingester: dict[str, str],
                                                     calibrated: dict[str, Any]) -> None:
-    """The scrape caches each feeder's model context; a new calibration must not be missed."""
+    """The scrape caches each feeder's alarm state; a new calibration must not be missed. A
+    calibration holds from its window's end in the readings' time, so a reading after the
+    window puts it in force."""
     fid = calibrated["id"]
+    post(client, ingester, fid, healthy(600, 605))
     before = one(scrape(client, reader), "plugwatch_calibration_factor_ratio", feeder_id=str(fid))
-    post(client, ingester, fid, healthy(600, 1200, factor=1.2))
+    post(client, ingester, fid, healthy(605, 1200, factor=1.2))
     r = client.post(f"/v1/feeders/{fid}/calibration", headers=admin,
-                    json={"start": iso(600), "end": iso(1200)})
+                    json={"start": iso(605), "end": iso(1200)})
     assert r.status_code == 201, r.text
+    post(client, ingester, fid, healthy(1200, 1205, factor=1.2))
     after = one(scrape(client, reader), "plugwatch_calibration_factor_ratio", feeder_id=str(fid))
     assert before == calibrated["calibration"]["k"]
     assert after == r.json()["k"] == pytest.approx(1.2 * before, rel=0.02)

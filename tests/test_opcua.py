@@ -214,6 +214,7 @@ def test_browse_read_subscribe_alarm_and_acknowledge(client: TestClient, runtime
     assert seen["acked"] is True and seen["latency"] < 5.0
     journal = client.get("/v1/alarms/journal", headers=reader,
                          params={"feeder_id": fid, "rule": "seizure_torque_high_high"}).json()
-    last = journal[-1]
-    assert (last["event"], last["message"]) == ("acknowledged", "seen on the SCADA")
-    assert last["actor"].startswith("key:test#")
+    acked, noted = journal[-2:]  # the REST action's entries: the acknowledgement, its comment
+    assert (acked["event"], noted["event"], noted["message"]) == \
+        ("acknowledged", "comment", "seen on the SCADA")
+    assert acked["actor"] == noted["actor"] and acked["actor"].startswith("key:test#")

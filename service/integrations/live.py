@@ -8,9 +8,7 @@ alarm rules never disagree about what "expected torque" means.
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
-from collections.abc import Hashable
 from dataclasses import dataclass
 
 from sqlalchemy import Connection, select, text
@@ -18,12 +16,10 @@ from sqlalchemy.orm import Session
 
 from core.channels import BY_CODE, CHANNELS
 from service.alarms import lifecycle
-from service.alarms.engine import feeder_context
-from service.alarms.rules import Evaluator, FeederContext, Snapshot, half_band
-from service.tables import AlarmRow, FeederRow, JournalRow
-
-UPPER_BAND_RULE = "seizure_torque_above_model"
-LOWER_BAND_RULE = "blowback_torque_below_model"
+from service.alarms.engine import contexts, load_evaluator
+from service.alarms.evaluator import Evaluator
+from service.alarms.rules import FeederContext, Snapshot
+from service.tables import AlarmRow, FeederRow, JournalRow, RuleStateRow
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,65 +144,45 @@ def live_states(session: Session, at_us: int) -> list[FeederLive]:
     for row in session.scalars(select(AlarmRow).order_by(AlarmRow.feeder_id, AlarmRow.rule)):
         alarms[row.feeder_id].append(AlarmState(row.rule, row.state, row.active, row.priority,
                                                 row.changed_us))
-    versions = context_versions(conn, at_us)
-    return [feeder_live(feeder, cached_context(session, feeder, versions, at_us),
+    states = {row.feeder_id: row for row in session.scalars(select(RuleStateRow))}
+    return [feeder_live(feeder, contexts(session, feeder, at_us, at_us)[-1][1],
+                        cached_evaluator(session, states.get(feeder.id)),
                         latest.get(feeder.id, {}), alarms[feeder.id], at_us)
             for feeder in session.scalars(select(FeederRow).order_by(FeederRow.id))]
 
 
-_CONTEXTS: dict[tuple[str, int], tuple[Hashable, FeederContext]] = {}
-"""(database, feeder id) → (what the context was computed from, the context)"""
+_EVALUATORS: dict[tuple[str, int], tuple[int, Evaluator]] = {}
+"""(database, feeder id) → (the rule state's ``updated_us``, its evaluator)"""
 
 
-def context_versions(conn: Connection, at_us: int) -> dict[int, Hashable]:
-    """Per feeder, a fingerprint of everything :func:`feeder_context` reads besides the feeder
-    row: its started feedstock assignments, its calibrations, and the feedstocks. Three small
-    aggregate queries for the plant instead of three queries per feeder."""
-    assigned = {r[0]: tuple(r[1:]) for r in conn.execute(text(
-        "SELECT feeder_id, count(*), max(id), max(start_us) FROM feedstock_assignments "
-        "WHERE start_us <= :at GROUP BY feeder_id"), {"at": at_us})}
-    calibrated = {r[0]: tuple(r[1:]) for r in conn.execute(text(
-        "SELECT feeder_id, count(*), max(id), max(created_us) FROM calibrations "
-        "GROUP BY feeder_id"))}
-    feedstocks = tuple(tuple(r) for r in conn.execute(text(
-        "SELECT id, wall_friction_angle_deg, internal_friction_angle_deg, walker_case, "
-        "walker_shaft FROM feedstocks ORDER BY id")))
-    return {fid: (assigned.get(fid), calibrated.get(fid), feedstocks)
-            for fid in set(assigned) | set(calibrated)}
-
-
-def cached_context(session: Session, feeder: FeederRow, versions: dict[int, Hashable],
-                   at_us: int) -> FeederContext:
-    """The alarm engine's :func:`feeder_context`, recomputed only when its inputs changed."""
-    key = (feeder.created_us, json.dumps([feeder.geometry, feeder.bands], sort_keys=True),
-           feeder.motor_rated_torque_nm, feeder.gear_ratio, feeder.drive_efficiency,
-           feeder.rated_screw_speed_rad_s, feeder.trailing_flight, feeder.max_plug_pressure_pa,
-           versions.get(feeder.id))
-    slot = (session.get_bind().engine.url.render_as_string(), feeder.id)
-    cached = _CONTEXTS.get(slot)
-    if cached is not None and cached[0] == key:
+def cached_evaluator(session: Session, row: RuleStateRow | None) -> Evaluator:
+    """The alarm engine's evaluator for a feeder (its calibration, band and latest readings),
+    parsed again only when the engine has written the state since."""
+    if row is None:
+        return Evaluator()
+    slot = (session.get_bind().engine.url.render_as_string(), row.feeder_id)
+    cached = _EVALUATORS.get(slot)
+    if cached is not None and cached[0] == row.updated_us:
         return cached[1]
-    ctx = feeder_context(session, feeder, at_us)
-    _CONTEXTS[slot] = (key, ctx)
-    return ctx
+    evaluator = load_evaluator(row)
+    _EVALUATORS[slot] = (row.updated_us, evaluator)
+    return evaluator
 
 
-def feeder_live(feeder: FeederRow, ctx: FeederContext, channels: dict[str, ChannelValue],
-                alarms: list[AlarmState], at_us: int) -> FeederLive:
-    snap = _snapshot(ctx, channels)
+def feeder_live(feeder: FeederRow, ctx: FeederContext, evaluator: Evaluator,
+                channels: dict[str, ChannelValue], alarms: list[AlarmState],
+                at_us: int) -> FeederLive:
+    """The alarm rules' own derived quantities (:class:`Snapshot`) for the engine's state."""
+    snap = Snapshot.of(evaluator, ctx)
     low = high = None
-    if snap.expected_nm is not None:
-        low = snap.expected_nm * (1 - half_band(ctx, LOWER_BAND_RULE))
-        high = snap.expected_nm * (1 + half_band(ctx, UPPER_BAND_RULE))
+    if snap.expected_nm is not None and snap.band is not None:
+        low, high = snap.expected_nm * snap.band.lower, snap.expected_nm * snap.band.upper
+    calibration = evaluator.calibration
     return FeederLive(feeder.id, feeder.name, at_us, channels, ctx.rated_torque_nm,
                       ctx.rated_speed_rad_s, ctx.max_plug_pressure_pa, snap.expected_nm, low,
-                      high, snap.peak_pa, snap.inferred_pa, ctx.k, ctx.spread, tuple(alarms))
-
-
-def _snapshot(ctx: FeederContext, channels: dict[str, ChannelValue]) -> Snapshot:
-    """The alarm rules' derived quantities for these latest values."""
-    evaluator = Evaluator(last={name: (p.ts_us, p.value) for name, p in channels.items()})
-    return Snapshot.of(evaluator, ctx)
+                      high, snap.peak_pa, snap.inferred_pa,
+                      calibration.k if calibration else None,
+                      calibration.spread if calibration else None, tuple(alarms))
 
 
 def journal_after(session: Session, after_id: int, limit: int = 500) -> list[JournalRow]:

@@ -43,7 +43,7 @@ RULE_BITS: tuple[str, ...] = (
     "seizure_torque_high", "seizure_torque_high_high", "seizure_plug_pressure",
     "seizure_torque_above_model", "blowback_plug_loose", "blowback_torque_below_model",
     "blowback_blown_plug", "dq_flatline_screw_torque_nm", "dq_flatline_reactor_pressure_pa",
-    "dq_stale_screw_torque_nm", "dq_stale_reactor_pressure_pa",
+    "dq_stale_screw_torque_nm", "dq_stale_reactor_pressure_pa", "dq_alarms_not_evaluated",
 )
 """Alarm bit i of the rule words is rule i: part of the PLC's contract, so a new rule takes the
 next free bit and a retired rule's bit stays reserved"""

@@ -27,9 +27,11 @@ from service.webhooks.signing import generate_secret
 
 
 def webhook_public(row: SubscriptionRow) -> WebhookPublic:
+    # stored filters are shown as stored (one saved before rules were checked still shows)
     return WebhookPublic(id=row.id, url=row.url, format=row.format,
-                         filters=Filters.model_validate(row.filters or {}), enabled=row.enabled,
-                         disabled_reason=row.disabled_reason, created_at=from_us(row.created_us))
+                         filters=Filters.model_construct(**(row.filters or {})),
+                         enabled=row.enabled, disabled_reason=row.disabled_reason,
+                         created_at=from_us(row.created_us))
 
 
 def get_subscription(session: Session, webhook_id: int) -> SubscriptionRow:

@@ -106,7 +106,7 @@ def test_webhook_filters_refuse_unknown_rules_priorities_and_bad_ids(
     assert set(got) == {"body.filters.rules[1]", "body.filters.priorities[0]",
                         "body.filters.feeder_ids[1]"}
     assert got["body.filters.rules[1]"].startswith(
-        "Value error, unknown rule 'seizure_torque_above_modle'; known: seizure_torque_high")
+        "unknown rule 'seizure_torque_above_modle'; known: seizure_torque_high")
     good = client.post("/v1/webhooks", headers=admin, json={
         "url": url, "filters": {"feeder_ids": [feeder["id"]], "rules": ["seizure_torque_high"]}})
     assert good.status_code == 201, good.text

@@ -166,29 +166,33 @@ def test_a_timed_shelve_needs_its_duration(client: TestClient, admin: dict[str, 
 
 
 def test_comments_are_separate_from_acknowledging(client: TestClient, reader: dict[str, str],
+                                                  operator: dict[str, str],
                                                   raised: int) -> None:
     before = alarm(client, reader, raised)
-    made = client.post(f"/v1/alarms/{raised}/{RULE}/comments", headers=reader,
+    assert client.post(f"/v1/alarms/{raised}/{RULE}/comments", headers=reader,
+                       json={"text": "a dashboard"}).status_code == 403
+    made = client.post(f"/v1/alarms/{raised}/{RULE}/comments", headers=operator,
                        json={"text": "checking the chute"})
     assert made.status_code == 201, made.text
     assert (made.json()["event"], made.json()["message"]) == ("comment", "checking the chute")
     assert made.json()["actor"].startswith("key:")
     after = alarm(client, reader, raised)
     assert (after["state"], after["message"]) == (before["state"], before["message"])
-    acked = client.post(f"/v1/alarms/{raised}/{RULE}/acknowledge", headers=reader,
+    acked = client.post(f"/v1/alarms/{raised}/{RULE}/acknowledge", headers=operator,
                         json={"comment": "feed reduced"}).json()
     assert (acked["state"], acked["message"]) == ("acknowledged", before["message"])
     notes = client.get(f"/v1/alarms/{raised}/{RULE}/comments", headers=reader).json()
     assert [n["message"] for n in notes] == ["checking the chute", "feed reduced"]
-    assert client.post(f"/v1/alarms/{raised}/no_such_rule/comments", headers=reader,
+    assert client.post(f"/v1/alarms/{raised}/no_such_rule/comments", headers=operator,
                        json={"text": "x"}).status_code == 404
-    assert client.post(f"/v1/alarms/{raised}/{RULE}/comments", headers=reader,
+    assert client.post(f"/v1/alarms/{raised}/{RULE}/comments", headers=operator,
                        json={"text": ""}).status_code == 422
 
 
 def test_re_alarm_is_judged_by_the_wall_clock_and_stamped_when_due(
-        client: TestClient, reader: dict[str, str], raised: int, db_url: str) -> None:
-    acked = client.post(f"/v1/alarms/{raised}/{RULE}/acknowledge", headers=reader).json()
+        client: TestClient, reader: dict[str, str], operator: dict[str, str], raised: int,
+        db_url: str) -> None:
+    acked = client.post(f"/v1/alarms/{raised}/{RULE}/acknowledge", headers=operator).json()
     acked_us = to_us(datetime.fromisoformat(acked["acknowledged"]))
     re_alarm_us = 1800 * 1_000_000
     tick(db_url, acked_us + re_alarm_us - 1_000_000)

@@ -136,7 +136,7 @@ def test_operate_scope_acknowledges_and_shelves_a_read_key_does_not(
         operator: dict[str, str], ingester: dict[str, str], calibrated: dict[str, Any],
         settings: Settings) -> None:
     fid, rule = calibrated["id"], "seizure_torque_above_model"
-    post(client, ingester, fid, healthy(600, 660, factor=1.4))
+    post(client, ingester, fid, healthy(600, 660, factor=2.0))  # beyond the provisional band
     url = f"/v1/alarms/{fid}/{rule}"
     shelve = {"reason": "sensor swap", "duration_s": 60}
     assert client.post(f"{url}/acknowledge", headers=reader).status_code == 403
@@ -158,4 +158,4 @@ def test_operate_scope_acknowledges_and_shelves_a_read_key_does_not(
         "rule": rule, "start": "2000-01-01T00:00:00Z"}).json()
     acted = [(e["event"], e["actor"]) for e in entries if e["actor"] != "engine"]
     assert acted == [(event, f"key:test#{key_id}")
-                     for event in ("acknowledged", "shelved", "unshelved")]
+                     for event in ("acknowledged", "comment", "shelved", "unshelved")]

@@ -83,7 +83,7 @@ def test_the_api_refuses_a_dbc_outside_the_directory(db_url: str, tmp_path: Path
         bad = client.patch(url, headers=admin, json={"adapters": [
             {"type": "can", "config": {**base, "dbc": "/etc/passwd"}}]})
         assert bad.status_code == 422
-        assert bad.json()["detail"][0]["field"] == "body.adapters[0].config"
+        assert bad.json()["detail"][0]["field"] == "body.adapters[0].config.dbc"
         assert "must lie in the DBC directory" in bad.json()["detail"][0]["reason"]
         ok = client.patch(url, headers=admin, json={"adapters": [
             {"type": "can", "config": {**base, "dbc": "plant.dbc"}}]})

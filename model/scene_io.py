@@ -1,55 +1,70 @@
-"""The scene JSON format (SI units, extra fields allowed) and its conversion to model objects.
+"""The scene JSON format (SI units, strict) and its conversion to model objects.
 
 Pydantic checks the shape and types; the model's dataclasses check the physics. Both report
 the same dotted field path, e.g. ``geometry.nodes[2].x_m: must be greater than ...``.
 
->>> scene = scene_from_dict({
+The format is strict: a field no schema knows (a misspelling such as ``walkr_case``) is an
+error naming its path, not a silently ignored extra; numbers must be JSON numbers (integers
+are accepted where a float is expected; strings and booleans are not); ``trailing_flight`` must
+be a JSON boolean.
+
+>>> doc = {
 ...     "geometry": {"nodes": [{"x_m": 0, "case_radius_m": 0.038, "shaft_radius_m": 0.016},
 ...                            {"x_m": 0.5, "case_radius_m": 0.038, "shaft_radius_m": 0.016}],
 ...                  "hopper_end_m": 0.1, "flight_end_m": 0.3, "pitch_m": 0.0508,
 ...                  "flight_thickness_m": 0.0064},
 ...     "feedstock": {"wall_friction_angle_deg": 21.8, "internal_friction_angle_deg": 50},
-...     "backpressure_pa": 273000})
+...     "backpressure_pa": 273000}
+>>> scene = scene_from_dict(doc)
 >>> scene.trailing_flight, scene.feedstock.walker_case
 (True, 1.0)
 >>> scene_from_dict({"geometry": {}})
 Traceback (most recent call last):
 ...
 model.errors.ModelInputError: geometry.nodes: field required
+>>> scene_from_dict({**doc, "feedstock": {**doc["feedstock"], "walkr_case": 2.0}})
+Traceback (most recent call last):
+...
+model.errors.ModelInputError: feedstock.walkr_case: extra inputs are not permitted
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError
 
 from model.chain import Scene
 from model.errors import ModelInputError
 from model.feedstock import Feedstock
 from model.geometry import Geometry, Node
 
+Number = Annotated[float, Strict()]
+"""A JSON number: a float, or an int (widened); never a string or a boolean"""
+Flag = Annotated[bool, Strict()]
+"""A JSON boolean"""
+
 
 class _Schema(BaseModel):
-    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class NodeIn(_Schema):
     """One profile node."""
 
-    x_m: float = Field(description="Axial position from the hopper inlet [m]")
-    case_radius_m: float = Field(description="Case inner radius [m]")
-    shaft_radius_m: float = Field(description="Shaft radius [m]")
+    x_m: Number = Field(description="Axial position from the hopper inlet [m]")
+    case_radius_m: Number = Field(description="Case inner radius [m]")
+    shaft_radius_m: Number = Field(description="Shaft radius [m]")
 
 
 class GeometryIn(_Schema):
     """Feeder geometry."""
 
     nodes: list[NodeIn] = Field(description="Profile nodes, x strictly increasing")
-    hopper_end_m: float = Field(description="End of the open hopper [m]")
-    flight_end_m: float = Field(description="End of the flights, start of the plug [m]")
-    pitch_m: float | list[float] = Field(description="Screw pitch, constant or per node [m]")
-    flight_thickness_m: float = Field(description="Flight thickness [m]")
+    hopper_end_m: Number = Field(description="End of the open hopper [m]")
+    flight_end_m: Number = Field(description="End of the flights, start of the plug [m]")
+    pitch_m: Number | list[Number] = Field(description="Screw pitch, constant or per node [m]")
+    flight_thickness_m: Number = Field(description="Flight thickness [m]")
 
     def to_model(self) -> Geometry:
         pitch = self.pitch_m if isinstance(self.pitch_m, float) else tuple(self.pitch_m)
@@ -60,10 +75,10 @@ class GeometryIn(_Schema):
 class FeedstockIn(_Schema):
     """Bulk material."""
 
-    wall_friction_angle_deg: float = Field(description="Wall friction angle φ_w [deg]")
-    internal_friction_angle_deg: float = Field(description="Internal friction angle φ_i [deg]")
-    walker_case: float = Field(1.0, description="Walker distribution factor at the case [-]")
-    walker_shaft: float = Field(1.0, description="Walker distribution factor at the shaft [-]")
+    wall_friction_angle_deg: Number = Field(description="Wall friction angle φ_w [deg]")
+    internal_friction_angle_deg: Number = Field(description="Internal friction angle φ_i [deg]")
+    walker_case: Number = Field(1.0, description="Walker distribution factor at the case [-]")
+    walker_shaft: Number = Field(1.0, description="Walker distribution factor at the shaft [-]")
     name: str = Field("feedstock", description="Name")
 
     def to_model(self) -> Feedstock:
@@ -76,9 +91,9 @@ class SceneIn(_Schema):
 
     geometry: GeometryIn
     feedstock: FeedstockIn
-    backpressure_pa: float = Field(description="Backpressure at the plug outlet [Pa]")
-    trailing_flight: bool = Field(True, description="Thesis model (True) or Fig. 7.12 (False)")
-    screw_speed_rad_s: float | None = Field(None, description="Screw speed for power [rad/s]")
+    backpressure_pa: Number = Field(description="Backpressure at the plug outlet [Pa]")
+    trailing_flight: Flag = Field(True, description="Thesis model (True) or Fig. 7.12 (False)")
+    screw_speed_rad_s: Number | None = Field(None, description="Screw speed for power [rad/s]")
 
     def to_model(self) -> Scene:
         return Scene(self.geometry.to_model(), self.feedstock.to_model(), self.backpressure_pa,
@@ -97,13 +112,29 @@ def field_path(loc: tuple[int | str, ...]) -> str:
     return path
 
 
+_UNION_TAGS = ("float", "list[float]", "function-after")
+"""Branch names pydantic puts into the location of a union member's error"""
+
+
+def _location(detail: Any) -> tuple[int | str, ...]:
+    return tuple(p for p in detail["loc"] if not (isinstance(p, str) and p in _UNION_TAGS))
+
+
 def first_error(error: ValidationError) -> ModelInputError:
-    """The first pydantic error as a :class:`ModelInputError` (union branches collapsed)."""
-    detail = error.errors()[0]
-    loc = tuple(p for p in detail["loc"] if not (isinstance(p, str) and p in
-                                                  ("float", "list[float]", "function-after")))
+    """The first pydantic error as a :class:`ModelInputError` (union branches collapsed).
+
+    When the first error is one branch of a union (``pitch_m`` is a number *or* a list), the
+    deepest error under the same field wins, so ``[0.05, true]`` is reported at
+    ``geometry.pitch_m[1]`` rather than as "not a number" at ``geometry.pitch_m``.
+    """
+    details = error.errors()
+    first = _location(details[0])
+    detail = details[0]
+    if first:
+        detail = max((d for d in details if _location(d)[:len(first)] == first),
+                     key=lambda d: len(_location(d)))
     message = detail["msg"][0].lower() + detail["msg"][1:]
-    return ModelInputError(field_path(loc) or "scene", message)
+    return ModelInputError(field_path(_location(detail)) or "scene", message)
 
 
 def scene_from_dict(data: Any) -> Scene:

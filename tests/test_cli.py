@@ -22,7 +22,6 @@ DEMO_JSON = {
     "feedstock": {"wall_friction_angle_deg": 21.8, "internal_friction_angle_deg": 50.0,
                   "walker_case": 1.0, "walker_shaft": 1.0},
     "backpressure_pa": 273000, "trailing_flight": True, "screw_speed_rad_s": 5.0,
-    "comment": "extra fields are allowed",
 }
 
 

@@ -5,8 +5,9 @@ geometry: a 76.2 mm (3") bore with a 31.8 mm (1.25") shaft through the hopper an
 a compression throat converging over the last 80 mm of flights, and a straight 170 mm plug whose
 outlet annulus (≈ 1080 mm²) matches the ≈ 1000 mm² the thesis' force-to-pressure pairing implies
 (MODEL_NOTES.md). Screw: 2" pitch (the thesis' base pitch), 6.4 mm flights. Feedstock: the DEM
-corn stover (μ_pb = 0.4 → φ_w = 21.8°, μ_pp = 0.5 → φ_i = 50°) at the 273 kPa mean backpressure
-of Table 7.3 and the DEM's 5 rad/s.
+corn stover (μ_pb = 0.4 → φ_w = 21.8° by Eq. 81; μ_pp = 0.5 → φ_i = 50°, the Ketterhagen point
+inferred from Table 7.3 and §7.1, see :data:`model.feedstock.KETTERHAGEN_PHI_I_DEG`) at the
+273 kPa mean backpressure of Table 7.3 and the DEM's 5 rad/s.
 """
 
 from __future__ import annotations

@@ -97,19 +97,39 @@ def taper_coefficients(
     return taper_from_mohr(*mohr_angles(phi_w_rad, phi_i_rad), alpha_rad)
 
 
-# Ketterhagen et al. (2009), upper (non-rotating sphere) curve of thesis Fig. 6.5, as the thesis
-# reads it: μ_pp 0.5 → 50° (Table 7.3) and μ_pp 0.7 → 60° (Table 7.1; Table 7.2 reads 65° for the
-# same μ_pp). The figure itself is not in the text, so the table is the straight line through
-# those two anchors, limited to the thesis' DEM range μ_pp 0.25-0.75 (37.5°-62.5°).
 KETTERHAGEN_MU_PP = (0.25, 0.5, 0.7, 0.75)
+"""DEM particle–particle friction coefficients μ_pp of the Ketterhagen table [-]"""
 KETTERHAGEN_PHI_I_DEG = (37.5, 50.0, 60.0, 62.5)
+"""Internal friction angle φ_i for each μ_pp [deg].
+
+Ketterhagen et al. (2009), upper (non-rotating sphere) curve of thesis Fig. 6.5. The figure is
+not in the text and the thesis never prints a μ_pp → φ_i pair, so **no point of this table is
+stated by the thesis**; each rests on the text as follows.
+
+* μ_pp 0.5 → 50°, *inferred*. Table 7.3 gives φ_i = 0.873 rad "(50 degrees)" for the screw
+  simulation, and §7.1 says only that "the DEM simulations use a particle-particle coefficient
+  of friction, which corresponds roughly to a 50° internal angle of friction", without naming
+  the coefficient. 0.5 is read as that coefficient because it is the base value of the screw
+  runs (Table 4.2 varies μ_pp over 0.25, 0.5, 0.75 around "the base value").
+* μ_pp 0.7 → 60°, *inferred*. Table 7.1 gives φ_i = 1.047 rad (60°), "chosen using
+  Figure 6.5", for the straight plug simulation, whose μ_pp is 0.7 (Table 4.3). The same
+  μ_pp 0.7 of the converging plug simulation (Table 4.4) is given φ_i = 1.134 rad (65°) in
+  Table 7.2, so the thesis reads its own figure two ways; the table keeps Table 7.1's 60°.
+* μ_pp 0.25 → 37.5° and 0.75 → 62.5°, *extrapolated*: the straight line through the two
+  inferred points (50° per unit μ_pp), carried to the ends of the DEM range of Table 4.2. The
+  corners of the 27-case sweep (:mod:`model.sweep`) rest on them; with Table 7.2's 65° instead
+  of 60° the same line would give 31.25° and 68.75°.
+
+MODEL_NOTES.md reads the figure the same way (μ_pp 0.5 ≈ 50°, 0.7 ≈ 60–65°).
+"""
 
 
 def internal_friction_from_dem_deg(mu_pp: float) -> float:
     """Internal friction angle [deg] for a DEM particle-particle friction coefficient μ_pp [-].
 
-    Linear interpolation in the Ketterhagen table above (thesis Fig. 6.5), valid for
-    0.25 ≤ μ_pp ≤ 0.75.
+    Linear interpolation in :data:`KETTERHAGEN_PHI_I_DEG` (thesis Fig. 6.5, whose curve is not
+    in the text: the table's points are inferred from Tables 7.1 and 7.3 and extrapolated, see
+    there), valid for 0.25 ≤ μ_pp ≤ 0.75.
 
     >>> internal_friction_from_dem_deg(0.5)
     50.0
@@ -158,7 +178,8 @@ class Feedstock:
     def from_dem(cls, mu_pb: float, mu_pp: float, name: str = "DEM material") -> Feedstock:
         """Build a feedstock from DEM friction coefficients.
 
-        φ_w = atan μ_pb (Eq. 81); φ_i from μ_pp by the Ketterhagen table (Fig. 6.5).
+        φ_w = atan μ_pb (Eq. 81); φ_i from μ_pp by the Ketterhagen table (Fig. 6.5, read as
+        :data:`KETTERHAGEN_PHI_I_DEG` explains: inferred, not stated by the thesis).
 
         >>> fs = Feedstock.from_dem(mu_pb=0.4, mu_pp=0.5)
         >>> round(fs.wall_friction_angle_deg, 2), fs.internal_friction_angle_deg

@@ -2,7 +2,9 @@
 
 The DEM runs set outlet forces of 250, 500 and 1000 N (≈ 250, 500, 1000 kPa on the ≈ 1000 mm²
 outlet), pitches of 1.5" and 2" and a third the text does not give (taken here as 2.5", evenly
-spaced), and μ_pp of 0.25, 0.5 and 0.75 (φ_i by the Ketterhagen table: 37.5°, 50°, 62.5°), with
+spaced), and μ_pp of 0.25, 0.5 and 0.75 (φ_i by the Ketterhagen table: 37.5°, 50°, 62.5°; 50° is
+inferred from Table 7.3, the two corners are extrapolated, see
+:data:`model.feedstock.KETTERHAGEN_PHI_I_DEG`), with
 μ_pb = 0.4 (φ_w = 21.8°). The geometry is the demo feeder's, with the pitch changed.
 
 >>> rows = thesis_sweep()

@@ -45,11 +45,21 @@ def test_rough_wall_is_capped_at_internal_friction() -> None:
 
 
 def test_from_dem_uses_eq_81_and_the_table() -> None:
-    """Eq. 81: φ_w = atan μ_pb; Fig. 6.5 anchor μ_pp 0.5 → 50° (Table 7.3 text)."""
+    """Eq. 81: φ_w = atan μ_pb; the Ketterhagen points inferred from the thesis: μ_pp 0.5 → 50°
+    (Table 7.3 and §7.1 with Table 4.2's base μ_pp) and 0.7 → 60° (Table 7.1 with Table 4.3)."""
     fs = Feedstock.from_dem(mu_pb=0.4, mu_pp=0.5)
     assert fs.wall_friction_angle_deg == pytest.approx(math.degrees(math.atan(0.4)), rel=1e-15)
     assert fs.internal_friction_angle_deg == 50.0
     assert internal_friction_from_dem_deg(0.7) == 60.0  # Table 7.1's 1.047 rad
+
+
+def test_the_extrapolated_corners_lie_on_the_line_through_the_inferred_points() -> None:
+    """μ_pp 0.25 and 0.75 are not in the thesis: they extend the line through (0.5, 50°) and
+    (0.7, 60°), i.e. 50° per unit μ_pp; exact in binary for these values."""
+    slope = (60.0 - 50.0) / (0.7 - 0.5)
+    for mu_pp in (0.25, 0.75):
+        assert internal_friction_from_dem_deg(mu_pp) == pytest.approx(
+            50.0 + slope * (mu_pp - 0.5), rel=1e-12)
 
 
 @pytest.mark.parametrize("mu_pp", [0.1, 0.9, float("nan")])

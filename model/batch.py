@@ -15,27 +15,19 @@ True
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from model.chain import EXTREME_GROWTH_RATIO, compile_geometry, feedstock_terms
-from model.errors import ModelInputError, ModelRangeError, ModelWarning, WarningCode
+from model.assembly import compile_geometry, solve
+from model.diagnostics import warning_bit
+from model.errors import ModelInputError
 from model.geometry import Geometry
-from model.plug import LN_PRESSURE_LIMIT, PlugSolution, solve_plug_closed_form
 
 Array = npt.NDArray[np.float64]
 
-
-def warning_bit(code: str) -> int:
-    """The bit of ``BatchResult.warning_flags`` that stands for a warning code.
-
-    >>> warning_bit(WarningCode.WALL_FRICTION_CAPPED)
-    1
-    """
-    return 1 << WarningCode.ALL.index(code)
+__all__ = ["BatchResult", "evaluate_batch", "warning_bit"]
 
 
 @dataclass(frozen=True)
@@ -64,7 +56,8 @@ class BatchResult:
 
     def has_warning(self, code: str) -> npt.NDArray[np.bool_]:
         """Which scenes carry the warning ``code``."""
-        return (self.warning_flags & warning_bit(code)) != 0
+        carried: npt.NDArray[np.bool_] = (self.warning_flags & warning_bit(code)) != 0
+        return carried
 
 
 def evaluate_batch(
@@ -96,29 +89,16 @@ def evaluate_batch(
     _check("walker_case", dc, dc > 0.0, "> 0")
     _check("walker_shaft", ds, ds > 0.0, "> 0")
     compiled = compile_geometry(geometry)
-    terms = feedstock_terms(compiled.plug, wall[:, None], internal[:, None], dc[:, None],
-                            ds[:, None])
-    solution = solve_plug_closed_form(compiled.plug, terms.a_c, terms.a_s)
-    ln_sigma = np.log(sigma, out=np.full_like(sigma, -np.inf), where=sigma > 0.0)
-    overflow = solution.ln_peak + ln_sigma > LN_PRESSURE_LIMIT
-    if overflow.any():
-        i = int(np.flatnonzero(overflow)[0])
-        raise ModelRangeError(f"peak_pressure_pa[{i}]", f"ln(peak/backpressure) = "
-                              f"{solution.ln_peak[i]:.4g}: the pressure overflows a float")
-    mu = terms.mu_w[:, 0]
-    ratio_fe = np.exp(solution.ln_flight_end)
-    k_t = 1.0 if trailing_flight else 0.0
-    screw = compiled.screw
-    x_peak = solution.x_peak_m if compiled.plug.count else np.full(sigma.size,
-                                                                   geometry.flight_end_m)
+    assembly = solve(compiled, wall, internal, dc, ds, sigma, trailing_flight)
+    plug = assembly.plug
     return BatchResult(
         backpressure_pa=sigma,
-        peak_pressure_pa=sigma * np.exp(solution.ln_peak),
-        peak_x_m=x_peak,
-        flight_end_pressure_pa=sigma * ratio_fe,
-        plug_torque_nm=sigma * 2.0 * np.pi * mu * solution.shaft_integral_m3,
-        screw_torque_nm=sigma * mu * ratio_fe * ((1.0 + k_t) * screw.leading_m3 + screw.shaft_m3),
-        warning_flags=_flags(compiled.warnings, wall > internal, solution),
+        peak_pressure_pa=sigma * np.exp(plug.ln_peak),
+        peak_x_m=np.asarray(plug.x_peak_m),
+        flight_end_pressure_pa=sigma * np.exp(plug.ln_flight_end),
+        plug_torque_nm=sigma * assembly.plug_shaft_nm_per_pa,
+        screw_torque_nm=sigma * assembly.screw_nm_per_pa,
+        warning_flags=compiled.warning_bits | assembly.scene_flags,
     )
 
 
@@ -127,20 +107,3 @@ def _check(field: str, values: Array, ok: npt.NDArray[np.bool_], rule: str) -> N
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise ModelInputError(f"{field}[{i}]", f"must be finite and {rule}, got {values[i]}")
-
-
-def _flags(geometry_warnings: tuple[ModelWarning, ...], capped: npt.NDArray[np.bool_],
-           solution: PlugSolution) -> npt.NDArray[np.int64]:
-    ln_peak, ln_fe = solution.ln_peak, solution.ln_flight_end
-    flags = np.zeros(ln_peak.size, dtype=np.int64)
-    for w in geometry_warnings:
-        flags |= warning_bit(w.code)
-    flags |= np.where(capped, warning_bit(WarningCode.WALL_FRICTION_CAPPED), 0)
-    falls = solution.falls_upstream.any(axis=1)
-    flags |= np.where(falls, warning_bit(WarningCode.PRESSURE_FALLS_UPSTREAM), 0)
-    if solution.ln_nodes.shape[1] > 1:
-        off_end = ln_peak > ln_fe + 1e-12 * np.maximum(1.0, np.abs(ln_peak))
-        flags |= np.where(off_end, warning_bit(WarningCode.PEAK_NOT_AT_FLIGHT_END), 0)
-    flags |= np.where(ln_peak > math.log(EXTREME_GROWTH_RATIO),
-                      warning_bit(WarningCode.EXTREME_GROWTH), 0)
-    return flags

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -18,6 +19,29 @@ import numpy.typing as npt
 from model.errors import ModelInputError
 
 FloatOrArray = float | npt.NDArray[np.float64]
+
+
+class _FloatMath:
+    """The numpy functions the formulas below use, for Python floats: one scene's Mohr circle
+    costs a few math calls instead of a few numpy ufunc calls on scalars (~3× slower)."""
+
+    sin = staticmethod(math.sin)
+    cos = staticmethod(math.cos)
+    tan = staticmethod(math.tan)
+    arcsin = staticmethod(math.asin)
+    log = staticmethod(math.log)
+    minimum = staticmethod(min)
+    maximum = staticmethod(max)
+
+
+def math_for(value: object, other: object = 0.0) -> Any:
+    """``math`` (as :class:`_FloatMath`) when both values are floats, else ``numpy``: the same
+    formula then serves one scene and a batch.
+
+    >>> math_for(0.5, 1.0) is np, math_for(np.array([0.5]), 1.0) is np
+    (False, True)
+    """
+    return _FloatMath if isinstance(value, float) and isinstance(other, float) else np
 
 
 def effective_wall_friction_rad(phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray) -> FloatOrArray:
@@ -31,7 +55,8 @@ def effective_wall_friction_rad(phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray
     >>> float(effective_wall_friction_rad(0.9, 0.8))
     0.8
     """
-    return np.minimum(phi_w_rad, phi_i_rad)
+    capped: FloatOrArray = math_for(phi_w_rad, phi_i_rad).minimum(phi_w_rad, phi_i_rad)
+    return capped
 
 
 def omega_rad(phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray) -> FloatOrArray:
@@ -43,29 +68,57 @@ def omega_rad(phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray) -> FloatOrArray:
     >>> round(float(omega_rad(0.291, 1.047)), 6)  # Table 7.1 inputs
     0.337716
     """
-    ratio = np.sin(phi_w_rad) / np.sin(phi_i_rad)
-    return np.arcsin(np.minimum(ratio, 1.0))
+    xp = math_for(phi_w_rad, phi_i_rad)
+    return _omega(xp, phi_w_rad, xp.sin(phi_i_rad))
 
 
-def mohr_angles(phi_w_rad: FloatOrArray,
-                phi_i_rad: FloatOrArray) -> tuple[FloatOrArray, FloatOrArray]:
-    """sin φ_i and ω − φ_w, the two quantities Eqs. 33, 57 and 58 are built from [-, rad]."""
-    return np.sin(phi_i_rad), omega_rad(phi_w_rad, phi_i_rad) - phi_w_rad
+def _omega(xp: Any, phi_w_rad: FloatOrArray, sin_phi_i: FloatOrArray) -> FloatOrArray:
+    omega: FloatOrArray = xp.arcsin(xp.minimum(xp.sin(phi_w_rad) / sin_phi_i, 1.0))
+    return omega
 
 
-def psi_from_mohr(sin_phi_i: FloatOrArray, omega_minus_phi_w: FloatOrArray,
-                  phi_w_rad: FloatOrArray) -> FloatOrArray:
-    """Eq. 33 from :func:`mohr_angles`' output [-]."""
-    sc = sin_phi_i * np.cos(omega_minus_phi_w)
-    return np.tan(phi_w_rad) * (1.0 - sc) / (1.0 + sc)
+class MohrTerms(NamedTuple):
+    """The Mohr-circle quantities Eqs. 33, 57 and 58 are built from (active failure at a wall).
+
+    Each field is a float (one scene) or an array with the batch shape.
+    """
+
+    sin_phi_i: FloatOrArray
+    """sin φ_i [-]"""
+    omega_minus_phi_w: FloatOrArray
+    """ω − φ_w, Eq. 28 [rad]"""
+    radial: FloatOrArray
+    """1 − sin φ_i cos(ω − φ_w): σ_rr/P at an axial wall (Eq. 29), σ_c/P on an inclined one
+    (Eq. 51) [-]"""
+    axial: FloatOrArray
+    """1 + sin φ_i cos(ω − φ_w): σ_zz/P at an axial wall (Eq. 30) [-]"""
+    shear: FloatOrArray
+    """sin φ_i sin(ω − φ_w): τ/P on an inclined wall (Eq. 52) [-]"""
+    tan_phi_w: FloatOrArray
+    """μ_w = tan φ_w: shear over normal stress at a slipping wall (Eq. 31) [-]"""
 
 
-def taper_from_mohr(sin_phi_i: FloatOrArray, omega_minus_phi_w: FloatOrArray,
+def mohr_terms(phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray) -> MohrTerms:
+    """:class:`MohrTerms` for effective wall friction angle φ_w and internal friction angle φ_i
+    [rad] (Eqs. 28-30, 51, 52)."""
+    xp = math_for(phi_w_rad, phi_i_rad)
+    sin_phi_i = xp.sin(phi_i_rad)
+    omega_minus_phi_w = _omega(xp, phi_w_rad, sin_phi_i) - phi_w_rad
+    sc = sin_phi_i * xp.cos(omega_minus_phi_w)
+    return MohrTerms(sin_phi_i, omega_minus_phi_w, 1.0 - sc, 1.0 + sc,
+                     sin_phi_i * xp.sin(omega_minus_phi_w), xp.tan(phi_w_rad))
+
+
+def psi_from_mohr(terms: MohrTerms) -> FloatOrArray:
+    """Eq. 33 from :func:`mohr_terms`' output: ψ_w = tan φ_w σ_rr/σ_zz [-]."""
+    return terms.tan_phi_w * terms.radial / terms.axial
+
+
+def taper_from_mohr(terms: MohrTerms,
                     alpha_rad: FloatOrArray) -> tuple[FloatOrArray, FloatOrArray]:
-    """Eqs. 57 and 58 from :func:`mohr_angles`' output [-]."""
-    denominator = 1.0 + sin_phi_i * np.cos(omega_minus_phi_w - 2.0 * alpha_rad)
-    return ((1.0 - sin_phi_i * np.cos(omega_minus_phi_w)) / denominator,
-            sin_phi_i * np.sin(omega_minus_phi_w) / denominator)
+    """Eqs. 57 and 58 from :func:`mohr_terms`' output (broadcast against α) [-]."""
+    denominator = 1.0 + terms.sin_phi_i * np.cos(terms.omega_minus_phi_w - 2.0 * alpha_rad)
+    return terms.radial / denominator, terms.shear / denominator
 
 
 def psi_w(phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray) -> FloatOrArray:
@@ -77,7 +130,7 @@ def psi_w(phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray) -> FloatOrArray:
     >>> round(float(psi_w(0.291, 1.047)), 6)  # Table 7.1 inputs
     0.021683
     """
-    return psi_from_mohr(*mohr_angles(phi_w_rad, phi_i_rad), phi_w_rad)
+    return psi_from_mohr(mohr_terms(phi_w_rad, phi_i_rad))
 
 
 def taper_coefficients(
@@ -94,7 +147,7 @@ def taper_coefficients(
     >>> bool(abs(b - psi_w(0.291, 1.047)) < 1e-15)
     True
     """
-    return taper_from_mohr(*mohr_angles(phi_w_rad, phi_i_rad), alpha_rad)
+    return taper_from_mohr(mohr_terms(phi_w_rad, phi_i_rad), alpha_rad)
 
 
 KETTERHAGEN_MU_PP = (0.25, 0.5, 0.7, 0.75)

@@ -118,6 +118,15 @@ class Geometry:
             object.__setattr__(self, "pitch_m", tuple(float(p) for p in self.pitch_m))
         _validate(self)
 
+    def __hash__(self) -> int:
+        # hashed on every evaluation (the compiled-geometry cache): computed once
+        found: int | None = self.__dict__.get("_hash")
+        if found is None:
+            found = self.__dict__["_hash"] = hash((self.nodes, self.hopper_end_m,
+                                                   self.flight_end_m, self.pitch_m,
+                                                   self.flight_thickness_m))
+        return found
+
     @property
     def outlet_m(self) -> float:
         """Axial position of the plug outlet, L [m]"""

@@ -123,12 +123,34 @@ class ModelResult:
     """Wall friction angle used, min(φ_w, φ_i) [deg]"""
     psi_w: float
     """Wall stress ratio ψ_w, Eq. 33 [-]"""
-    plug_pieces: tuple[PlugPiece, ...]
-    """Growth of the pressure on each plug piece, outlet first"""
+    plug_pieces_builder: Callable[[], tuple[PlugPiece, ...]] = field(repr=False, compare=False)
+    """Builds :attr:`plug_pieces` on first use"""
     profile_builder: Callable[[], Profile] = field(repr=False, compare=False)
     """Builds :attr:`profile` on first use (monitoring needs the totals far more often)"""
-    warnings: tuple[ModelWarning, ...] = field(default=())
-    """Conditions that limit trust in the numbers, each with a stable code"""
+    warnings_builder: Callable[[], tuple[ModelWarning, ...]] = field(repr=False, compare=False)
+    """Builds :attr:`warnings` on first use"""
+
+    @classmethod
+    def assembled(cls, **fields: Any) -> ModelResult:
+        """``ModelResult(**fields)`` without the frozen dataclass' per-field ``__setattr__``.
+
+        The model builds one result per evaluation, so this sits on the hot path (issue 11);
+        ``__init__`` only assigns the fields, so the object is the same. Every field must be
+        given.
+        """
+        result = cls.__new__(cls)
+        result.__dict__.update(fields)
+        return result
+
+    @cached_property
+    def plug_pieces(self) -> tuple[PlugPiece, ...]:
+        """Growth of the pressure on each plug piece, outlet first"""
+        return self.plug_pieces_builder()
+
+    @cached_property
+    def warnings(self) -> tuple[ModelWarning, ...]:
+        """Conditions that limit trust in the numbers, each with a stable code"""
+        return self.warnings_builder()
 
     @cached_property
     def profile(self) -> Profile:

@@ -8,6 +8,7 @@ Pure computation: no I/O, no logging. SI units inside; every field carries its u
 True
 """
 
+from model.assembly import SCREW_STARTS, ScrewStart
 from model.batch import BatchResult, evaluate_batch
 from model.chain import METHODS, Scene, compile_geometry, evaluate
 from model.demo import demo_feedstock, demo_geometry, demo_scene
@@ -28,6 +29,7 @@ from model.sweep import SweepRow, thesis_sweep
 
 __all__ = [
     "METHODS",
+    "SCREW_STARTS",
     "BatchResult",
     "Feedstock",
     "Geometry",
@@ -43,6 +45,7 @@ __all__ = [
     "PlugPiece",
     "Profile",
     "Scene",
+    "ScrewStart",
     "SweepRow",
     "TorqueBreakdown",
     "WarningCode",

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from model.assembly import compile_geometry, solve
+from model.assembly import ScrewStart, check_screw_start, compile_geometry, solve
 from model.diagnostics import warning_bit
 from model.errors import ModelInputError
 from model.geometry import Geometry
@@ -48,6 +48,8 @@ class BatchResult:
     """Screw-section torque, all faces [N·m]"""
     warning_flags: npt.NDArray[np.int64]
     """Bitmask of warning codes per scene (see :func:`warning_bit`)"""
+    screw_start: str = "flight_end"
+    """Which pressure the screw section started from (``flight_end`` or ``peak``)"""
 
     @property
     def total_torque_nm(self) -> Array:
@@ -68,11 +70,13 @@ def evaluate_batch(
     walker_case: npt.ArrayLike = 1.0,
     walker_shaft: npt.ArrayLike = 1.0,
     trailing_flight: bool = True,
+    screw_start: ScrewStart = "flight_end",
 ) -> BatchResult:
     """Evaluate the closed-form model for arrays of backpressures [Pa] and feedstock properties
     (friction angles [deg], Walker factors [-]) over one geometry.
 
-    Inputs broadcast to a common 1-D shape. A bad element raises
+    ``trailing_flight`` and ``screw_start`` are :class:`~model.chain.Scene`'s options, for every
+    scene of the batch. Inputs broadcast to a common 1-D shape. A bad element raises
     :class:`~model.errors.ModelInputError` naming its index; a scene whose pressure would
     overflow raises :class:`~model.errors.ModelRangeError` naming its index.
     """
@@ -88,8 +92,9 @@ def evaluate_batch(
            "in (0, 90)")
     _check("walker_case", dc, dc > 0.0, "> 0")
     _check("walker_shaft", ds, ds > 0.0, "> 0")
+    start = check_screw_start(screw_start)
     compiled = compile_geometry(geometry)
-    assembly = solve(compiled, wall, internal, dc, ds, sigma, trailing_flight)
+    assembly = solve(compiled, wall, internal, dc, ds, sigma, trailing_flight, start)
     plug = assembly.plug
     return BatchResult(
         backpressure_pa=sigma,
@@ -99,6 +104,7 @@ def evaluate_batch(
         plug_torque_nm=sigma * assembly.plug_shaft_nm_per_pa,
         screw_torque_nm=sigma * assembly.screw_nm_per_pa,
         warning_flags=compiled.warning_bits | assembly.scene_flags,
+        screw_start=start,
     )
 
 

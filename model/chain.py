@@ -21,7 +21,9 @@ import numpy.typing as npt
 from model.assembly import (
     Assembly,
     CompiledGeometry,
+    ScrewStart,
     assemble,
+    check_screw_start,
     compile_geometry,
     feedstock_terms,
     scene_warnings,
@@ -34,7 +36,7 @@ from model.plug import OdeOptions, PlugKernel, solve_plug_ode
 from model.results import ModelResult, PerUnitBackpressure, PlugPiece, Profile, TorqueBreakdown
 from model.screw import screw_kernel_ode
 
-__all__ = ["METHODS", "Scene", "compile_geometry", "evaluate"]
+__all__ = ["METHODS", "Scene", "ScrewStart", "compile_geometry", "evaluate"]
 
 Array = npt.NDArray[np.float64]
 
@@ -63,6 +65,11 @@ class Scene:
     """Count the trailing flight (thesis model); False gives the modified model of Fig. 7.12"""
     screw_speed_rad_s: float | None = None
     """Screw speed for the power figure [rad/s]"""
+    screw_start: ScrewStart = "flight_end"
+    """The screw section's P_max (Eq. 63): ``flight_end``, σ̄ at the plug inlet, as
+    MODEL_NOTES.md fixes the reading (the default); or ``peak``, the largest plug pressure, as
+    the thesis' §5.1 words it ("uses the peak pressure of the system"). They differ only where
+    the plug pressure peaks away from the flight end (see :data:`model.assembly.SCREW_STARTS`)"""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "backpressure_pa",
@@ -70,6 +77,7 @@ class Scene:
         if self.screw_speed_rad_s is not None:
             object.__setattr__(self, "screw_speed_rad_s",
                                _non_negative("screw_speed_rad_s", self.screw_speed_rad_s))
+        check_screw_start(self.screw_start)
 
 
 def _non_negative(field: str, value: float) -> float:
@@ -102,7 +110,7 @@ def evaluate(scene: Scene, method: str = "closed_form",
     if method == "closed_form":
         assembly = solve(compiled, fs.wall_friction_angle_deg, fs.internal_friction_angle_deg,
                          fs.walker_case, fs.walker_shaft, scene.backpressure_pa,
-                         scene.trailing_flight)
+                         scene.trailing_flight, scene.screw_start)
         return _result(scene, compiled, assembly, method, None)
     options = ode or OdeOptions()
     exact = evaluate(scene)  # raises ModelRangeError before the solver can overflow
@@ -111,7 +119,7 @@ def evaluate(scene: Scene, method: str = "closed_form",
     solution, ln_plug = solve_plug_ode(compiled.plug, terms.a_c, float(terms.a_s), options,
                                        compiled.x_m[compiled.plug_index])
     assembly = assemble(terms, solution, screw_kernel_ode(scene.geometry, options),
-                        scene.trailing_flight, "flight_end")
+                        scene.trailing_flight, scene.screw_start)
     return _with_tolerance_check(_result(scene, compiled, assembly, method, ln_plug), exact,
                                  options)
 
@@ -149,7 +157,11 @@ def _result(scene: Scene, compiled: CompiledGeometry, assembly: Assembly, method
     fs = scene.feedstock
     return ModelResult.assembled(
         method=method, backpressure_pa=sigma, peak_pressure_pa=sigma * ratio_peak,
-        peak_x_m=float(plug.x_peak_m), flight_end_pressure_pa=sigma * ratio_fe, torque=torque,
+        peak_x_m=float(plug.x_peak_m), flight_end_pressure_pa=sigma * ratio_fe,
+        screw_start=assembly.screw_start,
+        screw_start_pressure_pa=sigma * (ratio_fe if assembly.screw_start == "flight_end"
+                                         else ratio_peak),
+        torque=torque,
         power_w=None if scene.screw_speed_rad_s is None
         else torque.total_nm * scene.screw_speed_rad_s,
         per_unit=PerUnitBackpressure(ratio_peak, ratio_fe, per_unit_torque),

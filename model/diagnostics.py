@@ -167,7 +167,7 @@ def _off_end(facts: WarningFacts) -> str:
         change = math.expm1(gap)
     return (f"the pressure peaks at x = {facts.peak_x_m:.4g} m, not at the end of the flights as "
             f"DEM shows; the screw section starts from {used}: starting from {other} would "
-            f"change the screw-section torque by {change:+.3%}")
+            f"change the screw-section torque by {100.0 * change:+.3g} %")
 
 
 def _extreme(facts: WarningFacts) -> str:

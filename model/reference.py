@@ -37,7 +37,7 @@ class ReferenceResult:
     plug_torque_nm: float
     """Plug torque, Eq. 66 integrated [N·m]"""
     screw_torque_nm: float
-    """Screw-section torque, Eq. 73 integrated [N·m]"""
+    """Screw-section torque, Eq. 73 integrated from the scene's screw start (Eq. 63) [N·m]"""
 
     @property
     def total_torque_nm(self) -> float:
@@ -134,6 +134,7 @@ def _evaluate(scene: Scene) -> ReferenceResult:
 
     screw_breaks = [lh, *[x for x in xs if lh < x < lf], lf]
     p_fe = sigma * mp.exp(ln_fe)
-    screw_torque = mu * p_fe * mp.quad(screw_dt_dx, screw_breaks)
+    p_max = p_fe if scene.screw_start == "flight_end" else sigma * mp.exp(ln_peak)
+    screw_torque = mu * p_max * mp.quad(screw_dt_dx, screw_breaks)
     return ReferenceResult(float(sigma * mp.exp(ln_peak)), float(p_fe), float(plug_torque),
                            float(screw_torque))

@@ -112,7 +112,12 @@ class ModelResult:
     peak_x_m: float
     """Where the peak sits [m]"""
     flight_end_pressure_pa: float
-    """Pressure at the end of the flights, P_max of Eq. 63 [Pa]"""
+    """Pressure at the end of the flights (the plug inlet) [Pa]"""
+    screw_start: str
+    """Which pressure the screw section started from: ``flight_end`` (MODEL_NOTES.md, the
+    default) or ``peak`` (thesis §5.1), see :data:`model.assembly.SCREW_STARTS`"""
+    screw_start_pressure_pa: float
+    """P_max of Eq. 63 as used: the flight-end or the peak pressure [Pa]"""
     torque: TorqueBreakdown
     """Screw torque by section and face [N·m]"""
     power_w: float | None
@@ -170,6 +175,8 @@ class ModelResult:
             "peak_pressure_pa": self.peak_pressure_pa,
             "peak_x_m": self.peak_x_m,
             "flight_end_pressure_pa": self.flight_end_pressure_pa,
+            "screw_start": self.screw_start,
+            "screw_start_pressure_pa": self.screw_start_pressure_pa,
             "torque_nm": {"plug": t.plug_nm, "screw": t.screw_nm, "total": t.total_nm},
             "torque_breakdown_nm": t.as_dict(),
             "power_w": self.power_w,

@@ -34,7 +34,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError
 
-from model.chain import Scene
+from model.chain import Scene, ScrewStart
 from model.errors import ModelInputError
 from model.feedstock import Feedstock
 from model.geometry import Geometry, Node
@@ -94,10 +94,13 @@ class SceneIn(_Schema):
     backpressure_pa: Number = Field(description="Backpressure at the plug outlet [Pa]")
     trailing_flight: Flag = Field(True, description="Thesis model (True) or Fig. 7.12 (False)")
     screw_speed_rad_s: Number | None = Field(None, description="Screw speed for power [rad/s]")
+    screw_start: ScrewStart = Field("flight_end", description="The screw section's P_max "
+                                    "(Eq. 63): flight_end (MODEL_NOTES, default) or peak "
+                                    "(thesis §5.1)")
 
     def to_model(self) -> Scene:
         return Scene(self.geometry.to_model(), self.feedstock.to_model(), self.backpressure_pa,
-                     self.trailing_flight, self.screw_speed_rad_s)
+                     self.trailing_flight, self.screw_speed_rad_s, self.screw_start)
 
 
 def field_path(loc: tuple[int | str, ...]) -> str:

@@ -18,22 +18,24 @@ from model import (
     evaluate,
     evaluate_batch,
 )
+from model.assembly import SCREW_STARTS, ScrewStart
 
 
 @settings(max_examples=60)
 @given(geometries(), st.lists(st.tuples(st.floats(1e3, 1e6), st.floats(5, 60), st.floats(25, 70),
                                         st.floats(0.6, 1.4)), min_size=1, max_size=8),
-       st.booleans())
+       st.booleans(), st.sampled_from(SCREW_STARTS))
 def test_batch_equals_single_evaluations(geometry: Geometry, cases: list[tuple[float, ...]],
-                                         trailing: bool) -> None:
-    """Same equations, same arithmetic order up to vectorisation: 1e-12 relative."""
+                                         trailing: bool, start: ScrewStart) -> None:
+    """Same functions, one scene or many (model/assembly.py): 1e-12 relative."""
     bp, wall, internal, dc = (np.array(c) for c in zip(*cases, strict=True))
     try:
-        batch = evaluate_batch(geometry, bp, wall, internal, dc, 1.0, trailing)
+        batch = evaluate_batch(geometry, bp, wall, internal, dc, 1.0, trailing, start)
     except ModelRangeError:
         return
     for i, (b, w, phi, d) in enumerate(cases):
-        single = evaluate(Scene(geometry, Feedstock(w, phi, d, 1.0), b, trailing))
+        single = evaluate(Scene(geometry, Feedstock(w, phi, d, 1.0), b, trailing,
+                                screw_start=start))
         assert batch.peak_pressure_pa[i] == pytest.approx(single.peak_pressure_pa, rel=1e-12)
         assert batch.peak_x_m[i] == pytest.approx(single.peak_x_m, rel=1e-12)
         assert batch.total_torque_nm[i] == pytest.approx(single.torque.total_nm, rel=1e-12)

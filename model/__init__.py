@@ -11,7 +11,7 @@ True
 from model.assembly import SCREW_STARTS, ScrewStart
 from model.batch import BatchResult, evaluate_batch
 from model.chain import METHODS, Scene, compile_geometry, evaluate
-from model.demo import demo_feedstock, demo_geometry, demo_scene
+from model.demo import DEMO_VARIANTS, demo_feedstock, demo_geometry, demo_scene
 from model.errors import (
     ModelError,
     ModelInputError,
@@ -28,6 +28,7 @@ from model.scene_io import scene_from_dict
 from model.sweep import SweepRow, thesis_sweep
 
 __all__ = [
+    "DEMO_VARIANTS",
     "METHODS",
     "SCREW_STARTS",
     "BatchResult",

@@ -25,7 +25,7 @@ from model.geometry import Geometry, Node, channel_width_m, helix_angle_rad
 from model.plug import OdeOptions
 from model.results import ModelResult, PerUnitBackpressure, PlugPiece, Profile, TorqueBreakdown
 from model.scene_io import scene_from_dict
-from model.sweep import SweepRow, thesis_sweep
+from model.sweep import SweepRow, sweep_scene, thesis_sweep
 
 __all__ = [
     "DEMO_VARIANTS",
@@ -61,6 +61,7 @@ __all__ = [
     "internal_friction_from_dem_deg",
     "psi_w",
     "scene_from_dict",
+    "sweep_scene",
     "taper_coefficients",
     "thesis_sweep",
 ]

@@ -1,11 +1,14 @@
-"""The thesis' 27-case sensitivity sweep (Table 4.2): 3 backpressures × 3 pitches × 3 φ_i.
+"""Sensitivity sweeps: the thesis' 27-case design (Table 4.2) over any scene.
 
-The DEM runs set outlet forces of 250, 500 and 1000 N (≈ 250, 500, 1000 kPa on the ≈ 1000 mm²
-outlet), pitches of 1.5" and 2" and a third the text does not give (taken here as 2.5", evenly
-spaced), and μ_pp of 0.25, 0.5 and 0.75 (φ_i by the Ketterhagen table: 37.5°, 50°, 62.5°; 50° is
-inferred from Table 7.3, the two corners are extrapolated, see
-:data:`model.feedstock.KETTERHAGEN_PHI_I_DEG`), with
-μ_pb = 0.4 (φ_w = 21.8°). The geometry is the demo feeder's, with the pitch changed.
+The thesis' DEM runs vary three inputs over three values each (§4.2.1, Table 4.2): outlet forces
+of 250, 500 and 1000 N (≈ 250, 500, 1000 kPa on the ≈ 1000 mm² outlet), pitches of 1.5" and 2"
+and a third the text does not give (taken here as 2.5", evenly spaced), and μ_pp of 0.25, 0.5
+and 0.75 (φ_i by the Ketterhagen table: 37.5°, 50°, 62.5°; 50° is inferred from Table 7.3, the
+two corners are extrapolated, see :data:`model.feedstock.KETTERHAGEN_PHI_I_DEG`), with
+μ_pb = 0.4 (φ_w = 21.8°).
+
+:func:`sweep_scene` runs that grid (or any other) over a scene's geometry and feedstock;
+:func:`thesis_sweep` is the sweep over the straight demo feeder.
 
 >>> rows = thesis_sweep()
 >>> len(rows), rows[0].backpressure_pa
@@ -14,17 +17,29 @@ inferred from Table 7.3, the two corners are extrapolated, see
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from model.batch import evaluate_batch
-from model.demo import INCH_M, demo_geometry
+from model.chain import Scene
+from model.demo import INCH_M, demo_scene
+from model.errors import ModelInputError
 from model.feedstock import internal_friction_from_dem_deg
+from model.geometry import Geometry
 
 SWEEP_BACKPRESSURES_PA = (250e3, 500e3, 1000e3)
+"""Backpressures of the thesis' DEM sweep [Pa] (outlet forces 250, 500, 1000 N)"""
 SWEEP_PITCHES_M = (1.5 * INCH_M, 2.0 * INCH_M, 2.5 * INCH_M)
+"""Screw pitches [m]: 1.5" and 2" from Table 4.2, 2.5" assumed (the third is not in the text)"""
 SWEEP_MU_PP = (0.25, 0.5, 0.75)
+"""DEM particle–particle friction coefficients of Table 4.2 [-]"""
 SWEEP_MU_PB = 0.4
+"""DEM particle–boundary friction coefficient of Table 4.2 [-]"""
+SWEEP_INTERNAL_FRICTION_ANGLES_DEG = tuple(internal_friction_from_dem_deg(mu)
+                                           for mu in SWEEP_MU_PP)
+"""φ_i for :data:`SWEEP_MU_PP` by the Ketterhagen table: 37.5°, 50°, 62.5° [deg]"""
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,7 +49,7 @@ class SweepRow:
     backpressure_pa: float
     """Backpressure at the outlet [Pa]"""
     pitch_m: float
-    """Screw pitch [m]"""
+    """Screw pitch (for a per-node pitch, its first value) [m]"""
     internal_friction_angle_deg: float
     """Internal friction angle φ_i [deg]"""
     peak_pressure_pa: float
@@ -42,32 +57,91 @@ class SweepRow:
     plug_torque_nm: float
     """Plug-section torque [N·m]"""
     screw_torque_nm: float
-    """Screw-section torque, thesis model [N·m]"""
+    """Screw-section torque, with the trailing flight as the scene says [N·m]"""
     total_torque_nm: float
-    """Total torque, thesis model [N·m]"""
+    """Total torque, with the trailing flight as the scene says [N·m]"""
     modified_total_torque_nm: float
     """Total torque without the trailing flight (Fig. 7.12) [N·m]"""
 
 
-def thesis_sweep() -> list[SweepRow]:
-    """Evaluate the 27 cases; rows ordered by backpressure, then pitch, then φ_i."""
-    wall = math.degrees(math.atan(SWEEP_MU_PB))
-    angles = [internal_friction_from_dem_deg(mu) for mu in SWEEP_MU_PP]
-    cases = [(bp, phi) for bp in SWEEP_BACKPRESSURES_PA for phi in angles]
-    bps = [c[0] for c in cases]
-    phis = [c[1] for c in cases]
+def with_pitch(geometry: Geometry, pitch_m: float) -> Geometry:
+    """``geometry`` with pitch ``pitch_m`` [m]; a per-node pitch is scaled so that its first
+    value becomes ``pitch_m`` (the screw keeps its pitch profile, at another scale).
+
+    >>> from model.demo import demo_geometry
+    >>> g = with_pitch(demo_geometry((0.06, 0.06, 0.05, 0.04, 0.04)), 0.03)
+    >>> g.pitch_m
+    (0.03, 0.03, 0.025, 0.02, 0.02)
+    """
+    pitch = geometry.pitch_m
+    if isinstance(pitch, tuple):
+        scale = pitch_m / pitch[0]
+        return dataclasses.replace(geometry, pitch_m=(pitch_m, *(p * scale for p in pitch[1:])))
+    return dataclasses.replace(geometry, pitch_m=pitch_m)
+
+
+def _checked(field: str, values: Sequence[float], low: float, high: float,
+             low_inclusive: bool) -> list[float]:
+    found = []
+    for i, value in enumerate(values):
+        ok_low = value >= low if low_inclusive else value > low
+        if isinstance(value, bool) or not (math.isfinite(value) and ok_low and value < high):
+            bracket = "[" if low_inclusive else "("
+            raise ModelInputError(f"{field}[{i}]", f"must be finite and in {bracket}{low}, "
+                                  f"{high}), got {value!r}")
+        found.append(float(value))
+    return found
+
+
+def sweep_scene(
+    scene: Scene,
+    backpressures_pa: Sequence[float] = SWEEP_BACKPRESSURES_PA,
+    pitches_m: Sequence[float] = SWEEP_PITCHES_M,
+    internal_friction_angles_deg: Sequence[float] = SWEEP_INTERNAL_FRICTION_ANGLES_DEG,
+) -> list[SweepRow]:
+    """Evaluate every combination of backpressure [Pa], pitch [m] and internal friction angle
+    [deg] over the scene's geometry (pitch replaced, see :func:`with_pitch`), with the scene's
+    wall friction, Walker factors, trailing-flight choice and screw start.
+
+    Rows are ordered by backpressure, then pitch, then φ_i, each in the order given. Defaults:
+    the thesis' 27-case design (module docstring). The scene's own backpressure and screw speed
+    are not used. A bad grid value raises :class:`~model.errors.ModelInputError` naming it, e.g.
+    ``pitches_m[1]``.
+    """
+    pressures = _checked("backpressures_pa", backpressures_pa, 0.0, math.inf, True)
+    pitches = _checked("pitches_m", pitches_m, 0.0, math.inf, False)
+    angles = _checked("internal_friction_angles_deg", internal_friction_angles_deg, 0.0, 90.0,
+                      False)
+    if not (pressures and pitches and angles):
+        return []
+    bps = [bp for bp in pressures for _ in angles]
+    phis = angles * len(pressures)
+    fs = scene.feedstock
     by_pitch = {}
-    for pitch in SWEEP_PITCHES_M:
-        geometry = demo_geometry(pitch)
-        by_pitch[pitch] = (evaluate_batch(geometry, bps, wall, phis),
-                           evaluate_batch(geometry, bps, wall, phis, trailing_flight=False))
+    for pitch in pitches:
+        geometry = with_pitch(scene.geometry, pitch)
+        by_pitch[pitch] = [evaluate_batch(geometry, bps, fs.wall_friction_angle_deg, phis,
+                                          fs.walker_case, fs.walker_shaft, trailing,
+                                          scene.screw_start)
+                           for trailing in (scene.trailing_flight, False)]
     rows = []
-    for i, (bp, phi) in enumerate(cases):
-        for pitch in SWEEP_PITCHES_M:
-            full, modified = by_pitch[pitch]
-            rows.append(SweepRow(bp, pitch, phi, float(full.peak_pressure_pa[i]),
-                                 float(full.plug_torque_nm[i]), float(full.screw_torque_nm[i]),
-                                 float(full.total_torque_nm[i]),
-                                 float(modified.total_torque_nm[i])))
-    rows.sort(key=lambda r: (r.backpressure_pa, r.pitch_m, r.internal_friction_angle_deg))
+    for b, bp in enumerate(pressures):
+        for pitch in pitches:
+            main, modified = by_pitch[pitch]
+            for a, phi in enumerate(angles):
+                i = b * len(angles) + a
+                rows.append(SweepRow(bp, pitch, phi, float(main.peak_pressure_pa[i]),
+                                     float(main.plug_torque_nm[i]),
+                                     float(main.screw_torque_nm[i]),
+                                     float(main.total_torque_nm[i]),
+                                     float(modified.total_torque_nm[i])))
     return rows
+
+
+def thesis_sweep() -> list[SweepRow]:
+    """The 27 cases over the straight demo feeder with μ_pb = 0.4 (φ_w = atan 0.4, Eq. 81);
+    rows ordered by backpressure, then pitch, then φ_i."""
+    scene = demo_scene("straight")
+    wall = math.degrees(math.atan(SWEEP_MU_PB))
+    feedstock = dataclasses.replace(scene.feedstock, wall_friction_angle_deg=wall)
+    return sweep_scene(dataclasses.replace(scene, feedstock=feedstock))

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Literal, NamedTuple, get_args
 
 import numpy as np
@@ -76,12 +76,9 @@ def check_screw_start(value: object, field: str = "screw_start") -> ScrewStart:
 
 
 @dataclass(frozen=True)
-class CompiledGeometry:
-    """Geometry-only quantities, computed once per geometry (see :func:`compile_geometry`)."""
+class ProfileGrid:
+    """Geometry-only data of the profile: a grid holding every node and both section ends."""
 
-    geometry: Geometry
-    plug: PlugKernel
-    screw: ScrewKernel
     x_m: Array
     """Profile grid [m]"""
     section: tuple[str, ...]
@@ -94,37 +91,54 @@ class CompiledGeometry:
     """dT/dx per unit μ_w·P on the grid, thesis model (Eqs. 66 and 73) [m²]"""
     modified_factor_m2: Array
     """The same without the trailing flight (Fig. 7.12) [m²]"""
-    plug_grid: Array
+    plug_ln_matrix: Array
     """ln σ̄/σ_out at the grid's plug points = this @ c (see :func:`~model.plug.plug_grid`)"""
-    warning_bits: int
-    """Bits of the warnings that follow from the geometry alone"""
-    warnings: tuple[ModelWarning, ...]
-    """Those warnings"""
 
 
-@lru_cache(maxsize=256)
-def compile_geometry(geometry: Geometry) -> CompiledGeometry:
-    """Compile (and cache) the geometry-only parts of the model."""
+def profile_grid(geometry: Geometry, kernel: PlugKernel) -> ProfileGrid:
+    """The profile grid of a geometry: :data:`PROFILE_POINTS` even points plus every
+    breakpoint."""
     x0, x_end = geometry.nodes[0].x_m, geometry.outlet_m
     grid = np.union1d(np.linspace(x0, x_end, PROFILE_POINTS), geometry.breakpoints_m)
     in_plug = grid > geometry.flight_end_m
     in_screw = (grid > geometry.hopper_end_m) & ~in_plug
     section = tuple("plug" if p else "screw" if s else "hopper"
-                    for p, s in zip(in_plug, in_screw, strict=True))
+                    for p, s in zip(in_plug.tolist(), in_screw.tolist(), strict=True))
     leading, shaft = flight_factors_m2(geometry, grid)
     _, rs, _ = geometry.radii_at(grid)
     plug_area = np.where(in_plug, 2.0 * np.pi * rs * rs, 0.0)
-    kernel = plug_kernel(geometry)
-    bits = geometry_flags(geometry)
-    return CompiledGeometry(
-        geometry=geometry, plug=kernel, screw=screw_kernel(geometry), x_m=grid,
-        section=section, plug_index=np.flatnonzero(in_plug),
+    return ProfileGrid(
+        x_m=grid, section=section, plug_index=np.flatnonzero(in_plug),
         screw_shape=np.where(in_screw, screw_pressure_shape(geometry, grid), 0.0),
         torque_factor_m2=np.where(in_screw, 2.0 * leading + shaft, plug_area),
         modified_factor_m2=np.where(in_screw, leading + shaft, plug_area),
-        plug_grid=plug_grid(kernel, grid[in_plug]),
-        warning_bits=bits, warnings=describe(bits, WarningFacts(geometry)),
-    )
+        plug_ln_matrix=plug_grid(kernel, grid[in_plug]))
+
+
+@dataclass(frozen=True)
+class CompiledGeometry:
+    """Geometry-only quantities, computed once per geometry (see :func:`compile_geometry`)."""
+
+    geometry: Geometry
+    plug: PlugKernel
+    screw: ScrewKernel
+    warning_bits: int
+    """Bits of the warnings that follow from the geometry alone"""
+    warnings: tuple[ModelWarning, ...]
+    """Those warnings"""
+
+    @cached_property
+    def profile(self) -> ProfileGrid:
+        """The profile grid, built on first use (most evaluations need no profile)"""
+        return profile_grid(self.geometry, self.plug)
+
+
+@lru_cache(maxsize=256)
+def compile_geometry(geometry: Geometry) -> CompiledGeometry:
+    """Compile (and cache) the geometry-only parts of the model."""
+    bits = geometry_flags(geometry)
+    return CompiledGeometry(geometry, plug_kernel(geometry), screw_kernel(geometry), bits,
+                            describe(bits, WarningFacts(geometry)))
 
 
 # ------------------------------------------------------------------------------ feedstock

@@ -116,8 +116,9 @@ def evaluate(scene: Scene, method: str = "closed_form",
     exact = evaluate(scene)  # raises ModelRangeError before the solver can overflow
     terms = feedstock_terms(compiled.plug, fs.wall_friction_angle_deg,
                             fs.internal_friction_angle_deg, fs.walker_case, fs.walker_shaft)
+    grid = compiled.profile
     solution, ln_plug = solve_plug_ode(compiled.plug, terms.a_c, float(terms.a_s), options,
-                                       compiled.x_m[compiled.plug_index])
+                                       grid.x_m[grid.plug_index])
     assembly = assemble(terms, solution, screw_kernel_ode(scene.geometry, options),
                         scene.trailing_flight, scene.screw_start)
     return _with_tolerance_check(_result(scene, compiled, assembly, method, ln_plug), exact,
@@ -180,14 +181,14 @@ def _profile(compiled: CompiledGeometry, assembly: Assembly, ln_plug: Array | No
              sigma: float, trailing_flight: bool) -> Profile:
     """Pressure and dT/dx on the compiled grid; ``ln_plug`` (ln σ̄/σ_out at the grid's plug
     points) comes from the ODE run, or from the closed form when None."""
-    terms = assembly.terms
+    grid, terms = compiled.profile, assembly.terms
     if ln_plug is None:
-        ln_plug = compiled.plug_grid @ terms.coefficients
-    pressure_ratio = math.exp(assembly.ln_screw_start) * compiled.screw_shape
-    pressure_ratio[compiled.plug_index] = np.exp(ln_plug)
-    factor = compiled.torque_factor_m2 if trailing_flight else compiled.modified_factor_m2
-    return Profile(compiled.x_m, sigma * pressure_ratio,
-                   sigma * float(terms.mu_w) * pressure_ratio * factor, compiled.section)
+        ln_plug = grid.plug_ln_matrix @ terms.coefficients
+    pressure_ratio = math.exp(assembly.ln_screw_start) * grid.screw_shape
+    pressure_ratio[grid.plug_index] = np.exp(ln_plug)
+    factor = grid.torque_factor_m2 if trailing_flight else grid.modified_factor_m2
+    return Profile(grid.x_m, sigma * pressure_ratio,
+                   sigma * float(terms.mu_w) * pressure_ratio * factor, grid.section)
 
 
 def _plug_pieces(kernel: PlugKernel, assembly: Assembly) -> tuple[PlugPiece, ...]:

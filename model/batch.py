@@ -27,7 +27,7 @@ from model.geometry import Geometry
 
 Array = npt.NDArray[np.float64]
 
-__all__ = ["BatchResult", "evaluate_batch", "warning_bit"]
+__all__ = ["BatchResult", "check_elements", "evaluate_batch", "warning_bit"]
 
 
 @dataclass(frozen=True)
@@ -86,12 +86,12 @@ def evaluate_batch(
                                                          walker_case, walker_shaft))
     if sigma.ndim != 1:
         raise ModelInputError("backpressure_pa", f"inputs must broadcast to 1-D, got {sigma.shape}")
-    _check("backpressure_pa", sigma, sigma >= 0.0, ">= 0")
-    _check("wall_friction_angle_deg", wall, (wall >= 0.0) & (wall < 90.0), "in [0, 90)")
-    _check("internal_friction_angle_deg", internal, (internal > 0.0) & (internal < 90.0),
-           "in (0, 90)")
-    _check("walker_case", dc, dc > 0.0, "> 0")
-    _check("walker_shaft", ds, ds > 0.0, "> 0")
+    check_elements("backpressure_pa", sigma, sigma >= 0.0, ">= 0")
+    check_elements("wall_friction_angle_deg", wall, (wall >= 0.0) & (wall < 90.0), "in [0, 90)")
+    check_elements("internal_friction_angle_deg", internal, (internal > 0.0) & (internal < 90.0),
+                   "in (0, 90)")
+    check_elements("walker_case", dc, dc > 0.0, "> 0")
+    check_elements("walker_shaft", ds, ds > 0.0, "> 0")
     start = check_screw_start(screw_start)
     compiled = compile_geometry(geometry)
     assembly = solve(compiled, wall, internal, dc, ds, sigma, trailing_flight, start)
@@ -108,7 +108,15 @@ def evaluate_batch(
     )
 
 
-def _check(field: str, values: Array, ok: npt.NDArray[np.bool_], rule: str) -> None:
+def check_elements(field: str, values: Array, ok: npt.NDArray[np.bool_], rule: str) -> None:
+    """Raise a :class:`~model.errors.ModelInputError` naming ``field[i]`` for the first element
+    that is not finite or not ``ok`` (``rule`` says what ``ok`` means).
+
+    >>> check_elements("pitches_m", np.array([0.05, 0.0]), np.array([True, False]), "> 0")
+    Traceback (most recent call last):
+    ...
+    model.errors.ModelInputError: pitches_m[1]: must be finite and > 0, got 0.0
+    """
     bad = ~(np.isfinite(values) & ok)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])

@@ -22,10 +22,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from model.batch import evaluate_batch
+import numpy as np
+
+from model.batch import check_elements, evaluate_batch
 from model.chain import Scene
 from model.demo import INCH_M, demo_scene
-from model.errors import ModelInputError
 from model.feedstock import internal_friction_from_dem_deg
 from model.geometry import Geometry
 
@@ -80,19 +81,6 @@ def with_pitch(geometry: Geometry, pitch_m: float) -> Geometry:
     return dataclasses.replace(geometry, pitch_m=pitch_m)
 
 
-def _checked(field: str, values: Sequence[float], low: float, high: float,
-             low_inclusive: bool) -> list[float]:
-    found = []
-    for i, value in enumerate(values):
-        ok_low = value >= low if low_inclusive else value > low
-        if isinstance(value, bool) or not (math.isfinite(value) and ok_low and value < high):
-            bracket = "[" if low_inclusive else "("
-            raise ModelInputError(f"{field}[{i}]", f"must be finite and in {bracket}{low}, "
-                                  f"{high}), got {value!r}")
-        found.append(float(value))
-    return found
-
-
 def sweep_scene(
     scene: Scene,
     backpressures_pa: Sequence[float] = SWEEP_BACKPRESSURES_PA,
@@ -108,10 +96,13 @@ def sweep_scene(
     are not used. A bad grid value raises :class:`~model.errors.ModelInputError` naming it, e.g.
     ``pitches_m[1]``.
     """
-    pressures = _checked("backpressures_pa", backpressures_pa, 0.0, math.inf, True)
-    pitches = _checked("pitches_m", pitches_m, 0.0, math.inf, False)
-    angles = _checked("internal_friction_angles_deg", internal_friction_angles_deg, 0.0, 90.0,
-                      False)
+    grid = [np.asarray(v, dtype=float).reshape(-1) for v in
+            (backpressures_pa, pitches_m, internal_friction_angles_deg)]
+    check_elements("backpressures_pa", grid[0], grid[0] >= 0.0, ">= 0")
+    check_elements("pitches_m", grid[1], grid[1] > 0.0, "> 0")
+    check_elements("internal_friction_angles_deg", grid[2], (grid[2] > 0.0) & (grid[2] < 90.0),
+                   "in (0, 90)")
+    pressures, pitches, angles = (list(v.tolist()) for v in grid)
     if not (pressures and pitches and angles):
         return []
     bps = [bp for bp in pressures for _ in angles]

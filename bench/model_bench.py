@@ -60,7 +60,6 @@ from model import (  # noqa: E402
     evaluate,
     evaluate_batch,
 )
-from model.geometry import nodes_from  # noqa: E402
 from model.reference import ReferenceResult, reference_evaluate  # noqa: E402
 
 DEFAULT_OUT = REPO_ROOT / "docs" / "benchmarks"
@@ -69,8 +68,8 @@ PNG_NAME = "model_speed_accuracy.png"
 MD_NAME = "model_bench.md"
 TARGET_ERROR = 1e-9
 """Relative error the default method must reach [-]"""
-TARGET_SECONDS_PER_SCENE = 100e-6
-"""Time per scene the default method must beat [s]"""
+TARGET_SECONDS_PER_SCENE = 40e-6
+"""Time per scene the default method must beat, median per family (issue 11) [s]"""
 TARGET_BATCH_SCENES_PER_S = 200_000.0
 """Batch throughput target [scenes/s]"""
 ERROR_FLOOR = 1e-16
@@ -103,16 +102,9 @@ class Family:
 
 
 def converging_geometry(pitch_m: float | tuple[float, ...] = 2.0 * 0.0254) -> Geometry:
-    """The demo feeder with a converging plug: R_c 0.030 → 0.0245 m over the first 40 mm of plug.
-
-    The throat converges 0.0381 → 0.030 m over the last 80 mm of flights (as in the demo).
-    """
-    return Geometry(
-        nodes=nodes_from([
-            (0.000, 0.0381, 0.0159), (0.150, 0.0381, 0.0159), (0.250, 0.0381, 0.0159),
-            (0.330, 0.0300, 0.0159), (0.370, 0.0245, 0.0159), (0.500, 0.0245, 0.0159),
-        ]),
-        hopper_end_m=0.150, flight_end_m=0.330, pitch_m=pitch_m, flight_thickness_m=0.0064)
+    """The demo feeder's converging variant: R_c 0.030 → 0.0245 m over the first 40 mm of plug,
+    after a throat converging 0.0381 → 0.030 m over the last 80 mm of flights."""
+    return demo_geometry(pitch_m, variant="converging")
 
 
 VARIABLE_PITCH_M = (0.06, 0.06, 0.05, 0.04, 0.04, 0.04)
@@ -426,7 +418,8 @@ def plot(rows: Sequence[Row], family_list: Sequence[Family], path: Path) -> None
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(names), frameon=False)
     fig.suptitle("PlugWatch model: speed vs accuracy (each line runs coarse → fine setting; "
-                 "errors < 1e-16 drawn at 1e-17; dashed: 1e-9 target, dotted: 100 µs)")
+                 f"errors < 1e-16 drawn at 1e-17; dashed: {TARGET_ERROR:.0e} target, dotted: "
+                 f"{TARGET_SECONDS_PER_SCENE * 1e6:.0f} µs)")
     fig.tight_layout(rect=(0.0, 0.06, 1.0, 0.95))
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -586,7 +579,8 @@ def failure_lines(res: Results, family_list: Sequence[Family]) -> list[str]:
             "outweighs friction on the taper, so the pressure falls upstream there "
             "(`PRESSURE_FALLS_UPSTREAM`, the thesis' known failure, §7.1) and the peak is not at "
             "the end of the flights; the screw section starts from the lower flight-end "
-            "pressure. A peak on a profile node is sampled by every method here; one inside a "
+            "pressure (`screw_start` 'flight_end', the default; 'peak' starts it from the "
+            "peak). A peak on a profile node is sampled by every method here; one inside a "
             "piece is found only by the closed form and the `ode` path (both solve g = 0), the "
             "rules of `bench/methods.py` see it only at their grid points (piece ends for "
             "Gauss–Legendre).")
@@ -642,7 +636,9 @@ def _ode_line(rows: Sequence[Row], method: str) -> str:
 
 
 METHOD_NOTES = [
-    "- `closed_form`: `model.evaluate(scene)` — the default, building the full profile too.",
+    "- `closed_form`: `model.evaluate(scene)` — the default: the whole chain for one scene "
+    "(the batch assembly for a batch of one); the profile, the plug pieces and the warning "
+    "messages are built on first use, so they are not in this time.",
     "- `rectangle`: the thesis' Eqs. 67/68 and 74/75 on a uniform grid of step Δz laid per linear "
     "piece of the profile: ln σ̄ by the midpoint rule of g, ΔT = dT/dx at the averages of the "
     "interval ends' radii, pitch and pressure, times Δz.",

@@ -173,7 +173,14 @@ class FeedstockTerms(NamedTuple):
 def feedstock_terms(kernel: PlugKernel, wall_deg: FloatArray, internal_deg: FloatArray,
                     walker_case: FloatArray, walker_shaft: FloatArray) -> FeedstockTerms:
     """Coefficients of Eqs. 33, 57-59 for feedstock properties of batch shape B (friction
-    angles [deg], Walker factors [-]); the wall friction is capped at φ_i (Nedderman 1992)."""
+    angles [deg], Walker factors [-]); the wall friction is capped at φ_i (Nedderman 1992).
+    Valid for 0 ≤ φ_w < 90°, 0 < φ_i < 90°, Walker factors > 0 (checked by the callers).
+
+    >>> from model.demo import demo_geometry
+    >>> terms = feedstock_terms(compile_geometry(demo_geometry()).plug, 60.0, 45.0, 1.0, 1.0)
+    >>> bool(terms.capped), round(math.degrees(terms.phi_w_rad), 9)  # φ_w > φ_i: capped
+    (True, 45.0)
+    """
     phi_i = internal_deg * _RAD_PER_DEG
     phi_w = effective_wall_friction_rad(wall_deg * _RAD_PER_DEG, phi_i)
     mohr = mohr_terms(phi_w, phi_i)
@@ -228,7 +235,15 @@ def assemble(terms: FeedstockTerms, solution: PlugSolution, screw: ScrewKernel,
     Plug shaft (Eq. 66): 2π μ_w ∫ R_s² σ̄/σ_out dx. Screw section (Eqs. 63, 73): μ_w P_max/σ_out
     times the flight integrals of ``screw``, the trailing flight counted with k_t = 1 (thesis)
     or 0 (``trailing_flight=False``, Fig. 7.12). P_max is the flight-end or the peak pressure
-    (``screw_start``, see :data:`SCREW_STARTS`).
+    (``screw_start``, see :data:`SCREW_STARTS`). Valid wherever ``solution`` is (its overflow
+    check has run).
+
+    >>> from model.demo import demo_geometry
+    >>> c = compile_geometry(demo_geometry())
+    >>> one = solve(c, 21.8, 50.0, 1.0, 1.0, 1e5)
+    >>> modified = assemble(one.terms, one.plug, c.screw, False, "flight_end")
+    >>> float(modified.screw_trailing_nm_per_pa), bool(modified.screw_leading_nm_per_pa > 0)
+    (0.0, True)
     """
     ln_start = solution.ln_flight_end if screw_start == "flight_end" else solution.ln_peak
     mu = terms.mu_w

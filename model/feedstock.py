@@ -100,7 +100,13 @@ class MohrTerms(NamedTuple):
 
 def mohr_terms(phi_w_rad: FloatOrArray, phi_i_rad: FloatOrArray) -> MohrTerms:
     """:class:`MohrTerms` for effective wall friction angle φ_w and internal friction angle φ_i
-    [rad] (Eqs. 28-30, 51, 52)."""
+    [rad] (Eqs. 28-30, 51, 52). Valid for 0 ≤ φ_w ≤ φ_i < 90° (φ_w capped by the caller, see
+    :func:`effective_wall_friction_rad`); floats or arrays.
+
+    >>> m = mohr_terms(0.291, 1.047)  # Table 7.1
+    >>> round(m.radial + m.axial, 12), round(float(m.tan_phi_w), 6)  # σ_rr + σ_zz = 2P
+    (2.0, 0.299502)
+    """
     xp = math_for(phi_w_rad, phi_i_rad)
     sin_phi_i = xp.sin(phi_i_rad)
     omega_minus_phi_w = _omega(xp, phi_w_rad, sin_phi_i) - phi_w_rad

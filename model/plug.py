@@ -355,11 +355,20 @@ def check_overflow(ln_peak: FloatArray, ln_backpressure_floor: FloatArray) -> No
 
 def solve_plug_closed_form(kernel: PlugKernel, coefficients: Array,
                            ln_backpressure_floor: FloatArray = 0.0) -> PlugSolution:
-    """Plug pressure and shaft integral by the closed form (see module docstring).
+    """Plug pressure and shaft integral by the closed form (see module docstring): Eqs. 40/59
+    integrated exactly, Eq. 66's ∫ R_s² σ̄ dz exactly on straight pieces and by Gauss–Legendre
+    panels on tapers. Valid wherever R_c > R_s (checked by :class:`~model.geometry.Geometry`).
 
     ``coefficients`` is c = (a_c of every piece, a_s) of :func:`growth_coefficients`, shape
     (S+1,) + B. The overflow check (:func:`check_overflow`) runs on the peak before any
     pressure is exponentiated.
+
+    >>> from model.demo import demo_geometry
+    >>> kernel = plug_kernel(demo_geometry())  # one straight piece: Eq. 42, σ̄ = σ_out e^(gL)
+    >>> c = np.array([0.4, 0.2])
+    >>> g = (0.4 * 0.0245 + 0.2 * 0.0159) / (0.0245**2 - 0.0159**2)
+    >>> bool(abs(solve_plug_closed_form(kernel, c).ln_peak - g * 0.17) < 1e-13)
+    True
     """
     count = kernel.count
     batch = coefficients.shape[1:]

@@ -95,6 +95,10 @@ def sweep_scene(
     the thesis' 27-case design (module docstring). The scene's own backpressure and screw speed
     are not used. A bad grid value raises :class:`~model.errors.ModelInputError` naming it, e.g.
     ``pitches_m[1]``.
+
+    >>> rows = sweep_scene(demo_scene("converging"), (1e5, 2e5), (0.05,), (40.0, 50.0, 60.0))
+    >>> len(rows), rows[-1].backpressure_pa, rows[-1].internal_friction_angle_deg
+    (6, 200000.0, 60.0)
     """
     grid = [np.asarray(v, dtype=float).reshape(-1) for v in
             (backpressures_pa, pitches_m, internal_friction_angles_deg)]

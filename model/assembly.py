@@ -260,16 +260,18 @@ def assemble(terms: FeedstockTerms, solution: PlugSolution, screw: ScrewKernel,
 
 def solve(compiled: CompiledGeometry, wall_deg: FloatArray, internal_deg: FloatArray,
           walker_case: FloatArray, walker_shaft: FloatArray, backpressure_pa: FloatArray,
-          trailing_flight: bool = True, screw_start: ScrewStart = "flight_end") -> Assembly:
+          trailing_flight: bool = True, screw_start: ScrewStart = "flight_end",
+          first_index: int = 0) -> Assembly:
     """The closed-form model for scenes of batch shape B over one compiled geometry.
 
     Inputs are assumed valid (the callers check them). The backpressure [Pa] only serves the
-    overflow check (:func:`~model.plug.check_overflow`): everything returned is per pascal.
+    overflow check (:func:`~model.plug.check_overflow`, whose error names scene
+    ``first_index + i`` of a batch): everything returned is per pascal.
     """
     terms = feedstock_terms(compiled.plug, wall_deg, internal_deg, walker_case, walker_shaft)
     xp = math_for(backpressure_pa)
     floor = xp.log(xp.maximum(backpressure_pa, 1.0))
-    solution = solve_plug_closed_form(compiled.plug, terms.coefficients, floor)
+    solution = solve_plug_closed_form(compiled.plug, terms.coefficients, floor, first_index)
     return assemble(terms, solution, compiled.screw, trailing_flight, screw_start)
 
 

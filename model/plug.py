@@ -172,7 +172,7 @@ class PlugKernel:
         """Everything of the closed form that is linear in c = (a_c, a_s), stacked (this @ c):
         minus the ln change over each straight piece (0 on tapers) (S rows), ln σ̄ at the nodes
         (S+1), g's numerator a_c R_c + a_s R_s at each piece's (downstream, upstream) ends (2S);
-        shape (5S+1, S+1)."""
+        shape (4S+1, S+1)."""
         count, pieces = self.count, self.piece_index
         drop = np.zeros((count, count + 1))
         drop[pieces, pieces] = -self.lambda_c
@@ -330,13 +330,15 @@ def any_true(mask: BoolArray) -> bool:
     return bool(mask) if isinstance(mask, bool | np.bool_) else bool(np.count_nonzero(mask))
 
 
-def check_overflow(ln_peak: FloatArray, ln_backpressure_floor: FloatArray) -> None:
+def check_overflow(ln_peak: FloatArray, ln_backpressure_floor: FloatArray,
+                   first_index: int = 0) -> None:
     """Refuse pressures a float cannot hold, before anything is exponentiated.
 
     ``ln_backpressure_floor`` is ln max(σ_out / 1 Pa, 1) [-], so both the result in pascals and
     the per-unit ratio stay within :data:`LN_PRESSURE_LIMIT`. Raises
     :class:`~model.errors.ModelRangeError` naming ``peak_pressure_pa`` (one scene) or
-    ``peak_pressure_pa[i]`` (the first scene of a batch that overflows).
+    ``peak_pressure_pa[i]`` (the first scene of a batch that overflows; ``first_index`` is the
+    index of the batch's first scene in a larger one).
 
     >>> check_overflow(np.array([1.0, 650.0]), np.array([0.0, 60.0]))
     Traceback (most recent call last):
@@ -347,14 +349,15 @@ def check_overflow(ln_peak: FloatArray, ln_backpressure_floor: FloatArray) -> No
     if not any_true(over):
         return
     i = int(np.flatnonzero(over)[0])
-    field = "peak_pressure_pa" if np.ndim(over) == 0 else f"peak_pressure_pa[{i}]"
+    field = "peak_pressure_pa" if np.ndim(over) == 0 else f"peak_pressure_pa[{first_index + i}]"
     raise ModelRangeError(field, f"ln(peak/backpressure) = {np.ravel(ln_peak)[i]:.4g}: the "
                           "pressure overflows a float (a long plug at high friction is far "
                           "outside the model's range)")
 
 
 def solve_plug_closed_form(kernel: PlugKernel, coefficients: Array,
-                           ln_backpressure_floor: FloatArray = 0.0) -> PlugSolution:
+                           ln_backpressure_floor: FloatArray = 0.0,
+                           first_index: int = 0) -> PlugSolution:
     """Plug pressure and shaft integral by the closed form (see module docstring): Eqs. 40/59
     integrated exactly, Eq. 66's ∫ R_s² σ̄ dz exactly on straight pieces and by Gauss–Legendre
     panels on tapers. Valid wherever R_c > R_s (checked by :class:`~model.geometry.Geometry`).
@@ -382,7 +385,7 @@ def solve_plug_closed_form(kernel: PlugKernel, coefficients: Array,
     # sign. On a straight piece a_c = 2 D_c ℬ ≥ 0 and a_s ≥ 0 (ω ≥ φ_w), so it never falls.
     numerator = linear[2 * count + 1:].reshape((count, 2, *batch))
     ln_peak, x_peak = _peak(kernel, ln_nodes, coefficients, numerator)
-    check_overflow(ln_peak, ln_backpressure_floor)
+    check_overflow(ln_peak, ln_backpressure_floor, first_index)
     integral = _shaft_integral(kernel, ln_nodes, straight_drop, coefficients, numerator)
     return PlugSolution(ln_nodes, ln_peak, x_peak, integral, numerator)
 
@@ -431,7 +434,7 @@ def _shaft_integral(kernel: PlugKernel, ln_nodes: Array, straight_drop: Array,
         # |g| ≤ max|numerator| / min(u·v): the numerator is linear and u·v has no interior minimum
         bound = np.abs(numerator)
         if bound.ndim > 2:  # a batch: the panels must serve its worst scene
-            bound = bound.max(axis=-1)
+            bound = bound.max(axis=-1, initial=0.0)
         nodes = kernel.taper_quadrature(np.ceil(bound * kernel.taper_reach[:, None]).tobytes())
         total = total + nodes.weight_m3 @ np.exp(nodes.ln_matrix @ coefficients)
     return total

@@ -70,3 +70,27 @@ def test_batch_overflow_names_its_index() -> None:
 
     with pytest.raises(ModelRangeError, match=r"peak_pressure_pa\[1\]"):
         evaluate_batch(straight_geometry(0.02, 0.0159, plug_m=20.0), 1e5, [5.0, 35.0], 40.0)
+
+
+def test_a_batch_longer_than_a_chunk_is_the_same_batch() -> None:
+    """evaluate_batch works through BATCH_CHUNK scenes at a time: a scene's result does not
+    depend on its chunk (1e-12 relative, the taper panels differ by chunk), and an overflow is
+    named by its index in the whole batch."""
+    from conftest import straight_geometry
+    from model.batch import BATCH_CHUNK
+
+    n = 2 * BATCH_CHUNK + 3
+    internal = np.linspace(30.0, 70.0, n)
+    whole = evaluate_batch(converging_plug_geometry(5.0), 2e5, 21.8, internal)
+    picks = [0, BATCH_CHUNK - 1, BATCH_CHUNK, n - 1]
+    alone = evaluate_batch(converging_plug_geometry(5.0), 2e5, 21.8, internal[picks])
+    np.testing.assert_allclose(whole.total_torque_nm[picks], alone.total_torque_nm, rtol=1e-12)
+    np.testing.assert_array_equal(whole.warning_flags[picks], alone.warning_flags)
+    wall = np.full(n, 5.0)
+    wall[BATCH_CHUNK + 1] = 35.0
+    with pytest.raises(ModelRangeError, match=rf"peak_pressure_pa\[{BATCH_CHUNK + 1}\]"):
+        evaluate_batch(straight_geometry(0.02, 0.0159, plug_m=20.0), 1e5, wall, 40.0)
+
+
+def test_an_empty_batch_is_empty() -> None:
+    assert evaluate_batch(converging_plug_geometry(5.0), [], 21.8, 50.0).total_torque_nm.size == 0

@@ -179,6 +179,8 @@ class Config:
     min_samples: int
     batch_size: int
     out_dir: Path
+    load_average: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    """os.getloadavg() when the run started"""
 
 
 def seconds_per_call(fn: Callable[[], object], budget_s: float, min_samples: int) -> float:
@@ -467,7 +469,9 @@ def machine_lines(cfg: Config) -> list[str]:
     return [
         f"- Date: {now}; run: `python bench/model_bench.py{' --quick' if cfg.quick else ''}`",
         f"- Machine: {platform.platform()}, {platform.machine()}, "
-        f"{platform.processor() or 'processor n/a'}, os.cpu_count() = {os.cpu_count()}",
+        f"{platform.processor() or 'processor n/a'}, os.cpu_count() = {os.cpu_count()}; "
+        f"load average at the start {cfg.load_average[0]:.2f} / {cfg.load_average[1]:.2f} / "
+        f"{cfg.load_average[2]:.2f} (1 / 5 / 15 min: other processes share the cores)",
         f"- Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}",
         f"- Timing: `time.perf_counter`, GC off, median of repeated samples "
         f"(≥ {cfg.min_samples} samples, ~{cfg.budget_s:g} s per method × scene); "
@@ -702,9 +706,12 @@ def parse_args(argv: list[str] | None) -> Config:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
                         help=f"output directory (default: {DEFAULT_OUT})")
     args = parser.parse_args(argv)
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
     if args.quick:
-        return Config(True, budget_s=0.01, min_samples=3, batch_size=10_000, out_dir=args.out)
-    return Config(False, budget_s=0.25, min_samples=5, batch_size=100_000, out_dir=args.out)
+        return Config(True, budget_s=0.01, min_samples=3, batch_size=10_000, out_dir=args.out,
+                      load_average=load)
+    return Config(False, budget_s=0.25, min_samples=5, batch_size=100_000, out_dir=args.out,
+                  load_average=load)
 
 
 def main(argv: list[str] | None = None) -> int:

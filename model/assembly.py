@@ -199,8 +199,8 @@ class Assembly(NamedTuple):
     plug: PlugSolution
     screw_start: ScrewStart
     """Which pressure the screw section starts from"""
-    ln_screw_start: FloatArray
-    """ln(P_max/σ_out), P_max of Eq. 63, shape B [-]"""
+    screw_start_ratio: FloatArray
+    """P_max/σ_out, P_max of Eq. 63, shape B [-]"""
     plug_shaft_nm_per_pa: FloatArray
     """Plug-section (shaft) torque, Eqs. 66-68, shape B [N·m/Pa]"""
     screw_shaft_nm_per_pa: FloatArray
@@ -245,12 +245,13 @@ def assemble(terms: FeedstockTerms, solution: PlugSolution, screw: ScrewKernel,
     >>> float(modified.screw_trailing_nm_per_pa), bool(modified.screw_leading_nm_per_pa > 0)
     (0.0, True)
     """
-    ln_start = solution.ln_flight_end if screw_start == "flight_end" else solution.ln_peak
+    ratio = (solution.flight_end_ratio if screw_start == "flight_end"
+             else np.exp(solution.ln_peak))
     mu = terms.mu_w
-    screw_scale = mu * np.exp(ln_start)
+    screw_scale = mu * ratio
     leading = screw_scale * screw.leading_m3
     return Assembly(
-        terms=terms, plug=solution, screw_start=screw_start, ln_screw_start=ln_start,
+        terms=terms, plug=solution, screw_start=screw_start, screw_start_ratio=ratio,
         plug_shaft_nm_per_pa=2.0 * math.pi * mu * solution.shaft_integral_m3,
         screw_shaft_nm_per_pa=screw_scale * screw.shaft_m3,
         screw_leading_nm_per_pa=leading,

@@ -124,7 +124,7 @@ def _chunk(compiled: CompiledGeometry, sigma: Array, wall: Array, internal: Arra
                      first_index)
     plug = assembly.plug
     return (sigma, sigma * np.exp(plug.ln_peak), np.asarray(plug.x_peak_m),
-            sigma * np.exp(plug.ln_flight_end), sigma * assembly.plug_shaft_nm_per_pa,
+            sigma * plug.flight_end_ratio, sigma * assembly.plug_shaft_nm_per_pa,
             sigma * assembly.screw_nm_per_pa, compiled.warning_bits | assembly.scene_flags)
 
 

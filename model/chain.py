@@ -154,7 +154,7 @@ def _result(scene: Scene, compiled: CompiledGeometry, assembly: Assembly, method
         float(assembly.plug_shaft_nm_per_pa), float(assembly.screw_shaft_nm_per_pa),
         float(assembly.screw_leading_nm_per_pa), float(assembly.screw_trailing_nm_per_pa))
     torque = per_unit_torque.scaled(sigma)
-    ratio_peak, ratio_fe = math.exp(plug.ln_peak), math.exp(plug.ln_flight_end)
+    ratio_peak, ratio_fe = math.exp(plug.ln_peak), float(plug.flight_end_ratio)
     fs = scene.feedstock
     return ModelResult.assembled(
         method=method, backpressure_pa=sigma, peak_pressure_pa=sigma * ratio_peak,
@@ -184,7 +184,7 @@ def _profile(compiled: CompiledGeometry, assembly: Assembly, ln_plug: Array | No
     grid, terms = compiled.profile, assembly.terms
     if ln_plug is None:
         ln_plug = grid.plug_ln_matrix @ terms.coefficients
-    pressure_ratio = math.exp(assembly.ln_screw_start) * grid.screw_shape
+    pressure_ratio = float(assembly.screw_start_ratio) * grid.screw_shape
     pressure_ratio[grid.plug_index] = np.exp(ln_plug)
     factor = grid.torque_factor_m2 if trailing_flight else grid.modified_factor_m2
     return Profile(grid.x_m, sigma * pressure_ratio,

@@ -305,6 +305,9 @@ class PlugSolution(NamedTuple):
     numerator: Array
     """g's numerator a_c R_c + a_s R_s at the (downstream, upstream) end of every piece, shape
     (S, 2) + B [m]"""
+    node_ratio: Array
+    """σ̄/σ_out = exp(ln_nodes) at the outlet and every piece's upstream end, shape (S+1,) + B
+    [-]"""
 
     @property
     def falls_upstream(self) -> npt.NDArray[np.bool_]:
@@ -317,6 +320,12 @@ class PlugSolution(NamedTuple):
     def ln_flight_end(self) -> FloatArray:
         """ln(σ̄/σ_out) at the end of the flights (the plug inlet), shape B [-]"""
         inlet: FloatArray = self.ln_nodes[-1]
+        return inlet
+
+    @property
+    def flight_end_ratio(self) -> FloatArray:
+        """σ̄/σ_out at the end of the flights, shape B [-]"""
+        inlet: FloatArray = self.node_ratio[-1]
         return inlet
 
 
@@ -378,7 +387,7 @@ def solve_plug_closed_form(kernel: PlugKernel, coefficients: Array,
     if count == 0:
         zero = 0.0 * coefficients[-1]
         return PlugSolution(0.0 * coefficients, zero, zero + kernel.node_x_m[0], zero,
-                            np.zeros((0, 2, *batch)))
+                            np.zeros((0, 2, *batch)), 1.0 + 0.0 * coefficients)
     linear = kernel.linear @ coefficients
     straight_drop, ln_nodes = linear[:count], linear[count:2 * count + 1]
     # g's numerator a_c R_c + a_s R_s is linear along a piece: its ends bound it and give its
@@ -386,8 +395,9 @@ def solve_plug_closed_form(kernel: PlugKernel, coefficients: Array,
     numerator = linear[2 * count + 1:].reshape((count, 2, *batch))
     ln_peak, x_peak = _peak(kernel, ln_nodes, coefficients, numerator)
     check_overflow(ln_peak, ln_backpressure_floor, first_index)
-    integral = _shaft_integral(kernel, ln_nodes, straight_drop, coefficients, numerator)
-    return PlugSolution(ln_nodes, ln_peak, x_peak, integral, numerator)
+    node_ratio = np.exp(ln_nodes)
+    integral = _shaft_integral(kernel, node_ratio, straight_drop, coefficients, numerator)
+    return PlugSolution(ln_nodes, ln_peak, x_peak, integral, numerator, node_ratio)
 
 
 def _per_piece(values: npt.NDArray[_Item], like: Array) -> npt.NDArray[_Item]:
@@ -420,7 +430,7 @@ def _peak(kernel: PlugKernel, ln_nodes: Array, coefficients: Array,
     return np.where(better, ln_best, ln_peak), np.where(better, x_best, x_peak)
 
 
-def _shaft_integral(kernel: PlugKernel, ln_nodes: Array, straight_drop: Array,
+def _shaft_integral(kernel: PlugKernel, node_ratio: Array, straight_drop: Array,
                     coefficients: Array, numerator: Array) -> FloatArray:
     """∫ R_s² exp(ln σ̄) dz over every piece, summed: exact on straight pieces, GL on tapers."""
     total: FloatArray = 0.0
@@ -428,8 +438,7 @@ def _shaft_integral(kernel: PlugKernel, ln_nodes: Array, straight_drop: Array,
         # ∫₀ᴸ e^(G₀ + Δz/L) dz = L e^G₁ · exprel(−Δ), exact; Δ ≥ 0 on a straight piece (g ≥ 0),
         # so neither factor can overflow (e^G₁ ≤ e^peak, bounded by check_overflow). Tapers
         # have −Δ = 0 and weight 0 here.
-        upstream = np.exp(ln_nodes[1:])
-        total = kernel.straight_weight_m3 @ (upstream * exprel(straight_drop))
+        total = kernel.straight_weight_m3 @ (node_ratio[1:] * exprel(straight_drop))
     if kernel.taper_pieces.size:
         # |g| ≤ max|numerator| / min(u·v): the numerator is linear and u·v has no interior minimum
         bound = np.abs(numerator)
@@ -551,8 +560,9 @@ def solve_plug_ode(kernel: PlugKernel, a_c: Array, a_s: float, options: OdeOptio
         ln_nodes.append(float(end[0]))
         integral = float(end[1])
         numerator.append((num_down, num_up))
-    solution = PlugSolution(np.array(ln_nodes), ln_peak, x_peak, integral,
-                            np.array(numerator).reshape(kernel.count, 2))
+    nodes = np.array(ln_nodes)
+    solution = PlugSolution(nodes, ln_peak, x_peak, integral,
+                            np.array(numerator).reshape(kernel.count, 2), np.exp(nodes))
     return solution, ln_eval
 
 

@@ -111,19 +111,20 @@ def evaluate_batch(
                     internal[first:first + BATCH_CHUNK], dc[first:first + BATCH_CHUNK],
                     ds[first:first + BATCH_CHUNK], trailing_flight, start, first)
              for first in range(0, max(sigma.size, 1), BATCH_CHUNK)]
-    sigma, peak, x_peak, flight_end, plug, screw, flags = (
-        np.concatenate(field) for field in zip(*parts, strict=True))
+    peak, x_peak, flight_end, plug, screw, flags = (
+        np.concatenate(field) if len(parts) > 1 else field[0] for field in zip(*parts, strict=True))
     return BatchResult(sigma, peak, x_peak, flight_end, plug, screw, flags, start)
 
 
 def _chunk(compiled: CompiledGeometry, sigma: Array, wall: Array, internal: Array, dc: Array,
            ds: Array, trailing_flight: bool, screw_start: ScrewStart,
            first_index: int) -> tuple[npt.NDArray[Any], ...]:
-    """BatchResult's arrays for one chunk of scenes, ``first_index`` the first one's index."""
+    """BatchResult's arrays after the backpressure for one chunk of scenes, ``first_index`` the
+    first one's index."""
     assembly = solve(compiled, wall, internal, dc, ds, sigma, trailing_flight, screw_start,
                      first_index)
     plug = assembly.plug
-    return (sigma, sigma * np.exp(plug.ln_peak), np.asarray(plug.x_peak_m),
+    return (sigma * np.exp(plug.ln_peak), np.asarray(plug.x_peak_m),
             sigma * plug.flight_end_ratio, sigma * assembly.plug_shaft_nm_per_pa,
             sigma * assembly.screw_nm_per_pa, compiled.warning_bits | assembly.scene_flags)
 

@@ -279,8 +279,12 @@ def growth_coefficients(kernel: PlugKernel, mohr: MohrTerms, psi: FloatArray,
     two_dc = 2.0 * walker_case
     terms = (two_dc * mohr.radial, two_dc * mohr.shear, mohr.axial - 1.0, mohr.shear,
              2.0 * walker_shaft * psi)
-    per_scene = (np.array([*terms, 1.0]) if isinstance(mohr.shear, float)
-                 else np.stack(np.broadcast_arrays(*terms, 1.0)))
+    if isinstance(mohr.shear, float):
+        per_scene = np.array([*terms, 1.0])
+    else:  # a batch: one row per term, written in place
+        per_scene = np.empty((6, *np.shape(mohr.shear)))
+        for row, term in zip(per_scene, (*terms, 1.0), strict=True):
+            row[...] = term
     both = kernel.growth_matrix @ per_scene
     half = kernel.count + 1
     coefficients: Array = both[:half] / both[half:]
@@ -408,10 +412,14 @@ def _per_piece(values: npt.NDArray[_Item], like: Array) -> npt.NDArray[_Item]:
 def _peak(kernel: PlugKernel, ln_nodes: Array, coefficients: Array,
           numerator: Array) -> tuple[FloatArray, FloatArray]:
     """Maximum of ln σ̄ over the plug: at a node, or inside a piece where g falls through 0
-    going upstream (g > 0 at the downstream end, < 0 at the upstream end)."""
-    ln_peak, x_peak = ln_nodes.max(axis=0), kernel.node_x_m[ln_nodes.argmax(axis=0)]
+    going upstream (g > 0 at the downstream end, < 0 at the upstream end).
+
+    Without tapers g ≥ 0 everywhere (a_c = 2 D_c ℬ ≥ 0, a_s ≥ 0), so ln σ̄ never falls upstream
+    and the plug inlet (the flight end) holds the maximum, ties included (g ≡ 0 at φ_w = 0)."""
     if not kernel.taper_pieces.size:
-        return ln_peak, x_peak
+        ln_inlet: FloatArray = ln_nodes[-1]
+        return ln_inlet, 0.0 * ln_inlet + kernel.node_x_m[-1]
+    ln_peak, x_peak = ln_nodes.max(axis=0), kernel.node_x_m[ln_nodes.argmax(axis=0)]
     num_down = numerator[:, 0]
     crest = np.maximum(-num_down, numerator[:, 1]) < 0.0  # num_down > 0 > num_up
     if not any_true(crest):

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from conftest import backpressures, feedstocks, geometries
@@ -19,7 +19,6 @@ from model import (
     Node,
     OdeOptions,
     Scene,
-    WarningCode,
     evaluate,
 )
 
@@ -101,17 +100,31 @@ def test_splitting_a_segment_changes_nothing(geometry: Geometry, feedstock: Feed
         assert a == pytest.approx(b, rel=1e-10, abs=1e-12)
 
 
+# Found by Hypothesis: no shaft, a 10° diverging plug taper, variable pitch. DOP853 at rtol 1e-12
+# ends 1.3e-10 off here (the closed form equals the mpmath reference to 1e-16), beyond the 100 ×
+# rtol the model allows, so the ODE result rightly carries ODE_TOLERANCE_NOT_MET; the two still
+# agree to the issue's 1e-9.
+_DIVERGING_PLUG = Geometry(
+    (Node(0.0, 0.0625, 0.0), Node(0.03125, 0.04296875, 0.0), Node(0.203125, 0.01953125, 0.0),
+     Node(0.453125, 0.0625, 0.0), Node(0.578125, 0.0625, 0.0)), 0.072265625, 0.3251953125,
+    (0.0625, 0.08984375, 0.037109375, 0.0625, 0.0625), 0.0)
+
+
 @settings(max_examples=40)
 @given(geometries(), feedstocks, backpressures)
+@example(_DIVERGING_PLUG, Feedstock(5.0, 25.0), 1000.0)
 def test_closed_form_equals_the_ode_integrator(geometry: Geometry, feedstock: Feedstock,
                                                sigma: float) -> None:
-    """Closed form vs scipy DOP853 at rtol 1e-12: equal to 1e-9 relative (issue's bound)."""
+    """Closed form vs scipy DOP853 at rtol 1e-12: equal to 1e-9 relative (issue's bound).
+
+    Whether the integrator met its own tolerance is scipy's matter; the model reports a miss
+    (``ODE_TOLERANCE_NOT_MET``, tested in test_failure_regimes.py), so it is not asserted here.
+    """
     scene = Scene(geometry, feedstock, sigma)
     closed = evaluate_or_overflow(scene)
     if closed is None or closed.per_unit.peak_pressure_ratio > 1e100:
         return
     ode = evaluate(scene, method="ode", ode=OdeOptions("DOP853", rtol=1e-12, atol=1e-16))
-    assert WarningCode.ODE_TOLERANCE_NOT_MET not in ode.warning_codes
     for a, b in zip(scalars(ode), scalars(closed), strict=True):
         assert a == pytest.approx(b, rel=1e-9, abs=1e-9 * max(scalars(closed)))
     np.testing.assert_allclose(ode.profile.pressure_pa, closed.profile.pressure_pa, rtol=1e-9)

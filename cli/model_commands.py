@@ -15,14 +15,22 @@ from model import (
     demo_scene,
     evaluate,
     scene_from_dict,
-    thesis_sweep,
+    sweep_scene,
 )
 
 
 def load_scene(args: argparse.Namespace) -> Scene:
-    """The scene named on the command line (a JSON file, or the demo)."""
-    if args.demo:
-        return demo_scene()
+    """The scene named on the command line (a JSON file, or a demo variant), with
+    ``--screw-start`` applied."""
+    scene = read_scene(args)
+    if args.screw_start:
+        scene = dataclasses.replace(scene, screw_start=args.screw_start)
+    return scene
+
+
+def read_scene(args: argparse.Namespace) -> Scene:
+    if args.demo or args.scene is None:
+        return demo_scene(args.demo or "straight")
     path: Path = args.scene
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
@@ -58,9 +66,9 @@ def format_table(result: ModelResult) -> str:
     return "\n".join(lines)
 
 
-def format_sweep(fmt: str) -> str:
-    """The 27-case sweep as a table, JSON or CSV."""
-    rows = thesis_sweep()
+def format_sweep(scene: Scene, fmt: str) -> str:
+    """The 27-case sweep over ``scene`` as a table, JSON or CSV."""
+    rows = sweep_scene(scene)
     if fmt == "json":
         return json.dumps([dataclasses.asdict(row) for row in rows], indent=2)
     header = ("backpressure_kpa", "pitch_mm", "phi_i_deg", "peak_pressure_kpa", "plug_torque_nm",
@@ -86,5 +94,5 @@ def run(args: argparse.Namespace) -> int:
         print(format_table(result) if args.format == "table"
               else json.dumps(result.as_dict(), indent=2))
     else:
-        print(format_sweep(args.format))
+        print(format_sweep(load_scene(args), args.format))
     return 0

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from cli.errors import EXIT_USAGE
-from model import METHODS, OdeOptions
+from model import DEMO_VARIANTS, METHODS, SCREW_STARTS, OdeOptions
 from service.auth import SCOPES
 from service.webhooks.dispatcher import DispatchConfig
 
@@ -49,14 +49,23 @@ def _model_parsers(commands: Any) -> None:
     _scene_arguments(plot)
     plot.add_argument("-o", "--output", required=True, type=Path, help="PNG file to write")
 
-    sweep = commands.add_parser("sweep", help="the thesis' 27-case sensitivity sweep")
+    sweep = commands.add_parser("sweep", help="the thesis' 27-case sensitivity sweep (3 "
+                                "backpressures × 3 pitches × 3 φ_i) over a scene, by default "
+                                "the straight demo feeder")
+    _scene_arguments(sweep, required=False)
     sweep.add_argument("--format", choices=("table", "json", "csv"), default="table")
 
 
-def _scene_arguments(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_mutually_exclusive_group(required=True)
+def _scene_arguments(parser: argparse.ArgumentParser, required: bool = True) -> None:
+    group = parser.add_mutually_exclusive_group(required=required)
     group.add_argument("scene", nargs="?", type=Path, help="scene JSON file (SI units)")
-    group.add_argument("--demo", action="store_true", help="use the shipped demo feeder")
+    group.add_argument("--demo", nargs="?", const="straight", choices=DEMO_VARIANTS,
+                       help="use the shipped demo feeder: straight (default) or converging "
+                       "(a plug converging after the flights, as the thesis' screw)")
+    parser.add_argument("--screw-start", choices=SCREW_STARTS,
+                        help="the screw section's P_max (Eq. 63): the flight-end pressure "
+                        "(MODEL_NOTES, the default) or the peak (thesis §5.1); overrides the "
+                        "scene's screw_start")
 
 
 def _service_parsers(commands: Any) -> None:

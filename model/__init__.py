@@ -8,9 +8,10 @@ Pure computation: no I/O, no logging. SI units inside; every field carries its u
 True
 """
 
+from model.assembly import SCREW_STARTS, ScrewStart
 from model.batch import BatchResult, evaluate_batch
 from model.chain import METHODS, Scene, compile_geometry, evaluate
-from model.demo import demo_feedstock, demo_geometry, demo_scene
+from model.demo import DEMO_VARIANTS, demo_feedstock, demo_geometry, demo_scene
 from model.errors import (
     ModelError,
     ModelInputError,
@@ -24,10 +25,12 @@ from model.geometry import Geometry, Node, channel_width_m, helix_angle_rad
 from model.plug import OdeOptions
 from model.results import ModelResult, PerUnitBackpressure, PlugPiece, Profile, TorqueBreakdown
 from model.scene_io import scene_from_dict
-from model.sweep import SweepRow, thesis_sweep
+from model.sweep import SweepRow, sweep_scene, thesis_sweep
 
 __all__ = [
+    "DEMO_VARIANTS",
     "METHODS",
+    "SCREW_STARTS",
     "BatchResult",
     "Feedstock",
     "Geometry",
@@ -43,6 +46,7 @@ __all__ = [
     "PlugPiece",
     "Profile",
     "Scene",
+    "ScrewStart",
     "SweepRow",
     "TorqueBreakdown",
     "WarningCode",
@@ -57,6 +61,7 @@ __all__ = [
     "internal_friction_from_dem_deg",
     "psi_w",
     "scene_from_dict",
+    "sweep_scene",
     "taper_coefficients",
     "thesis_sweep",
 ]

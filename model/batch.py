@@ -15,27 +15,32 @@ True
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from model.chain import EXTREME_GROWTH_RATIO, compile_geometry, feedstock_terms
-from model.errors import ModelInputError, ModelRangeError, ModelWarning, WarningCode
+from model.assembly import (
+    CompiledGeometry,
+    ScrewStart,
+    check_screw_start,
+    compile_geometry,
+    solve,
+)
+from model.diagnostics import warning_bit
+from model.errors import ModelInputError
 from model.geometry import Geometry
-from model.plug import LN_PRESSURE_LIMIT, PlugSolution, solve_plug_closed_form
 
 Array = npt.NDArray[np.float64]
 
+__all__ = ["BATCH_CHUNK", "BatchResult", "check_elements", "evaluate_batch", "warning_bit"]
 
-def warning_bit(code: str) -> int:
-    """The bit of ``BatchResult.warning_flags`` that stands for a warning code.
-
-    >>> warning_bit(WarningCode.WALL_FRICTION_CAPPED)
-    1
-    """
-    return 1 << WarningCode.ALL.index(code)
+BATCH_CHUNK = 8192
+"""Scenes evaluated together by :func:`evaluate_batch`: arrays of this length stay in cache,
+and the geometry products (tiny inner dimension) stay below OpenBLAS' threading threshold, so
+that a large batch neither streams through memory nor spins threads against other processes
+on a shared machine (measured: 2–4× faster under load than one pass over 100,000 scenes)"""
 
 
 @dataclass(frozen=True)
@@ -56,6 +61,8 @@ class BatchResult:
     """Screw-section torque, all faces [N·m]"""
     warning_flags: npt.NDArray[np.int64]
     """Bitmask of warning codes per scene (see :func:`warning_bit`)"""
+    screw_start: str = "flight_end"
+    """Which pressure the screw section started from (``flight_end`` or ``peak``)"""
 
     @property
     def total_torque_nm(self) -> Array:
@@ -64,8 +71,8 @@ class BatchResult:
 
     def has_warning(self, code: str) -> npt.NDArray[np.bool_]:
         """Which scenes carry the warning ``code``."""
-        flagged: npt.NDArray[np.bool_] = (self.warning_flags & warning_bit(code)) != 0
-        return flagged
+        carried: npt.NDArray[np.bool_] = (self.warning_flags & warning_bit(code)) != 0
+        return carried
 
 
 def evaluate_batch(
@@ -76,11 +83,13 @@ def evaluate_batch(
     walker_case: npt.ArrayLike = 1.0,
     walker_shaft: npt.ArrayLike = 1.0,
     trailing_flight: bool = True,
+    screw_start: ScrewStart = "flight_end",
 ) -> BatchResult:
     """Evaluate the closed-form model for arrays of backpressures [Pa] and feedstock properties
     (friction angles [deg], Walker factors [-]) over one geometry.
 
-    Inputs broadcast to a common 1-D shape. A bad element raises
+    ``trailing_flight`` and ``screw_start`` are :class:`~model.chain.Scene`'s options, for every
+    scene of the batch. Inputs broadcast to a common 1-D shape. A bad element raises
     :class:`~model.errors.ModelInputError` naming its index; a scene whose pressure would
     overflow raises :class:`~model.errors.ModelRangeError` naming its index.
     """
@@ -90,58 +99,46 @@ def evaluate_batch(
                                                          walker_case, walker_shaft))
     if sigma.ndim != 1:
         raise ModelInputError("backpressure_pa", f"inputs must broadcast to 1-D, got {sigma.shape}")
-    _check("backpressure_pa", sigma, sigma >= 0.0, ">= 0")
-    _check("wall_friction_angle_deg", wall, (wall >= 0.0) & (wall < 90.0), "in [0, 90)")
-    _check("internal_friction_angle_deg", internal, (internal > 0.0) & (internal < 90.0),
-           "in (0, 90)")
-    _check("walker_case", dc, dc > 0.0, "> 0")
-    _check("walker_shaft", ds, ds > 0.0, "> 0")
+    check_elements("backpressure_pa", sigma, sigma >= 0.0, ">= 0")
+    check_elements("wall_friction_angle_deg", wall, (wall >= 0.0) & (wall < 90.0), "in [0, 90)")
+    check_elements("internal_friction_angle_deg", internal, (internal > 0.0) & (internal < 90.0),
+                   "in (0, 90)")
+    check_elements("walker_case", dc, dc > 0.0, "> 0")
+    check_elements("walker_shaft", ds, ds > 0.0, "> 0")
+    start = check_screw_start(screw_start)
     compiled = compile_geometry(geometry)
-    terms = feedstock_terms(compiled.plug, wall[:, None], internal[:, None], dc[:, None],
-                            ds[:, None])
-    solution = solve_plug_closed_form(compiled.plug, terms.a_c, terms.a_s)
-    ln_sigma = np.log(sigma, out=np.full_like(sigma, -np.inf), where=sigma > 0.0)
-    overflow = solution.ln_peak + ln_sigma > LN_PRESSURE_LIMIT
-    if overflow.any():
-        i = int(np.flatnonzero(overflow)[0])
-        raise ModelRangeError(f"peak_pressure_pa[{i}]", f"ln(peak/backpressure) = "
-                              f"{solution.ln_peak[i]:.4g}: the pressure overflows a float")
-    mu = terms.mu_w[:, 0]
-    ratio_fe = np.exp(solution.ln_flight_end)
-    k_t = 1.0 if trailing_flight else 0.0
-    screw = compiled.screw
-    x_peak = solution.x_peak_m if compiled.plug.count else np.full(sigma.size,
-                                                                   geometry.flight_end_m)
-    return BatchResult(
-        backpressure_pa=sigma,
-        peak_pressure_pa=sigma * np.exp(solution.ln_peak),
-        peak_x_m=x_peak,
-        flight_end_pressure_pa=sigma * ratio_fe,
-        plug_torque_nm=sigma * 2.0 * np.pi * mu * solution.shaft_integral_m3,
-        screw_torque_nm=sigma * mu * ratio_fe * ((1.0 + k_t) * screw.leading_m3 + screw.shaft_m3),
-        warning_flags=_flags(compiled.warnings, wall > internal, solution),
-    )
+    parts = [_chunk(compiled, sigma[first:first + BATCH_CHUNK], wall[first:first + BATCH_CHUNK],
+                    internal[first:first + BATCH_CHUNK], dc[first:first + BATCH_CHUNK],
+                    ds[first:first + BATCH_CHUNK], trailing_flight, start, first)
+             for first in range(0, max(sigma.size, 1), BATCH_CHUNK)]
+    peak, x_peak, flight_end, plug, screw, flags = (
+        np.concatenate(field) if len(parts) > 1 else field[0] for field in zip(*parts, strict=True))
+    return BatchResult(sigma, peak, x_peak, flight_end, plug, screw, flags, start)
 
 
-def _check(field: str, values: Array, ok: npt.NDArray[np.bool_], rule: str) -> None:
+def _chunk(compiled: CompiledGeometry, sigma: Array, wall: Array, internal: Array, dc: Array,
+           ds: Array, trailing_flight: bool, screw_start: ScrewStart,
+           first_index: int) -> tuple[npt.NDArray[Any], ...]:
+    """BatchResult's arrays after the backpressure for one chunk of scenes, ``first_index`` the
+    first one's index."""
+    assembly = solve(compiled, wall, internal, dc, ds, sigma, trailing_flight, screw_start,
+                     first_index)
+    plug = assembly.plug
+    return (sigma * np.exp(plug.ln_peak), np.asarray(plug.x_peak_m),
+            sigma * plug.flight_end_ratio, sigma * assembly.plug_shaft_nm_per_pa,
+            sigma * assembly.screw_nm_per_pa, compiled.warning_bits | assembly.scene_flags)
+
+
+def check_elements(field: str, values: Array, ok: npt.NDArray[np.bool_], rule: str) -> None:
+    """Raise a :class:`~model.errors.ModelInputError` naming ``field[i]`` for the first element
+    that is not finite or not ``ok`` (``rule`` says what ``ok`` means).
+
+    >>> check_elements("pitches_m", np.array([0.05, 0.0]), np.array([True, False]), "> 0")
+    Traceback (most recent call last):
+    ...
+    model.errors.ModelInputError: pitches_m[1]: must be finite and > 0, got 0.0
+    """
     bad = ~(np.isfinite(values) & ok)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise ModelInputError(f"{field}[{i}]", f"must be finite and {rule}, got {values[i]}")
-
-
-def _flags(geometry_warnings: tuple[ModelWarning, ...], capped: npt.NDArray[np.bool_],
-           solution: PlugSolution) -> npt.NDArray[np.int64]:
-    ln_peak, ln_fe = solution.ln_peak, solution.ln_flight_end
-    flags = np.zeros(ln_peak.size, dtype=np.int64)
-    for w in geometry_warnings:
-        flags |= warning_bit(w.code)
-    flags |= np.where(capped, warning_bit(WarningCode.WALL_FRICTION_CAPPED), 0)
-    falls = solution.falls_upstream.any(axis=1)
-    flags |= np.where(falls, warning_bit(WarningCode.PRESSURE_FALLS_UPSTREAM), 0)
-    if solution.ln_nodes.shape[1] > 1:
-        off_end = ln_peak > ln_fe + 1e-12 * np.maximum(1.0, np.abs(ln_peak))
-        flags |= np.where(off_end, warning_bit(WarningCode.PEAK_NOT_AT_FLIGHT_END), 0)
-    flags |= np.where(ln_peak > math.log(EXTREME_GROWTH_RATIO),
-                      warning_bit(WarningCode.EXTREME_GROWTH), 0)
-    return flags

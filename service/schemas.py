@@ -335,6 +335,10 @@ class ModelResultPublic(BaseModel):
     peak_pressure_pa: float = Field(description="Largest solid pressure [Pa]")
     peak_x_m: float = Field(description="Where the peak sits [m]")
     flight_end_pressure_pa: float = Field(description="Pressure at the end of the flights [Pa]")
+    screw_start: Literal["flight_end", "peak"] = Field(
+        description="Which pressure the screw section (Eq. 63) starts from: the flight-end "
+        "pressure (MODEL_NOTES, the default) or the peak (thesis §5.1)")
+    screw_start_pressure_pa: float = Field(description="That pressure, Eq. 63's P_max [Pa]")
     torque_nm: TorquePublic
     torque_breakdown_nm: TorqueBreakdownPublic
     power_w: float | None = Field(description="Torque × screw speed [W]")

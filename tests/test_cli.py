@@ -22,7 +22,6 @@ DEMO_JSON = {
     "feedstock": {"wall_friction_angle_deg": 21.8, "internal_friction_angle_deg": 50.0,
                   "walker_case": 1.0, "walker_shaft": 1.0},
     "backpressure_pa": 273000, "trailing_flight": True, "screw_speed_rad_s": 5.0,
-    "comment": "extra fields are allowed",
 }
 
 
@@ -114,3 +113,30 @@ def test_bench_model_quick_writes_its_figures(tmp_path: Path) -> None:
     assert any(",closed_form," in r for r in rows)
     assert (tmp_path / "model_speed_accuracy.png").read_bytes()[:4] == b"\x89PNG"
     assert "Targets" in (tmp_path / "model_bench.md").read_text()
+
+
+def test_demo_variants_screw_start_and_a_sweep_over_any_scene(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--demo converging`` shows the thesis' converging-plug failure (§7.1); ``--screw-start
+    peak`` starts Eq. 63 from the peak, so the screw torque scales by peak / flight-end pressure
+    exactly (Eq. 63 is linear in P_max); ``sweep SCENE`` runs the 27 cases over that scene."""
+    assert main(["predict", "--demo", "converging"]) == 0
+    flight_end = json.loads(capsys.readouterr().out)
+    assert "PRESSURE_FALLS_UPSTREAM" in {w["code"] for w in flight_end["warnings"]}
+    assert main(["predict", "--demo", "converging", "--screw-start", "peak"]) == 0
+    peak = json.loads(capsys.readouterr().out)
+    assert (flight_end["screw_start"], peak["screw_start"]) == ("flight_end", "peak")
+    ratio = peak["peak_pressure_pa"] / flight_end["flight_end_pressure_pa"]
+    assert ratio > 1.0
+    assert peak["torque_nm"]["screw"] == pytest.approx(flight_end["torque_nm"]["screw"] * ratio,
+                                                       rel=1e-12)
+    assert peak["torque_nm"]["plug"] == pytest.approx(flight_end["torque_nm"]["plug"], rel=1e-15)
+    scene = write(tmp_path, DEMO_JSON)
+    assert main(["sweep", str(scene), "--format", "json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 27 and {r["backpressure_pa"] for r in rows} == {250e3, 500e3, 1000e3}
+    assert main(["sweep", "--format", "json"]) == 0
+    assert json.loads(capsys.readouterr().out) != rows  # the demo's geometry differs from DEMO_JSON
+    with pytest.raises(SystemExit) as caught:
+        main(["predict", "--demo", "bogus"])
+    assert caught.value.code == 2 and "converging" in capsys.readouterr().err

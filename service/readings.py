@@ -11,6 +11,7 @@ from core.channels import BY_CODE, BY_NAME, SOURCES
 from core.clock import from_us
 from service.errors import FieldProblem, InvalidInputError
 from service.feeders import get_feeder
+from service.history.planner import bucket_aggregates
 from service.schemas import Bucket, Point, ReadingsPublic
 
 
@@ -41,7 +42,16 @@ def raw_points(conn: Connection, feeder_id: int, channel: int, start_us: int, en
 
 def bucketed(conn: Connection, feeder_id: int, channel: int, start_us: int, end_us: int,
              bucket_us: int) -> list[BucketRow]:
-    """min, max, mean and count per bucket of ``bucket_us`` from ``start_us``, in SQL."""
+    """min, max, mean and count per bucket of ``bucket_us`` from ``start_us`` [µs], read from
+    the coarsest rollups that fit and raw rows only where none does (service/history)."""
+    found = bucket_aggregates(conn, feeder_id, channel, start_us, end_us, bucket_us)
+    return [BucketRow(start_us + k * bucket_us, lo, hi, total / count, int(count))
+            for k, (lo, hi, total, count) in sorted(found.items())]
+
+
+def bucketed_from_raw(conn: Connection, feeder_id: int, channel: int, start_us: int,
+                      end_us: int, bucket_us: int) -> list[BucketRow]:
+    """The same buckets computed from raw rows alone (the reference the rollups must match)."""
     rows = conn.execute(text(
         "SELECT (ts_us - :s) / :b AS k, MIN(value) AS lo, MAX(value) AS hi, AVG(value) AS mean, "
         "COUNT(*) AS n FROM readings WHERE feeder_id = :f AND channel = :c AND ts_us >= :s "
@@ -89,8 +99,8 @@ def query_readings(session: Session, feeder_id: int, channel: str, start_us: int
         points = [Point(time=from_us(p.ts_us), value=p.value, source=SOURCES[p.source])
                   for p in raw_points(conn, feeder_id, code, start_us, end_us, limit)]
         return ReadingsPublic(feeder_id=feeder_id, channel=channel, points=points)
-    buckets = [Bucket(start=from_us(b.start_us), min=b.min, max=b.max, mean=b.mean,
-                      count=b.count)
+    buckets = [Bucket.model_construct(start=from_us(b.start_us), min=b.min, max=b.max,
+                                      mean=b.mean, count=b.count)  # computed here: valid
                for b in bucketed(conn, feeder_id, code, start_us, end_us, bucket_us)]
     return ReadingsPublic(feeder_id=feeder_id, channel=channel, buckets=buckets,
                           bucket_s=bucket_us / 1e6)

@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from adapters import Adapter, AdapterError, adapter_class
 from service.alarms.engine import AlarmEngine
 from service.db import check_schema, make_engine, session_factory
+from service.history.rollups import RollupHook
 from service.ingest import IngestPipeline
 from service.settings import Settings, load_settings
 from service.sinks import PipelineSink
@@ -63,6 +64,7 @@ def build_runtime(settings: Settings | None = None, *, require_schema: bool = Tr
                               future_tolerance_s=settings.future_tolerance_s)
     if settings.alarms_enabled if alarms is None else alarms:
         pipeline.hooks.append(AlarmEngine())
+    pipeline.hooks.append(RollupHook())
     return Runtime(settings, engine, session_factory(engine), pipeline)
 
 

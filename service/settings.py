@@ -14,6 +14,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from core.errors import PlugWatchError
 from core.limits import MAX_BATCH_READINGS
+from service.history.levels import LEVEL_NAMES
 
 DEV_SECRET = "plugwatch-development-secret-do-not-use-in-production"
 
@@ -44,6 +45,15 @@ class Settings(BaseSettings):
     webhook_retry_schedule_s: str = Field("1,5,30,120,600,1800,3600", description="Delays "
                                           "before each webhook retry, comma-separated [s]")
     webhook_jitter_fraction: float = Field(0.2, ge=0, lt=1, description="Retry jitter [-]")
+    retention_raw_days: float = Field(30.0, ge=0, description="Raw readings kept [d]; 0: all")
+    retention_1s_days: float = Field(90.0, ge=0, description="1 s rollups kept [d]; 0: all")
+    retention_10s_days: float = Field(365.0, ge=0, description="10 s rollups kept [d]; 0: all")
+    retention_1m_days: float = Field(1826.0, ge=0, description="1 min rollups kept [d]; 0: all")
+    retention_10m_days: float = Field(3652.0, ge=0,
+                                      description="10 min rollups kept [d]; 0: all")
+    retention_1h_days: float = Field(0.0, ge=0, description="1 h rollups kept [d]; 0: all")
+    retention_interval_s: float = Field(3600.0, ge=0, description="How often plugwatch serve "
+                                        "applies retention and creates partitions [s]; 0: never")
 
     @property
     def webhook_schedule(self) -> tuple[float, ...]:
@@ -59,6 +69,22 @@ class Settings(BaseSettings):
                              "seconds, e.g. 1,5,30") from None
         if any(s < 0 for s in schedule):
             raise ValueError("PLUGWATCH_WEBHOOK_RETRY_SCHEDULE_S must not be negative")
+        return self
+
+    @property
+    def retention_days(self) -> dict[str, float]:
+        """Days kept per level (``raw``, ``1s`` … ``1h``); 0 keeps everything [d]"""
+        return dict(zip(LEVEL_NAMES, (self.retention_raw_days, self.retention_1s_days,
+                                      self.retention_10s_days, self.retention_1m_days,
+                                      self.retention_10m_days, self.retention_1h_days),
+                        strict=True))
+
+    @model_validator(mode="after")
+    def _check_retention(self) -> Settings:
+        kept = [days or float("inf") for days in self.retention_days.values()]
+        if any(finer > coarser for finer, coarser in zip(kept, kept[1:], strict=False)):
+            raise ValueError("PLUGWATCH_RETENTION_*_DAYS must not fall from raw to 1s, 10s, "
+                             "1m, 10m, 1h: a level is computed from the one below it")
         return self
 
     @model_validator(mode="after")

@@ -213,3 +213,59 @@ class DeliveryAttemptRow(Base):
     duration_ms: Mapped[float] = mapped_column(Float)
     status_code: Mapped[int | None] = mapped_column(Integer, nullable=True)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
+
+
+# ------------------------------------------------------------------------- history (0006)
+
+
+class _RollupColumns:
+    """min, max, sum and count of one channel's readings in one bucket (service/history).
+
+    Keyed like ``readings``; the feeder key cascades, so deleting a feeder (or truncating the
+    feeders table) takes its rollups with it.
+    """
+
+    __table_args__ = {"sqlite_with_rowid": False}  # noqa: RUF012 - SQLAlchemy's own protocol
+
+    feeder_id: Mapped[int] = mapped_column(ForeignKey("feeders.id", ondelete="CASCADE"),
+                                           primary_key=True)
+    channel: Mapped[int] = mapped_column(SmallInteger, primary_key=True)
+    bucket_us: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    """Start of the bucket, a multiple of the level's width [µs since the epoch]"""
+    min_value: Mapped[float] = mapped_column(Float)
+    max_value: Mapped[float] = mapped_column(Float)
+    sum_value: Mapped[float] = mapped_column(Float)
+    value_count: Mapped[int] = mapped_column(Integer)
+
+
+class Rollup1sRow(_RollupColumns, Base):
+    __tablename__ = "readings_1s"
+
+
+class Rollup10sRow(_RollupColumns, Base):
+    __tablename__ = "readings_10s"
+
+
+class Rollup1mRow(_RollupColumns, Base):
+    __tablename__ = "readings_1m"
+
+
+class Rollup10mRow(_RollupColumns, Base):
+    __tablename__ = "readings_10m"
+
+
+class Rollup1hRow(_RollupColumns, Base):
+    __tablename__ = "readings_1h"
+
+
+class HorizonRow(Base):
+    """From when a feeder's history at one level is complete: older rows were pruned."""
+
+    __tablename__ = "history_horizons"
+
+    feeder_id: Mapped[int] = mapped_column(ForeignKey("feeders.id", ondelete="CASCADE"),
+                                           primary_key=True)
+    level: Mapped[str] = mapped_column(String(8), primary_key=True)
+    """``raw``, ``1s``, ``10s``, ``1m``, ``10m`` or ``1h``"""
+    kept_from_us: Mapped[int] = mapped_column(BigInteger)
+    """Rows before this were deleted by retention [µs since the epoch]"""

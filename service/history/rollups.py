@@ -1,0 +1,197 @@
+"""Exact rollups, kept in the ingest transaction by recomputing what a batch touched.
+
+The hook (:class:`RollupHook`, registered by ``service.runtime.build_runtime``) runs after the
+batch is stored: it finds the spans of time the batch touched per (feeder, channel), then
+recomputes, level by level, every bucket in them from the rows now stored (raw → 1 s → 10 s →
+1 min → 10 min → 1 h), each level one ``INSERT … SELECT … GROUP BY … ON CONFLICT DO UPDATE``.
+Recomputing from stored rows, not adding the batch in, is what keeps a rollup exact when a
+batch holds duplicates, re-sent readings or readings hours late: the stored rows are the truth.
+
+Buckets older than a feeder's raw horizon (``history_horizons``, set by retention before it
+deletes anything) are final: their raw rows are gone, so a late reading there is stored but
+no longer changes them (docs/storage.md, "Late readings after retention").
+
+On PostgreSQL two batches of one feeder could each recompute a bucket without seeing the
+other's uncommitted rows, the second overwriting the first; a transaction-level advisory lock
+per feeder serialises the hook (retention takes it too before it moves a horizon).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from contextlib import closing
+from collections.abc import Iterable, Sequence
+from operator import itemgetter
+from typing import Any
+
+from sqlalchemy import Connection
+
+from core.channels import BY_CODE
+from core.clock import US_PER_S
+from service.history.levels import LEVELS, RAW, ceil_to, floor_to
+from service.ingest import Reading
+
+Pair = tuple[int, int]
+"""(feeder_id, channel code)"""
+Spans = dict[Pair, list[tuple[int, int]]]
+"""Sorted, disjoint half-open time ranges [µs] per (feeder, channel)"""
+
+ADVISORY_LOCK_CLASS = 0x504C5752
+"""First key of the per-feeder advisory locks (PostgreSQL): 'PLWR'"""
+DENSE_MIN_SPAN_US = 60 * US_PER_S
+"""A batch spanning at most this, or at most 2 s per reading per channel, is recomputed as one
+span per channel; a sparser one (late stragglers) second by second [µs]"""
+
+_SOURCES = (("readings", "ts_us", "MIN(s.value), MAX(s.value), SUM(s.value), COUNT(*)"),
+            *((level.table, "bucket_us", "MIN(s.min_value), MAX(s.max_value), "
+               "SUM(s.sum_value), SUM(s.value_count)") for level in LEVELS[:-1]))
+"""What each level is computed from: the table below it, its time column and aggregates"""
+
+
+class RollupHook:
+    """Keeps the rollups of every stored batch exact (an :class:`IngestPipeline` hook)."""
+
+    def __call__(self, conn: Connection, readings: Sequence[Reading]) -> None:
+        if readings:
+            recompute(conn, touched_spans(readings))
+
+
+def touched_spans(readings: Sequence[Reading]) -> Spans:
+    """The time each (feeder, channel) of a batch covers, as few ranges as stay cheap.
+
+    A dense batch (the normal case: consecutive readings of a few channels) becomes one range
+    per channel found with C-speed builtins; a sparse one is split into the seconds it hit.
+    """
+    times = list(map(itemgetter(2), readings))
+    lo, hi = min(times), max(times) + 1
+    pairs = set(map(itemgetter(0, 1), readings))
+    if hi - lo <= max(DENSE_MIN_SPAN_US, 2 * US_PER_S * len(readings) // len(pairs)):
+        return {pair: [(lo, hi)] for pair in pairs}
+    seconds: dict[Pair, set[int]] = defaultdict(set)
+    for r in readings:
+        seconds[(r.feeder_id, r.channel)].add(r.ts_us // US_PER_S)
+    return {pair: merged((s * US_PER_S, (s + 1) * US_PER_S) for s in sorted(found))
+            for pair, found in seconds.items()}
+
+
+def merged(ranges: Iterable[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Sorted half-open ranges with overlapping or touching ones joined.
+
+    >>> merged([(0, 2), (2, 3), (5, 6), (5, 8)])
+    [(0, 3), (5, 8)]
+    """
+    out: list[tuple[int, int]] = []
+    for lo, hi in ranges:
+        if out and lo <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], hi))
+        else:
+            out.append((lo, hi))
+    return out
+
+
+def widened(spans: Spans, width_us: int) -> Spans:
+    """Every range grown to whole buckets of ``width_us``, overlaps joined."""
+    return {pair: merged((floor_to(lo, width_us), ceil_to(hi, width_us)) for lo, hi in ranges)
+            for pair, ranges in spans.items()}
+
+
+def clipped(spans: Spans, kept_from_us: dict[int, int]) -> Spans:
+    """Spans without the time before each feeder's raw horizon (final buckets)."""
+    out: Spans = {}
+    for (feeder, channel), ranges in spans.items():
+        start = kept_from_us.get(feeder)
+        kept = ranges if start is None else [(max(lo, start), hi) for lo, hi in ranges
+                                              if hi > start]
+        if kept:
+            out[(feeder, channel)] = kept
+    return out
+
+
+def recompute(conn: Connection, spans: Spans) -> None:
+    """Recompute every rollup bucket overlapping ``spans`` from the rows stored now."""
+    raw: Any = conn.connection.dbapi_connection
+    postgres = conn.dialect.name == "postgresql"
+    with closing(raw.cursor()) as cur:
+        if postgres:
+            for feeder in sorted({feeder for feeder, _ in spans}):
+                cur.execute("SELECT pg_advisory_xact_lock(%s, %s)",
+                            (ADVISORY_LOCK_CLASS, feeder))
+        cur.execute("SELECT feeder_id, kept_from_us FROM history_horizons WHERE level = "
+                    + ("%s" if postgres else "?"), (RAW,))
+        spans = clipped(spans, dict(cur.fetchall()))
+        for index, level in enumerate(LEVELS):
+            spans = widened(spans, level.width_us)
+            if not spans:
+                return
+            if postgres:
+                cur.execute(_upsert_sql(index, postgres=True), _array_params(spans))
+            else:
+                cur.executemany(_upsert_sql(index, postgres=False),
+                                [(f, c, lo, hi) for (f, c), ranges in spans.items()
+                                 for lo, hi in ranges])
+
+
+def _array_params(spans: Spans) -> dict[str, Any]:
+    rows = [(f, c, lo, hi) for (f, c), ranges in spans.items() for lo, hi in ranges]
+    feeders, channels, los, his = (list(column) for column in zip(*rows, strict=True))
+    return {"f": feeders, "c": channels, "lo": los, "hi": his, "all_lo": min(los),
+            "all_hi": max(his)}
+
+
+_SQL_CACHE: dict[tuple[int, bool], str] = {}
+
+
+def _upsert_sql(index: int, *, postgres: bool) -> str:
+    """Level ``index``'s upsert from the level below, over (feeder, channel, range) rows.
+
+    PostgreSQL takes the ranges as arrays (one statement) and gets the overall bounds as
+    constants too, so only the partitions of ``readings`` they reach are planned.
+    """
+    key = (index, postgres)
+    if key not in _SQL_CACHE:
+        level = LEVELS[index]
+        source, column, aggregates = _SOURCES[index]
+        select = (f"SELECT s.feeder_id, s.channel, s.{column} / {level.width_us} * "
+                  f"{level.width_us}, {aggregates} FROM ")
+        if postgres:
+            select += (f"unnest(%(f)s::integer[], %(c)s::smallint[], %(lo)s::bigint[], "
+                       f"%(hi)s::bigint[]) AS q(f, c, lo, hi) JOIN {source} s ON "
+                       f"s.feeder_id = q.f AND s.channel = q.c AND s.{column} >= q.lo AND "
+                       f"s.{column} < q.hi WHERE s.{column} >= %(all_lo)s AND "
+                       f"s.{column} < %(all_hi)s")
+        else:
+            select += (f"{source} s WHERE s.feeder_id = ? AND s.channel = ? AND "
+                       f"s.{column} >= ? AND s.{column} < ?")
+        _SQL_CACHE[key] = (
+            f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, max_value, "
+            f"sum_value, value_count) {select} GROUP BY 1, 2, 3 ON CONFLICT (feeder_id, "
+            "channel, bucket_us) DO UPDATE SET min_value = excluded.min_value, max_value = "
+            "excluded.max_value, sum_value = excluded.sum_value, value_count = "
+            "excluded.value_count")
+    return _SQL_CACHE[key]
+
+
+REBUILD_CHUNK_US = 86_400 * US_PER_S
+"""The rebuild recomputes a day of one channel per statement, so none sorts the whole table"""
+
+
+def rebuild(conn: Connection, feeder_ids: Iterable[int] | None = None) -> None:
+    """Recompute every rollup from the stored readings, a day of one channel at a time (the
+    migration's backfill; the benchmark's bulk load)."""
+    raw: Any = conn.connection.dbapi_connection
+    param = "%s" if conn.dialect.name == "postgresql" else "?"
+    with closing(raw.cursor()) as cur:
+        cur.execute("SELECT id FROM feeders ORDER BY id")
+        known = [row[0] for row in cur.fetchall()]
+        wanted = known if feeder_ids is None else sorted(set(feeder_ids) & set(known))
+        extents = []
+        for feeder in wanted:
+            for channel in BY_CODE:
+                cur.execute(f"SELECT MIN(ts_us), MAX(ts_us) FROM readings WHERE feeder_id = "
+                            f"{param} AND channel = {param}", (feeder, channel))
+                lo, hi = cur.fetchone()
+                if lo is not None:
+                    extents.append((feeder, channel, lo, hi))
+    for feeder, channel, lo, hi in extents:
+        for start in range(floor_to(lo, REBUILD_CHUNK_US), hi + 1, REBUILD_CHUNK_US):
+            recompute(conn, {(feeder, channel): [(start, start + REBUILD_CHUNK_US)]})

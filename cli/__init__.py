@@ -23,7 +23,7 @@ COMMANDS: dict[str, str] = {
     "serve": "cli.service_commands", "db": "cli.service_commands",
     "dispatch": "cli.service_commands", "keys": "cli.service_commands",
     "simulate": "cli.adapter_commands", "replay": "cli.adapter_commands",
-    "ingest": "cli.adapter_commands",
+    "ingest": "cli.adapter_commands", "export": "cli.history_commands",
 }
 """Command → the module whose ``run(args)`` carries it out"""
 

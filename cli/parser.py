@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import fields
+from datetime import datetime
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -14,7 +15,7 @@ from service.webhooks.dispatcher import DispatchConfig
 
 BENCHES: dict[str, str] = {"model": "model_bench.py", "ingest": "ingest_bench.py",
                            "can": "can_bench.py", "alarms": "alarm_bench.py",
-                           "tuning": "tuning_chart.py"}
+                           "tuning": "tuning_chart.py", "history": "history_bench.py"}
 """``plugwatch bench TARGET`` → the script in bench/ it runs"""
 
 
@@ -30,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     _model_parsers(commands)
     _service_parsers(commands)
     _adapter_parsers(commands)
+    _export_parser(commands)
     bench = commands.add_parser("bench", help="run a benchmark")
     bench.add_argument("target", choices=tuple(BENCHES))
     bench.add_argument("--quick", action="store_true", help="fewer repeats and settings")
@@ -70,9 +72,8 @@ def _service_parsers(commands: Any) -> None:
                        help="with --demo: the simulator's scenario (default steady; 'none': "
                        "no simulator)")
 
-    db = commands.add_parser("db", help="database schema (Alembic)")
-    db.add_argument("action", choices=("upgrade", "downgrade", "current"))
-    db.add_argument("revision", nargs="?", help="target revision (head / base by default)")
+    db = commands.add_parser("db", help="database schema (Alembic), retention, backup")
+    _db_parsers(db.add_subparsers(dest="action", required=True, parser_class=_Parser))
 
     dispatch = commands.add_parser("dispatch", help="deliver webhooks (a worker beside "
                                    "plugwatch serve); options override the PLUGWATCH_WEBHOOK_* "
@@ -87,6 +88,44 @@ def _service_parsers(commands: Any) -> None:
     keys.add_argument("--scope", action="append", required=True, choices=SCOPES,
                       help="read, ingest or admin; repeat for several")
     keys.add_argument("--name", default="cli", help="who or what the key is for")
+
+
+def _db_parsers(actions: Any) -> None:
+    for name, default in (("upgrade", "head"), ("downgrade", "base")):
+        action = actions.add_parser(name, help=f"migrate the schema ({default} by default)")
+        action.add_argument("revision", nargs="?", help=f"target revision (default {default})")
+    actions.add_parser("current", help="the schema's revision")
+    prune = actions.add_parser("prune", help="apply the retention policy now "
+                               "(PLUGWATCH_RETENTION_*_DAYS); PostgreSQL: partitions ahead too")
+    prune.add_argument("--dry-run", action="store_true", help="show what would be deleted")
+    backup = actions.add_parser("backup", help="copy the SQLite database while it is in use "
+                                "(online backup API)")
+    backup.add_argument("file", type=Path, help="where the copy goes")
+    backup.add_argument("--force", action="store_true", help="replace FILE if it exists")
+
+
+def _export_parser(commands: Any) -> None:
+    export = commands.add_parser("export", help="a feeder's readings as CSV (streamed)")
+    export.add_argument("--feeder-id", type=int, required=True)
+    export.add_argument("--channel", action="append", default=[],
+                        help="channel name; repeat for several (default: all)")
+    export.add_argument("--start", type=_aware_time, help="ISO 8601 with a zone "
+                        "(default: end − 1 h)")
+    export.add_argument("--end", type=_aware_time, help="ISO 8601 with a zone (default: now)")
+    export.add_argument("--bucket", help="min/max/mean/count per bucket (1s, 1m, 1h); "
+                        "raw readings if absent")
+    export.add_argument("--format", choices=("csv",), default="csv")
+    export.add_argument("-o", "--output", type=Path, help="file to write (default: stdout)")
+
+
+def _aware_time(text: str) -> datetime:
+    try:
+        moment = datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: not an ISO 8601 time") from None
+    if moment.tzinfo is None:
+        raise argparse.ArgumentTypeError(f"{text!r}: needs a zone, e.g. Z or +01:00")
+    return moment
 
 
 def _seconds_list(text: str) -> tuple[float, ...]:

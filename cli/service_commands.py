@@ -13,6 +13,7 @@ import uvicorn
 from sqlalchemy.engine import make_url
 
 from adapters.simulator import PlantConfig, SimulatorAdapter, scenario_named
+from cli.history_commands import database as history_database
 from service.api.app import create_app
 from service.auth import create_key
 from service.background import Background
@@ -43,6 +44,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def database(settings: Settings, args: argparse.Namespace) -> int:
+    if args.action in ("prune", "backup"):
+        return history_database(settings, args)
     url = settings.resolved_database_url
     if args.action == "upgrade":
         upgrade(url, args.revision or "head")

@@ -1,5 +1,6 @@
 """Work ``plugwatch serve`` does beside answering requests: deliver webhooks, judge staleness and
-expired shelves by the wall clock, and run the adapters it was asked to run."""
+expired shelves by the wall clock, keep history (partitions ahead, retention), and run the
+adapters it was asked to run."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from dataclasses import dataclass, field
 
 from core.clock import now_us
 from service.alarms.engine import AlarmEngine
+from service.history.retention import maintain
 from service.runtime import Runtime, dispatch_config
 from service.webhooks.dispatcher import Dispatcher
 
@@ -31,6 +33,8 @@ class Background:
         targets: list[Callable[[threading.Event], object]] = [self._tick_forever]
         if self.runtime.settings.dispatch_in_serve:
             targets.append(self._dispatch_forever)
+        if self.runtime.settings.retention_interval_s > 0:
+            targets.append(self._history_forever)
         for target in targets + (extra or []):
             thread = threading.Thread(target=self._guard(target), daemon=True,
                                       name=getattr(target, "__name__", "worker"))
@@ -64,3 +68,18 @@ class Background:
                     alarms.tick(session, now_us())
             except Exception:  # a failed round (database busy) is retried next tick
                 log.exception("alarm tick failed")
+
+    def _history_forever(self, stop: threading.Event) -> None:
+        """Partitions ahead of need and retention, at start and every interval."""
+        settings = self.runtime.settings
+        while not stop.is_set():
+            try:
+                for report in maintain(self.runtime.engine, settings.retention_days, now_us(),
+                                       stop=stop):
+                    if report.rows:
+                        log.info("retention %s: %d rows deleted (%d steps, longest %.1f ms)",
+                                 report.level, report.rows, report.steps,
+                                 report.longest_step_ms)
+            except Exception:  # a failed round (database busy, lock timeout) is retried
+                log.exception("history maintenance failed")
+            stop.wait(settings.retention_interval_s)

@@ -6,6 +6,7 @@ Read once through the cached :func:`get_settings`; tests build :class:`Settings`
 from __future__ import annotations
 
 from functools import lru_cache
+from itertools import pairwise
 from pathlib import Path
 from typing import Literal
 
@@ -82,7 +83,7 @@ class Settings(BaseSettings):
     @model_validator(mode="after")
     def _check_retention(self) -> Settings:
         kept = [days or float("inf") for days in self.retention_days.values()]
-        if any(finer > coarser for finer, coarser in zip(kept, kept[1:], strict=False)):
+        if any(finer > coarser for finer, coarser in pairwise(kept)):
             raise ValueError("PLUGWATCH_RETENTION_*_DAYS must not fall from raw to 1s, 10s, "
                              "1m, 10m, 1h: a level is computed from the one below it")
         return self

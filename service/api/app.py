@@ -17,6 +17,7 @@ from model import ModelError
 from model.scene_io import field_path
 from service.api.alarm_routes import router as alarm_router
 from service.api.deps import ReadScope, State
+from service.api.history_routes import router as history_router
 from service.api.routes import router
 from service.api.webhook_routes import router as webhook_router
 from service.db import SchemaNotAtHeadError, check_schema
@@ -91,6 +92,7 @@ def create_app(runtime: Runtime) -> FastAPI:
     app.include_router(router)
     app.include_router(alarm_router)
     app.include_router(webhook_router)
+    app.include_router(history_router)
     _add_health(app)
     _add_handlers(app)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)

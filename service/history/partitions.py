@@ -134,9 +134,9 @@ def partition_rows(conn: Connection, name: str) -> int:
 def partition_readings(conn: Connection, now_us: int) -> None:
     """Turn the plain ``readings`` table into the partitioned one without rewriting it.
 
-    An empty table is simply replaced. A filled one becomes the partition of everything before tomorrow (UTC): one validated
-    CHECK constraint (a sequential scan, no rewrite) lets ATTACH skip its own scan, and its
-    primary key becomes the partition's share of the new one.
+    An empty table is simply replaced. A filled one becomes the partition of everything
+    before tomorrow (UTC): one validated CHECK constraint (a sequential scan, no rewrite) lets
+    ATTACH skip its own scan, and its primary key becomes the partition's share of the new one.
     """
     latest = conn.execute(text(f"SELECT MAX(ts_us) FROM public.{PARENT}")).scalar()
     conn.execute(text(f"CREATE SCHEMA IF NOT EXISTS {SCHEMA}"))

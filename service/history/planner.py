@@ -105,16 +105,16 @@ Aggregate = list[float]
 def bucket_aggregates(conn: Connection, feeder_id: int, channel: int, start_us: int,
                       end_us: int, bucket_us: int) -> dict[int, Aggregate]:
     """Query bucket index → [min, max, sum, count], from the rollups and raw rows as planned."""
-    horizons = dict(conn.execute(text(
+    horizons: dict[str, int] = dict(conn.execute(text(
         "SELECT level, kept_from_us FROM history_horizons WHERE feeder_id = :f"),
-        {"f": feeder_id}).tuples().all())
+        {"f": feeder_id}).all())
     found: dict[int, Aggregate] = {}
     postgres = conn.dialect.name == "postgresql"
     for step in plan(start_us, end_us, bucket_us, horizons):
         params = {"f": feeder_id, "c": channel, "s": start_us, "e": end_us, "b": bucket_us,
                   "below": step.horizon_us, **_range_params(step.ranges, postgres)}
         for k, lo, hi, total, count in conn.execute(text(_sql(step.level, postgres)),
-                                                    params).tuples().all():
+                                                    params).all():
             have = found.get(k)
             if have is None:
                 found[k] = [lo, hi, total, count]

@@ -19,8 +19,8 @@ per feeder serialises the hook (retention takes it too before it moves a horizon
 from __future__ import annotations
 
 from collections import defaultdict
-from contextlib import closing
 from collections.abc import Iterable, Sequence
+from contextlib import closing
 from operator import itemgetter
 from typing import Any
 

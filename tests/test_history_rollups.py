@@ -1,0 +1,160 @@
+"""Rollups stay exact under duplicates, re-sends, late readings and concurrent batches, and a
+bucketed query answered from them equals the same query computed from raw rows (both engines).
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from sqlalchemy import text
+
+from history_fixtures import (
+    BASE_US,
+    HOUR_US,
+    PRESSURE,
+    TORQUE,
+    answers,
+    assert_same_buckets,
+    clear_history,
+    history,  # noqa: F401 - the fixture
+    ingest,
+)
+from service.history.levels import LEVELS
+from service.history.planner import plan, straddling
+from service.runtime import Runtime
+
+SECOND_US = 1_000_000
+GRIDS_US = [level.width_us for level in LEVELS]
+
+# a time near some level's grid line (±1 µs, on it, or mid-bucket) or anywhere in 3 h
+near_grid = st.builds(lambda grid, k, jitter: k * grid + jitter,
+                      st.sampled_from(GRIDS_US), st.integers(0, 3 * 3600),
+                      st.sampled_from([-1, 0, 1, 499_999]))
+offsets = st.one_of(near_grid, st.integers(0, 3 * HOUR_US)).filter(
+    lambda t: 0 <= t < 3 * HOUR_US)
+values = st.floats(-1e5, 1e6, allow_nan=False)
+channels = st.sampled_from(["screw_torque_nm", "reactor_pressure_pa"])
+buckets_us = st.one_of(
+    st.sampled_from([250_000, SECOND_US, 7 * SECOND_US, 10 * SECOND_US, 60 * SECOND_US,
+                     90 * SECOND_US, 600 * SECOND_US, HOUR_US, 5400 * SECOND_US]),
+    st.integers(1, 2 * HOUR_US))
+
+
+@st.composite
+def batches(draw: st.DrawFn) -> list[list[tuple[int, str, float]]]:
+    """Batches over one pool of times, so readings repeat within and across batches (the
+    same key re-sent with another value, too) and arrive in any order."""
+    pool = draw(st.lists(offsets, min_size=1, max_size=40, unique=True))
+    reading = st.tuples(st.sampled_from(pool).map(lambda t: BASE_US + t), channels, values)
+    return draw(st.lists(st.lists(reading, min_size=1, max_size=40), min_size=1, max_size=6))
+
+
+@st.composite
+def queries(draw: st.DrawFn) -> tuple[int, int, int]:
+    bucket = draw(buckets_us)
+    start = BASE_US + draw(st.one_of(offsets, st.sampled_from(GRIDS_US).map(lambda g: g * 2)))
+    end = start + draw(st.integers(1, 4 * HOUR_US))
+    return start, end, bucket
+
+
+@settings(max_examples=60, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(stream=batches(), asked=st.lists(queries(), min_size=1, max_size=8))
+def test_bucketed_answers_equal_raw_answers(history: tuple[Runtime, int],  # noqa: F811
+                                            stream: list[list[tuple[int, str, float]]],
+                                            asked: list[tuple[int, int, int]]) -> None:
+    runtime, fid = history
+    clear_history(runtime, fid)
+    for batch in stream:
+        ingest(runtime, fid, batch)
+    for start, end, bucket in asked:
+        for channel in (TORQUE, PRESSURE):
+            planned, raw = answers(runtime, fid, channel, start, end, bucket)
+            assert_same_buckets(planned, raw)
+
+
+def rollup(runtime: Runtime, table: str, fid: int) -> list[Any]:
+    with runtime.engine.connect() as conn:
+        return [tuple(r) for r in conn.execute(text(
+            f"SELECT channel, bucket_us, min_value, max_value, sum_value, value_count FROM "
+            f"{table} WHERE feeder_id = :f ORDER BY channel, bucket_us"), {"f": fid})]
+
+
+def test_resends_and_late_readings_leave_every_level_exact(
+        history: tuple[Runtime, int]) -> None:  # noqa: F811
+    runtime, fid = history
+    t = BASE_US + 10 * SECOND_US
+    ingest(runtime, fid, [(t, "screw_torque_nm", 100.0), (t + 500_000, "screw_torque_nm", 300.0)])
+    ingest(runtime, fid, [(t, "screw_torque_nm", 999.0)])  # a re-send with another value
+    assert rollup(runtime, "readings_1s", fid) == [(TORQUE, t, 100.0, 300.0, 400.0, 2)]
+    late = BASE_US + 2 * HOUR_US - 1  # an hour later first, then one straggler back in time
+    ingest(runtime, fid, [(late, "screw_torque_nm", 50.0)])
+    ingest(runtime, fid, [(t + 700_000, "screw_torque_nm", 200.0)])
+    assert rollup(runtime, "readings_1s", fid)[0] == (TORQUE, t, 100.0, 300.0, 600.0, 3)
+    assert rollup(runtime, "readings_1h", fid) == [
+        (TORQUE, BASE_US, 100.0, 300.0, 600.0, 3),
+        (TORQUE, BASE_US + HOUR_US, 50.0, 50.0, 50.0, 1)]
+
+
+def test_motor_torque_is_rolled_up_as_converted_screw_torque(
+        history: tuple[Runtime, int]) -> None:  # noqa: F811
+    runtime, fid = history
+    ingest(runtime, fid, [(BASE_US + 1, "motor_torque_pct", 40.0)])
+    (screw,) = [r for r in rollup(runtime, "readings_1m", fid) if r[0] == TORQUE]
+    with runtime.engine.connect() as conn:
+        stored = conn.execute(text("SELECT value FROM readings WHERE feeder_id = :f AND "
+                                   "channel = :c"), {"f": fid, "c": TORQUE}).scalar_one()
+    assert screw[2:] == (stored, stored, stored, 1)
+
+
+def test_concurrent_batches_of_one_feeder_never_lose_a_reading(
+        history: tuple[Runtime, int]) -> None:  # noqa: F811
+    """Two writers interleaving readings in the same seconds: on PostgreSQL each recomputes
+    without seeing the other's uncommitted rows unless the per-feeder lock orders them."""
+    runtime, fid = history
+    errors: list[BaseException] = []
+
+    def writer(phase: int) -> None:
+        try:
+            for b in range(25):
+                ingest(runtime, fid, [(BASE_US + (b * 20 + i) * 100_000 + phase, "screw_torque_nm",
+                                       float(i + phase)) for i in range(20)])
+        except BaseException as error:  # reported below, in the test's thread
+            errors.append(error)
+
+    threads = [threading.Thread(target=writer, args=(phase,)) for phase in (0, 1)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not errors
+    planned, raw = answers(runtime, fid, TORQUE, BASE_US, BASE_US + 120 * SECOND_US, SECOND_US)
+    assert sum(b.count for b in raw) == 2 * 25 * 20
+    assert_same_buckets(planned, raw)
+    assert sum(r[5] for r in rollup(runtime, "readings_1s", fid)) == 1000
+
+
+def test_an_aligned_query_reads_one_level_and_a_sliver_at_the_end() -> None:
+    steps = plan(BASE_US, BASE_US + 30 * 60 * SECOND_US + 1_500_000, 60 * SECOND_US, {})
+    assert [(s.level.name if s.level else "raw", s.ranges) for s in steps] == [
+        ("1m", [(BASE_US, BASE_US + 1801_500_000)]),
+        ("10s", [(BASE_US + 1800_000_000, BASE_US + 1801_500_000)]),
+        ("1s", [(BASE_US + 1800_000_000, BASE_US + 1801_500_000)]),
+        ("raw", [(BASE_US + 1801_000_000, BASE_US + 1801_500_000)])]
+
+
+def test_an_unaligned_grid_costs_a_few_finer_rows_per_boundary() -> None:
+    start = BASE_US + 250_000
+    steps = plan(start, start + 3 * HOUR_US, HOUR_US, {})
+    assert steps[0].level is not None and steps[0].level.name == "1h"
+    raw = steps[-1]
+    assert raw.level is None
+    assert raw.ranges == straddling(start, start + 3 * HOUR_US, HOUR_US, SECOND_US)
+    assert len(raw.ranges) == 4 and all(hi - lo <= SECOND_US for lo, hi in raw.ranges)
+
+
+def test_sub_second_buckets_come_from_raw_rows() -> None:
+    steps = plan(BASE_US, BASE_US + 10 * SECOND_US, 500_000, {})
+    assert [(s.level, s.ranges) for s in steps] == [(None, [(BASE_US, BASE_US + 10_000_000)])]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from datetime import timedelta
 
 from sqlalchemy import Connection, text
 from sqlalchemy.orm import Session
@@ -12,7 +13,7 @@ from core.clock import from_us
 from service.errors import FieldProblem, InvalidInputError
 from service.feeders import get_feeder
 from service.history.planner import bucket_aggregates
-from service.schemas import Bucket, Point, ReadingsPublic
+from service.schemas import Point, ReadingsPublic
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,8 +100,10 @@ def query_readings(session: Session, feeder_id: int, channel: str, start_us: int
         points = [Point(time=from_us(p.ts_us), value=p.value, source=SOURCES[p.source])
                   for p in raw_points(conn, feeder_id, code, start_us, end_us, limit)]
         return ReadingsPublic(feeder_id=feeder_id, channel=channel, points=points)
-    buckets = [Bucket.model_construct(start=from_us(b.start_us), min=b.min, max=b.max,
-                                      mean=b.mean, count=b.count)  # computed here: valid
+    first, width = from_us(start_us), timedelta(microseconds=bucket_us)
+    buckets = [{"start": first + (b.start_us - start_us) // bucket_us * width, "min": b.min,
+                "max": b.max, "mean": b.mean, "count": b.count}
                for b in bucketed(conn, feeder_id, code, start_us, end_us, bucket_us)]
-    return ReadingsPublic(feeder_id=feeder_id, channel=channel, buckets=buckets,
-                          bucket_s=bucket_us / 1e6)
+    # one validation of the whole list: thousands of buckets per answer
+    return ReadingsPublic.model_validate({"feeder_id": feeder_id, "channel": channel,
+                                          "buckets": buckets, "bucket_s": bucket_us / 1e6})

@@ -23,6 +23,7 @@ a query boundary are counted in the bucket holding their start: the finest histo
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,34 +41,56 @@ class Step:
 
     level: Level | None
     ranges: list[tuple[int, int]]
+    """Where its used rows lie (a superset is harmless: the query tests every row)"""
+    parent: Level | None
+    """The level above, whose rows that fit are used instead (None: the coarsest step)"""
     horizon_us: int
     """The horizon of the level below (raw's own for raw): before it, rows of a rollup level
     count by their start; raw ranges are cut to start there [µs]"""
 
 
-def plan(start_us: int, end_us: int, bucket_us: int,
-         horizons: dict[str, int]) -> list[Step]:
+PROBE_ROWS = {"postgresql": 32, "sqlite": 8}
+"""Rows a range scan reads in the time one more index probe takes: ranges closer than this
+are read as one"""
+
+
+def plan(start_us: int, end_us: int, bucket_us: int, horizons: dict[str, int],
+         probe_rows: int = PROBE_ROWS["sqlite"]) -> list[Step]:
     """The steps answering buckets of ``bucket_us`` over [start, end), coarsest first."""
     # below[i]: the horizon of the level under LEVELS[i] (raw under 1 s); below[-1]: raw's own
     below = {i: horizons.get(LEVELS[i - 1].name if i else RAW, NO_HORIZON)
              for i in range(len(LEVELS))}
     below[-1] = horizons.get(RAW, NO_HORIZON)
-    top = -1
-    for i, level in enumerate(LEVELS):
-        if level.width_us <= bucket_us or start_us < below[i]:
-            top = i
-    steps = [Step(LEVELS[top], [(start_us, end_us)], below[top])] if top >= 0 else []
-    for i in range(top - 1, -1, -1):
-        ranges = straddling(start_us, end_us, bucket_us, LEVELS[i + 1].width_us)
+    top = max((i for i, lv in enumerate(LEVELS)
+               if lv.width_us <= bucket_us or start_us < below[i]), default=-1)
+    steps = [Step(LEVELS[top], [(start_us, end_us)], None, below[top])] if top >= 0 else []
+    for i in range(top - 1, -2, -1):
+        level: Level | None = LEVELS[i] if i >= 0 else None
+        parent = LEVELS[i + 1]
+        ranges = straddling(start_us, end_us, bucket_us, parent.width_us)
+        if level is None:  # raw readings before their horizon are stragglers: cut off
+            ranges = [(max(lo, below[-1]), hi) for lo, hi in ranges if hi > below[-1]]
+        gap_us = probe_rows * level.width_us if level else 1  # raw: its rate is unknown
         if ranges:
-            steps.append(Step(LEVELS[i], ranges, below[i]))
-    # raw readings before their horizon are stragglers the rollups leave out: cut them off
-    raw = straddling(start_us, end_us, bucket_us, LEVELS[0].width_us) if top >= 0 else [
-        (start_us, end_us)]
-    raw = [(max(lo, below[-1]), hi) for lo, hi in raw if hi > below[-1]]
-    if raw:
-        steps.append(Step(None, raw, below[-1]))
-    return steps
+            steps.append(Step(level, merged(ranges, gap_us), parent, below[i]))
+    if top < 0:
+        steps.append(Step(None, [(max(start_us, below[-1]), end_us)], None, below[-1]))
+    return [step for step in steps if step.ranges[0][0] < step.ranges[-1][1]]
+
+
+def merged(ranges: list[tuple[int, int]], gap_us: int) -> list[tuple[int, int]]:
+    """Sorted ranges with those less than ``gap_us`` apart joined.
+
+    >>> merged([(0, 2), (3, 4), (10, 12)], gap_us=2)
+    [(0, 4), (10, 12)]
+    """
+    out = ranges[:1]
+    for lo, hi in ranges[1:]:
+        if lo - out[-1][1] < gap_us:
+            out[-1] = (out[-1][0], hi)
+        else:
+            out.append((lo, hi))
+    return out
 
 
 def straddling(start_us: int, end_us: int, bucket_us: int,
@@ -105,16 +128,22 @@ Aggregate = list[float]
 def bucket_aggregates(conn: Connection, feeder_id: int, channel: int, start_us: int,
                       end_us: int, bucket_us: int) -> dict[int, Aggregate]:
     """Query bucket index → [min, max, sum, count], from the rollups and raw rows as planned."""
+    postgres = conn.dialect.name == "postgresql"
+    if postgres:  # many ranges look costly to the planner: JIT would compile for 300 ms, and
+        # it would sort the rows to group them where hashing them is 2x faster
+        sort = conn.execute(text("SELECT current_setting('enable_sort'), set_config('jit', "
+                                 "'off', true), set_config('enable_sort', 'off', true)")).one()[0]
     horizons: dict[str, int] = dict(conn.execute(text(
         "SELECT level, kept_from_us FROM history_horizons WHERE feeder_id = :f"),
         {"f": feeder_id}).all())
     found: dict[int, Aggregate] = {}
-    postgres = conn.dialect.name == "postgresql"
-    for step in plan(start_us, end_us, bucket_us, horizons):
+    cursor: Any = conn.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
+    for step in plan(start_us, end_us, bucket_us, horizons, PROBE_ROWS[conn.dialect.name]):
         params = {"f": feeder_id, "c": channel, "s": start_us, "e": end_us, "b": bucket_us,
                   "below": step.horizon_us, **_range_params(step.ranges, postgres)}
-        for k, lo, hi, total, count in conn.execute(text(_sql(step.level, postgres)),
-                                                    params).all():
+        # the driver's own cursor: SQLAlchemy's rows cost more than the query here
+        cursor.execute(_sql(step, postgres), params)
+        for k, lo, hi, total, count in cursor.fetchall():
             have = found.get(k)
             if have is None:
                 found[k] = [lo, hi, total, count]
@@ -122,6 +151,9 @@ def bucket_aggregates(conn: Connection, feeder_id: int, channel: int, start_us: 
                 have[0], have[1] = min(have[0], lo), max(have[1], hi)
                 have[2] += total
                 have[3] += count
+    cursor.close()
+    if postgres:
+        conn.execute(text("SELECT set_config('enable_sort', :on, true)"), {"on": sort})
     return found
 
 
@@ -132,33 +164,46 @@ def _range_params(ranges: list[tuple[int, int]], postgres: bool) -> dict[str, An
     return {**bounds, "ranges": json.dumps(ranges)}
 
 
-_SQL_CACHE: dict[tuple[str, bool], str] = {}
+_SQL_CACHE: dict[tuple[str, str, bool], str] = {}
 
 
-def _sql(level: Level | None, postgres: bool) -> str:
+def _fits(t: str, width_us: int) -> str:
+    """SQL: the bucket [t, t + width) lies in one query bucket inside [s, e)."""
+    return (f"(({t}) - :s) / :b = (({t}) + {width_us - 1} - :s) / :b AND ({t}) >= :s AND "
+            f"({t}) + {width_us} <= :e")
+
+
+def _sql(step: Step, postgres: bool) -> str:
     """One step's query: per query bucket k, the aggregates of the level's rows it uses."""
-    name = level.name if level else RAW
-    if (name, postgres) in _SQL_CACHE:
-        return _SQL_CACHE[(name, postgres)]
+    level, parent = step.level, step.parent
+    key = (level.name if level else RAW, parent.name if parent else "", postgres)
+    if key in _SQL_CACHE:
+        return _SQL_CACHE[key]
     if level is None:
-        table, column = "readings", "ts_us"
-        aggregates = "MIN(r.value), MAX(r.value), SUM(r.value), COUNT(*)"
-        used = "TRUE"
+        table, rows, used = "readings", "r.ts_us AS t, r.value AS lo, r.value AS hi, " \
+            "r.value AS total, 1 AS n", "TRUE"
     else:
-        table, column = level.table, "bucket_us"
-        aggregates = ("MIN(r.min_value), MAX(r.max_value), SUM(r.sum_value), "
-                      "SUM(r.value_count)")
         w = level.width_us
-        used = (f"(((r.{column} - :s) / :b = (r.{column} + {w - 1} - :s) / :b AND "
-                f"r.{column} + {w} <= :e) OR r.{column} < :below)")
-    if postgres:  # the overall bounds as constants too: only the partitions they reach plan
-        ranges = ("unnest(CAST(:lo AS bigint[]), CAST(:hi AS bigint[])) AS q(lo, hi) "
-                  f"JOIN {table} r ON r.{column} >= q.lo AND r.{column} < q.hi "
-                  f"WHERE r.{column} >= :all_lo AND r.{column} < :all_hi AND")
+        table = level.table
+        rows = ("r.bucket_us AS t, r.min_value AS lo, r.max_value AS hi, r.sum_value AS total, "
+                "r.value_count AS n")
+        used = f"(({_fits('t', w)}) OR t < :below)"
+    if parent is not None:
+        p = parent.width_us
+        used += f" AND NOT ({_fits(f't / {p} * {p}', p)})"
+    column = "ts_us" if level is None else "bucket_us"
+    if postgres:  # per range one index range scan: LATERAL with OFFSET 0, which keeps the
+        # planner from flattening it into a join that rescans the whole window per range; the
+        # overall bounds as constants too, so only the partitions of readings they reach plan
+        source = (f"unnest(CAST(:lo AS bigint[]), CAST(:hi AS bigint[])) AS q(a, z) CROSS "
+                  f"JOIN LATERAL (SELECT {rows} FROM {table} r WHERE r.feeder_id = :f AND "
+                  f"r.channel = :c AND r.{column} >= q.a AND r.{column} < q.z AND "
+                  f"r.{column} >= :all_lo AND r.{column} < :all_hi OFFSET 0) x")
     else:  # SQLite would seek on constant bounds rather than each range's: none given
-        ranges = (f"json_each(:ranges) AS q CROSS JOIN {table} r ON r.{column} >= "
-                  f"q.value ->> 0 AND r.{column} < q.value ->> 1 WHERE")
-    _SQL_CACHE[(name, postgres)] = (
-        f"SELECT (r.{column} - :s) / :b AS k, {aggregates} FROM {ranges} "
-        f"r.feeder_id = :f AND r.channel = :c AND {used} GROUP BY k")
-    return _SQL_CACHE[(name, postgres)]
+        source = (f"(SELECT {rows} FROM json_each(:ranges) AS q CROSS JOIN {table} r ON "
+                  f"r.{column} >= q.value ->> 0 AND r.{column} < q.value ->> 1 WHERE "
+                  f"r.feeder_id = :f AND r.channel = :c) x")
+    sql = (f"SELECT (t - :s) / :b AS k, MIN(lo), MAX(hi), SUM(total), SUM(n) FROM {source} "
+           f"WHERE {used} GROUP BY k")
+    _SQL_CACHE[key] = re.sub(r":(\w+)", r"%(\1)s", sql) if postgres else sql
+    return _SQL_CACHE[key]

@@ -112,7 +112,8 @@ def recompute(conn: Connection, spans: Spans) -> None:
     raw: Any = conn.connection.dbapi_connection
     postgres = conn.dialect.name == "postgresql"
     with closing(raw.cursor()) as cur:
-        if postgres:
+        if postgres:  # no JIT: estimates of many ranges can cross its threshold (300 ms)
+            cur.execute("SELECT set_config('jit', 'off', true)")
             for feeder in sorted({feeder for feeder, _ in spans}):
                 cur.execute("SELECT pg_advisory_xact_lock(%s, %s)",
                             (ADVISORY_LOCK_CLASS, feeder))
@@ -153,12 +154,12 @@ def _upsert_sql(index: int, *, postgres: bool) -> str:
         source, column, aggregates = _SOURCES[index]
         select = (f"SELECT s.feeder_id, s.channel, s.{column} / {level.width_us} * "
                   f"{level.width_us}, {aggregates} FROM ")
-        if postgres:
+        if postgres:  # one index range scan per range (LATERAL, OFFSET 0: never flattened)
             select += (f"unnest(%(f)s::integer[], %(c)s::smallint[], %(lo)s::bigint[], "
-                       f"%(hi)s::bigint[]) AS q(f, c, lo, hi) JOIN {source} s ON "
-                       f"s.feeder_id = q.f AND s.channel = q.c AND s.{column} >= q.lo AND "
-                       f"s.{column} < q.hi WHERE s.{column} >= %(all_lo)s AND "
-                       f"s.{column} < %(all_hi)s")
+                       f"%(hi)s::bigint[]) AS q(f, c, lo, hi) CROSS JOIN LATERAL (SELECT * "
+                       f"FROM {source} x WHERE x.feeder_id = q.f AND x.channel = q.c AND "
+                       f"x.{column} >= q.lo AND x.{column} < q.hi AND x.{column} >= "
+                       f"%(all_lo)s AND x.{column} < %(all_hi)s OFFSET 0) s")
         else:
             select += (f"{source} s WHERE s.feeder_id = ? AND s.channel = ? AND "
                        f"s.{column} >= ? AND s.{column} < ?")

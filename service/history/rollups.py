@@ -112,24 +112,29 @@ def recompute(conn: Connection, spans: Spans) -> None:
     raw: Any = conn.connection.dbapi_connection
     postgres = conn.dialect.name == "postgresql"
     with closing(raw.cursor()) as cur:
-        if postgres:  # no JIT: estimates of many ranges can cross its threshold (300 ms)
-            cur.execute("SELECT set_config('jit', 'off', true)")
-            for feeder in sorted({feeder for feeder, _ in spans}):
-                cur.execute("SELECT pg_advisory_xact_lock(%s, %s)",
-                            (ADVISORY_LOCK_CLASS, feeder))
+        if postgres:  # lock the feeders (in order), then read their horizons; no JIT: the
+            # estimates of many ranges can cross its threshold (300 ms of compiling)
+            cur.execute("SELECT set_config('jit', 'off', true), pg_advisory_xact_lock(%s, f) "
+                        "FROM unnest(%s::integer[]) AS f",
+                        (ADVISORY_LOCK_CLASS, sorted({feeder for feeder, _ in spans})))
         cur.execute("SELECT feeder_id, kept_from_us FROM history_horizons WHERE level = "
                     + ("%s" if postgres else "?"), (RAW,))
         spans = clipped(spans, dict(cur.fetchall()))
-        for index, level in enumerate(LEVELS):
+        levels = []
+        for level in LEVELS:
             spans = widened(spans, level.width_us)
-            if not spans:
-                return
-            if postgres:
-                cur.execute(_upsert_sql(index, postgres=True), _array_params(spans))
-            else:
-                cur.executemany(_upsert_sql(index, postgres=False),
-                                [(f, c, lo, hi) for (f, c), ranges in spans.items()
-                                 for lo, hi in ranges])
+            levels.append(spans)
+        if not spans:
+            return
+        if postgres:  # the five statements in one round trip
+            with raw.pipeline():
+                for index, level_spans in enumerate(levels):
+                    cur.execute(_upsert_sql(index, postgres=True), _array_params(level_spans))
+            return
+        for index, level_spans in enumerate(levels):
+            cur.executemany(_upsert_sql(index, postgres=False),
+                            [(f, c, lo, hi) for (f, c), ranges in level_spans.items()
+                             for lo, hi in ranges])
 
 
 def _array_params(spans: Spans) -> dict[str, Any]:

@@ -38,6 +38,7 @@ import argparse
 import contextlib
 import csv
 import datetime as dt
+import gc
 import math
 import os
 import platform
@@ -204,6 +205,8 @@ def analyze(url: str) -> None:
 class QuerySet:
     label: str
     times_ms: list[float] = field(default_factory=list)
+    cpu_ms: list[float] = field(default_factory=list)
+    """This process's CPU time per query (SQLite: all of it; PostgreSQL: the client's part)"""
     buckets: list[int] = field(default_factory=list)
     per_span: dict[int, list[float]] = field(default_factory=dict)
 
@@ -247,13 +250,16 @@ def time_queries(engine: Engine, feeder: int, label: str,
     for start, end, bucket in asked:  # a warm-up round: page cache, prepared plans
         with runtime_sessions() as session:
             query_readings(session, feeder, "screw_torque_nm", start, end, bucket, 10_000)
+    gc.collect()
+    gc.freeze()  # as plugwatch serve does: start-up objects out of the collector's way
     for start, end, bucket in asked:
         with runtime_sessions() as session:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             answer = query_readings(session, feeder, "screw_torque_nm", start, end, bucket,
                                     10_000)
             answer.model_dump_json()
             elapsed = (time.perf_counter() - t0) * 1e3
+            result.cpu_ms.append((time.process_time() - c0) * 1e3)
         result.times_ms.append(elapsed)
         result.buckets.append(len(answer.buckets or []))
         result.per_span.setdefault((end - start) // S, []).append(elapsed)
@@ -567,7 +573,9 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
             f"- {r.engine}, any window of ≤ 2,000 buckets in ≤ 50 ms p95: "
             f"{verdict(worst <= TARGET_P95_MS)} — p95 {r.short.p95:.1f} ms at 1 day, "
             f"{r.long_all.p95:.1f} ms at {cfg.days} days ({len(r.long_all.times_ms)} windows, "
-            f"10 min to {max(r.long_all.per_span) // 86400} d).",
+            f"10 min to {max(r.long_all.per_span) // 86400} d); this process's CPU per query "
+            f"p95 {percentile(r.short.cpu_ms, 0.95):.1f} / "
+            f"{percentile(r.long_all.cpu_ms, 0.95):.1f} ms.",
             f"- {r.engine}, the same windows at {cfg.days} days / at 1 day ≤ 1.5: "
             f"{verdict(growth <= TARGET_GROWTH)} — {growth:.2f} (p95 {r.long_same.p95:.1f} / "
             f"{r.short.p95:.1f} ms).",

@@ -16,7 +16,6 @@ Create Date: 2026-12-14
 import sqlalchemy as sa
 from alembic import op
 
-from core.clock import now_us
 from service.history.levels import LEVELS
 from service.history.partitions import partition_readings, unpartition_readings
 from service.history.rollups import rebuild
@@ -53,7 +52,7 @@ def upgrade() -> None:
     )
     bind = op.get_bind()
     if bind.dialect.name == "postgresql":
-        partition_readings(bind, now_us())
+        partition_readings(bind)
     rebuild(bind)
 
 

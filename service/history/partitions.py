@@ -20,6 +20,7 @@ from datetime import UTC, datetime
 
 from sqlalchemy import Connection, text
 
+from core.clock import now_us as clock_now_us
 from service.history.levels import DAY_US, floor_to
 
 SCHEMA = "partitions"
@@ -131,13 +132,14 @@ def partition_rows(conn: Connection, name: str) -> int:
 # ------------------------------------------------------------------- migration 0006 (PostgreSQL)
 
 
-def partition_readings(conn: Connection, now_us: int) -> None:
+def partition_readings(conn: Connection, now_us: int | None = None) -> None:
     """Turn the plain ``readings`` table into the partitioned one without rewriting it.
 
     An empty table is simply replaced. A filled one becomes the partition of everything
     before tomorrow (UTC): one validated CHECK constraint (a sequential scan, no rewrite) lets
     ATTACH skip its own scan, and its primary key becomes the partition's share of the new one.
     """
+    now_us = clock_now_us() if now_us is None else now_us
     latest = conn.execute(text(f"SELECT MAX(ts_us) FROM public.{PARENT}")).scalar()
     conn.execute(text(f"CREATE SCHEMA IF NOT EXISTS {SCHEMA}"))
     if latest is None:  # nothing to keep: the daily partitions start today

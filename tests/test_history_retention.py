@@ -3,6 +3,8 @@ the alarm journal and calibrations untouched; PostgreSQL's partitions and defaul
 
 from __future__ import annotations
 
+import time
+
 import pytest
 from sqlalchemy import text
 
@@ -15,6 +17,7 @@ from history_fixtures import (
     history,  # noqa: F401 - the fixture
     ingest,
 )
+from service.background import Background
 from service.history import retention
 from service.history.levels import DAY_US, LEVEL_NAMES
 from service.history.partitions import ensure_partitions, is_partitioned, partitions
@@ -112,6 +115,26 @@ def test_rollup_levels_have_their_own_retention(history: tuple[Runtime, int]) ->
     assert count(runtime, "readings_1h", fid) == 5 * 24
     planned, _ = answers(runtime, fid, TORQUE, BASE_US, BASE_US + 2 * DAY_US, DAY_US)
     assert [b.count for b in planned] == [1440, 1440]  # the first day from 1 h rows alone
+
+
+def test_serve_applies_retention_in_the_background(history: tuple[Runtime, int]) -> None:  # noqa: F811
+    runtime, fid = history
+    five_days(runtime, fid)
+    settings = runtime.settings.model_copy(update={"retention_raw_days": 2.0,
+                                                   "dispatch_in_serve": False})
+    background = Background(Runtime(settings, runtime.engine, runtime.sessions,
+                                    runtime.pipeline))
+    background.start()
+    try:
+        deadline = time.monotonic() + 30
+        while (count(runtime, "readings", fid) or count(runtime, "readings_1s", fid)) \
+                and time.monotonic() < deadline:
+            time.sleep(0.1)
+    finally:
+        background.stop()
+    # all of 2026-01 is older than 2 days of raw and 90 of 1 s, not than 5 years of 1 min
+    assert count(runtime, "readings", fid) == count(runtime, "readings_1s", fid) == 0
+    assert count(runtime, "readings_1m", fid) == 5 * 1440
 
 
 def test_postgresql_drops_whole_partitions_and_the_default_takes_any_date(

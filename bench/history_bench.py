@@ -330,10 +330,10 @@ def bytes_per_row(url: str, engine: Engine) -> dict[str, tuple[int, int]]:
                 size = conn.execute(text("SELECT SUM(pgsize) FROM dbstat WHERE name = :t"),
                                     {"t": table}).scalar()
             else:
-                size = conn.execute(text(
-                    "SELECT SUM(pg_total_relation_size(relid)) FROM "
-                    "pg_partition_tree(CAST(:t AS regclass))"),
-                    {"t": table}).scalar()
+                size = conn.execute(text(  # a plain table is no partition tree
+                    "SELECT COALESCE((SELECT SUM(pg_total_relation_size(relid)) FROM "
+                    "pg_partition_tree(CAST(:t AS regclass))), "
+                    "pg_total_relation_size(CAST(:t AS regclass)))"), {"t": table}).scalar()
             out[table] = (int(size or 0), rows)
     return out
 

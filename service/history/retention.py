@@ -40,8 +40,9 @@ log = logging.getLogger("plugwatch.retention")
 
 CHUNK_ROWS = 2_000
 """Rows one deletion step removes at most (a few ms of SQLite's write lock)"""
-PAUSE_S = 0.005
-"""Pause between deletion steps, so ingest gets the database between them [s]"""
+PAUSE_S = 0.02
+"""Pause between deletion steps [s]: longer than SQLite's first few busy-handler sleeps
+(1, 2, 5, 10 ms), so an ingest that found a step holding the lock gets it at its next try"""
 TABLES = {RAW: ("readings", "ts_us"), **{lv.name: (lv.table, "bucket_us") for lv in LEVELS}}
 """Level → (table, time column)"""
 

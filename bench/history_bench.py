@@ -22,7 +22,7 @@ service running through them would have.
 3. Bytes per row: SQLite's ``dbstat`` pages per table; PostgreSQL's ``pg_total_relation_size``
    (heap, index, TOAST; every partition), over the rows each table holds.
 4. Export: ``plugwatch export`` of one day and of the whole history to ``/dev/null`` in a child
-   process; its peak resident memory (``ru_maxrss`` from ``wait4``) and rate.
+   process; its peak resident memory (``VmHWM``, read by the child as it exits) and rate.
 5. Retention: raw readings cut to 7 days (``service.history.retention.prune``) while a thread
    ingests 500-reading batches; the longest deletion step and the ingest latency meanwhile.
 6. Migration: a database at revision 0002 holding ``MIGRATION_ROWS`` readings, upgraded to head.
@@ -346,20 +346,30 @@ class ExportFigures:
     peak_rss_mb: float
 
 
+PEAK_RSS = ("import atexit, sys\n"
+            "def peak():\n"
+            "    status = open('/proc/self/status').read()\n"
+            "    print('VmHWM', status.split('VmHWM:')[1].split()[0], file=sys.stderr)\n"
+            "atexit.register(peak)\n"
+            "from cli import main\n"
+            "raise SystemExit(main(sys.argv[1:]))\n")
+"""``plugwatch`` that reports its peak resident memory (``VmHWM`` [kB], of its own image:
+``ru_maxrss`` of a child would count the parent's pages it shared before ``exec``)"""
+
+
 def time_export(url: str, data_dir: Path, feeder: int, start_us: int, end_us: int,
                 label: str) -> ExportFigures:
     env = {**os.environ, "PLUGWATCH_DATABASE_URL": url, "PLUGWATCH_DATA_DIR": str(data_dir)}
     t0 = time.perf_counter()
-    child = subprocess.Popen(
-        [sys.executable, "-m", "cli", "export", "--feeder-id", str(feeder), "--channel",
+    done = subprocess.run(
+        [sys.executable, "-c", PEAK_RSS, "export", "--feeder-id", str(feeder), "--channel",
          "screw_torque_nm", "--start", from_us(start_us).isoformat(), "--end",
-         from_us(end_us).isoformat(), "-o", os.devnull], cwd=REPO_ROOT, env=env)
-    _, status, usage = os.wait4(child.pid, 0)
+         from_us(end_us).isoformat(), "-o", os.devnull], cwd=REPO_ROOT, env=env,
+        capture_output=True, text=True, check=True)
     seconds = time.perf_counter() - t0
-    if status != 0:
-        raise RuntimeError(f"plugwatch export failed ({status})")
+    peak_kb = int(done.stderr.split("VmHWM")[-1].split()[0])
     rows = (end_us - start_us) // STEP_US
-    return ExportFigures(label, rows, seconds, usage.ru_maxrss / 1024)
+    return ExportFigures(label, rows, seconds, peak_kb / 1024)
 
 
 # ----------------------------------------------------------------------------- retention

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from datetime import timedelta
 
 from sqlalchemy import Connection, text
 from sqlalchemy.orm import Session
@@ -11,9 +12,9 @@ from core.channels import BY_CODE, BY_NAME, SOURCES
 from core.clock import from_us
 from service.errors import FieldProblem, InvalidInputError
 from service.feeders import get_feeder
+from service.history.planner import bucket_aggregates
 from service.ingest import IngestResult
 from service.schemas import (
-    Bucket,
     ConflictPublic,
     IngestPublic,
     NotDerivedPublic,
@@ -52,7 +53,16 @@ def raw_points(conn: Connection, feeder_id: int, channel: int, start_us: int, en
 
 def bucketed(conn: Connection, feeder_id: int, channel: int, start_us: int, end_us: int,
              bucket_us: int) -> list[BucketRow]:
-    """min, max, mean and count per bucket of ``bucket_us`` from ``start_us``, in SQL."""
+    """min, max, mean and count per bucket of ``bucket_us`` from ``start_us`` [µs], read from
+    the coarsest rollups that fit and raw rows only where none does (service/history)."""
+    found = bucket_aggregates(conn, feeder_id, channel, start_us, end_us, bucket_us)
+    return [BucketRow(start_us + k * bucket_us, lo, hi, total / count, int(count))
+            for k, (lo, hi, total, count) in sorted(found.items())]
+
+
+def bucketed_from_raw(conn: Connection, feeder_id: int, channel: int, start_us: int,
+                      end_us: int, bucket_us: int) -> list[BucketRow]:
+    """The same buckets computed from raw rows alone (the reference the rollups must match)."""
     rows = conn.execute(text(
         "SELECT (ts_us - :s) / :b AS k, MIN(value) AS lo, MAX(value) AS hi, AVG(value) AS mean, "
         "COUNT(*) AS n FROM readings WHERE feeder_id = :f AND channel = :c AND ts_us >= :s "
@@ -100,11 +110,13 @@ def query_readings(session: Session, feeder_id: int, channel: str, start_us: int
         points = [Point(time=from_us(p.ts_us), value=p.value, source=SOURCES[p.source])
                   for p in raw_points(conn, feeder_id, code, start_us, end_us, limit)]
         return ReadingsPublic(feeder_id=feeder_id, channel=channel, points=points)
-    buckets = [Bucket(start=from_us(b.start_us), min=b.min, max=b.max, mean=b.mean,
-                      count=b.count)
+    first, width = from_us(start_us), timedelta(microseconds=bucket_us)
+    buckets = [{"start": first + (b.start_us - start_us) // bucket_us * width, "min": b.min,
+                "max": b.max, "mean": b.mean, "count": b.count}
                for b in bucketed(conn, feeder_id, code, start_us, end_us, bucket_us)]
-    return ReadingsPublic(feeder_id=feeder_id, channel=channel, buckets=buckets,
-                          bucket_s=bucket_us / 1e6)
+    # one validation of the whole list: thousands of buckets per answer
+    return ReadingsPublic.model_validate({"feeder_id": feeder_id, "channel": channel,
+                                          "buckets": buckets, "bucket_s": bucket_us / 1e6})
 
 
 def ingest_public(result: IngestResult) -> IngestPublic:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import ipaddress
 from functools import lru_cache
+from itertools import pairwise
 from pathlib import Path
 from typing import Literal
 
@@ -15,6 +16,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from core.errors import PlugWatchError
 from core.limits import FUTURE_TOLERANCE_S, MAX_BATCH_READINGS
+from service.history.levels import LEVEL_NAMES
 from service.webhooks.destinations import DestinationPolicy
 
 DEV_SECRET = "plugwatch-development-secret-do-not-use-in-production"
@@ -83,6 +85,15 @@ class Settings(BaseSettings):
     mqtt_port: int = Field(1883, ge=1, le=65535, description="MQTT broker port")
     mqtt_topic_prefix: str = Field("plugwatch", min_length=1,
                                    description="First level of every published topic")
+    retention_raw_days: float = Field(30.0, ge=0, description="Raw readings kept [d]; 0: all")
+    retention_1s_days: float = Field(90.0, ge=0, description="1 s rollups kept [d]; 0: all")
+    retention_10s_days: float = Field(365.0, ge=0, description="10 s rollups kept [d]; 0: all")
+    retention_1m_days: float = Field(1826.0, ge=0, description="1 min rollups kept [d]; 0: all")
+    retention_10m_days: float = Field(3652.0, ge=0,
+                                      description="10 min rollups kept [d]; 0: all")
+    retention_1h_days: float = Field(0.0, ge=0, description="1 h rollups kept [d]; 0: all")
+    retention_interval_s: float = Field(3600.0, ge=0, description="How often plugwatch serve "
+                                        "applies retention and creates partitions [s]; 0: never")
 
     @property
     def webhook_schedule(self) -> tuple[float, ...]:
@@ -98,6 +109,22 @@ class Settings(BaseSettings):
                              "seconds, e.g. 1,5,30") from None
         if any(s < 0 for s in schedule):
             raise ValueError("PLUGWATCH_WEBHOOK_RETRY_SCHEDULE_S must not be negative")
+        return self
+
+    @property
+    def retention_days(self) -> dict[str, float]:
+        """Days kept per level (``raw``, ``1s`` … ``1h``); 0 keeps everything [d]"""
+        return dict(zip(LEVEL_NAMES, (self.retention_raw_days, self.retention_1s_days,
+                                      self.retention_10s_days, self.retention_1m_days,
+                                      self.retention_10m_days, self.retention_1h_days),
+                        strict=True))
+
+    @model_validator(mode="after")
+    def _check_retention(self) -> Settings:
+        kept = [days or float("inf") for days in self.retention_days.values()]
+        if any(finer > coarser for finer, coarser in pairwise(kept)):
+            raise ValueError("PLUGWATCH_RETENTION_*_DAYS must not fall from raw to 1s, 10s, "
+                             "1m, 10m, 1h: a level is computed from the one below it")
         return self
 
     @model_validator(mode="after")

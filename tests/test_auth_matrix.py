@@ -40,6 +40,7 @@ SCOPES: dict[tuple[str, str], str | None] = {
     ("GET", "/v1/feeders/{feeder_id}/feedstock/history"): "read",
     ("POST", "/v1/readings"): "ingest",
     ("GET", "/v1/feeders/{feeder_id}/readings"): "read",
+    ("GET", "/v1/feeders/{feeder_id}/readings/export"): "read",
     ("GET", "/v1/feeders/{feeder_id}/prediction"): "read",
     ("GET", "/v1/feeders/{feeder_id}/prediction/history"): "read",
     ("POST", "/v1/model/evaluate"): "read",

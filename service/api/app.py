@@ -20,6 +20,7 @@ from model.scene_io import field_path
 from service.api.alarm_routes import router as alarm_router
 from service.api.deps import ReadScope, State, dependant_scope
 from service.api.docs import Responses, message, problems
+from service.api.history_routes import router as history_router
 from service.api.key_routes import router as key_router
 from service.api.middleware import BodyLimit, KeyGate, NulGuard
 from service.api.params import query_checks
@@ -53,7 +54,7 @@ def create_app(runtime: Runtime) -> FastAPI:
     settings = runtime.settings
     app = FastAPI(title="PlugWatch", version="1.0", description=API_DESCRIPTION)
     app.state.plugwatch = runtime
-    routers = (router, alarm_router, webhook_router, key_router)
+    routers = (router, alarm_router, webhook_router, key_router, history_router)
     for included in routers:
         app.include_router(included, dependencies=[Depends(query_checks)])
     _add_health(app)

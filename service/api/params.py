@@ -96,6 +96,10 @@ _UNIT_S = {"ms": 1e-3, "s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0, None: 1.0
 _BUCKET_FORMS = "a positive duration like 500ms, 10s, 5m, 1h"
 
 
+EXPORT_MAX_BUCKETS = 10_000_000
+"""Most buckets an export may stream (it holds none in memory: the limit only bounds the work)"""
+
+
 def bucket_us(text: str, window_us: int, max_buckets: int = MAX_BUCKETS) -> int:
     """A bucket width [µs] from ``10s``, ``5m`` ...: at least 1 ms, at most 366 days, and
     splitting ``window_us`` into at most ``max_buckets`` buckets."""

@@ -98,7 +98,8 @@ def post_paced(runtime: Runtime, clock: Clock, readings: Sequence[Reading]) -> N
         runtime.pipeline.ingest(batch)
         clock.us += 300_000
         with runtime.sessions() as session, session.begin():
-            runtime.pipeline.hooks[0].tick(session, clock.us)  # type: ignore[attr-defined]
+            alarms = next(h for h in runtime.pipeline.hooks if isinstance(h, AlarmEngine))
+            alarms.tick(session, clock.us)
 
 
 def post_in_batches(runtime: Runtime, readings: Sequence[Reading], size: int) -> None:

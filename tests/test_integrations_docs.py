@@ -14,7 +14,8 @@ from service.settings import Settings
 from test_deploy import exposed_names
 
 DOC = (Path(__file__).resolve().parents[1] / "docs" / "integrations.md").read_text()
-FIRST_SETTING = "integrations_poll_s"
+INTEGRATION_PREFIXES = ("integrations_", "opcua_", "modbus_", "mqtt_")
+"""The settings the integrations add (every one must be in docs/integrations.md)"""
 
 
 def test_every_exposed_metric_is_documented_and_only_those(client: TestClient,
@@ -37,8 +38,7 @@ def test_register_map_and_rule_bits_are_the_code_s() -> None:
 
 
 def test_every_integration_setting_is_documented() -> None:
-    fields = list(Settings.model_fields)
-    ours = fields[fields.index(FIRST_SETTING):]
+    ours = [name for name in Settings.model_fields if name.startswith(INTEGRATION_PREFIXES)]
     assert len(ours) >= 10
     missing = [f"PLUGWATCH_{name.upper()}" for name in ours
                if f"PLUGWATCH_{name.upper()}" not in DOC]

@@ -151,8 +151,7 @@ class Adapter(ABC):
             got = self.receive(self.options.receive_timeout_s)
             if got is None:
                 return True
-            for reading in got:
-                self.accept(reading)
+            self.accept_all(got)
             self._maybe_flush()
         return False
 
@@ -171,6 +170,21 @@ class Adapter(ABC):
         if not self._buffer:
             self._first_buffered = time.monotonic()
         self._buffer.append(reading)
+
+    def accept_all(self, readings: Sequence[Reading]) -> None:
+        """:meth:`accept` each of ``readings``, in one pass when all are valid (the usual
+        case: a replay hands over ten thousand at a time)."""
+        if not readings:
+            return
+        if not all(r.channel in CHANNELS and isinstance(r.value, int | float)
+                   and math.isfinite(r.value) and r.time.tzinfo is not None for r in readings):
+            for reading in readings:
+                self.accept(reading)
+            return
+        self.counters["received"] += len(readings)
+        if not self._buffer:
+            self._first_buffered = time.monotonic()
+        self._buffer += readings
 
     def _maybe_flush(self) -> None:
         if len(self._buffer) >= self.options.batch_size or (

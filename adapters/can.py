@@ -14,7 +14,7 @@ import logging
 import math
 import time
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -80,6 +80,7 @@ ERROR_CLASSES: dict[int, str] = {
 """Linux SocketCAN error classes (``linux/can/error.h``), carried in an error frame's ID"""
 
 EARLIEST_S = EARLIEST.timestamp()
+UNKNOWN_ID = "not in the DBC"
 
 DEMO_SIGNALS: dict[str, dict[str, Any]] = {
     "DRIVE_TPDO1.TorqueActual": {"channel": "motor_torque_pct", "scale": 0.1},
@@ -238,11 +239,85 @@ class _Target:
 
 
 @dataclass(frozen=True, slots=True)
+class _Field:
+    """Where one little-endian integer signal lies in a frame read as one integer."""
+
+    name: str
+    shift: int
+    mask: int
+    sign_bit: int
+    """0 for an unsigned signal"""
+    scale: float
+    offset: float
+
+    def raw(self, word: int) -> int:
+        raw = (word >> self.shift) & self.mask
+        return raw - ((raw & self.sign_bit) << 1)
+
+
+@dataclass(frozen=True, slots=True)
+class _Layout:
+    """The mapped signals of one message, precomputed so a frame decodes with a few integer
+    operations instead of cantools' generic path (cantools stays the reference: tests compare
+    both on every mapped message, and a message this cannot express decodes by cantools)."""
+
+    fields: tuple[_Field, ...]
+    raw_fields: tuple[_Field, ...]
+
+    def decode(self, data: bytes) -> tuple[dict[str, float], dict[str, int]]:
+        """Physical values and raw ``valid_when`` values, as cantools' ``decode_simple``
+        gives them (with and without scaling)."""
+        word = int.from_bytes(data, "little")
+        values = {f.name: f.raw(word) * f.scale + f.offset for f in self.fields}
+        return values, {f.name: f.raw(word) for f in self.raw_fields}
+
+
+@dataclass(frozen=True, slots=True)
+class _Plan:
+    """One target's whole way from a frame read as an integer to its value, for frames with
+    nothing to count: the same arithmetic as ``_Field`` then ``Decoder._value``."""
+
+    target: _Target
+    field: _Field
+    checks: tuple[tuple[_Field, int], ...]
+    """``valid_when``: raw values other signals of the frame must hold"""
+
+    @property
+    def channel(self) -> str:
+        return self.target.channel
+
+    def value(self, word: int) -> float | None:
+        """The channel value, or None if anything would be counted (the slow path does)."""
+        for field, wanted in self.checks:
+            if field.raw(word) != wanted:
+                return None
+        t, f = self.target, self.field
+        raw = (word >> f.shift) & f.mask
+        physical = float((raw - ((raw & f.sign_bit) << 1)) * f.scale + f.offset)
+        if not (math.isfinite(physical) and t.dbc_low <= physical <= t.dbc_high):
+            return None
+        value = physical * t.scale + t.offset
+        return value if t.channel_low <= value <= t.channel_high else None
+
+
+@dataclass(frozen=True, slots=True)
 class _Frame:
     message: DbcMessage
     targets: tuple[_Target, ...]
     raw_signals: tuple[str, ...]
     """Signals a ``valid_when`` reads (decoded a second time, unscaled)"""
+    layout: _Layout | None
+    """The fast decoding of the mapped signals; None: cantools decodes"""
+    plans: tuple[_Plan, ...] | None
+    """The fast path of every target (with a layout only)"""
+
+    def decode(self, data: bytes) -> tuple[Mapping[str, Any], Mapping[str, Any]]:
+        if self.layout is not None:
+            return self.layout.decode(data)
+        values = self.message.decode_simple(data, decode_choices=False)
+        raw = (self.message.decode_simple(data, decode_choices=False, scaling=False)
+               if self.raw_signals else {})
+        return values, raw
 
 
 class Decoder:
@@ -282,15 +357,72 @@ class Decoder:
             return []
         return self._readings(frame, msg)
 
+    def decode_all(self, msgs: Iterable[can.Message]) -> list[Reading]:
+        """:meth:`decode` of each frame, the readings in order, with the same counters and
+        log lines.
+
+        Two fast paths: a frame whose ID nothing maps is counted and dropped before any
+        decoding, and a frame whose every mapped signal has a precomputed layout and a good
+        value is decoded without cantools or dicts. Any other frame, and any doubt, goes
+        through :meth:`decode`, which counts why.
+        """
+        out: list[Reading] = []
+        frames, decode, counters, feeder_id, source = (self._frames, self.decode, self.counters,
+                                                       self.feeder_id, self.source)
+        quiet = not log.isEnabledFor(logging.DEBUG)  # else every dropped frame is logged
+        latest = time.time() + FUTURE_TOLERANCE_S
+        fast = readings = 0
+        for msg in msgs:
+            key = (msg.arbitration_id, msg.is_extended_id)
+            frame = frames.get(key)
+            if frame is None:
+                if quiet and not (msg.is_error_frame or msg.is_remote_frame):
+                    fast += 1
+                    self._drop(key, msg)
+                else:
+                    out += decode(msg)
+                continue
+            timestamp = msg.timestamp
+            if (frame.plans is None or msg.is_error_frame or msg.is_remote_frame
+                    or len(msg.data) != frame.message.length
+                    or not EARLIEST_S <= timestamp <= latest):
+                out += decode(msg)
+                continue
+            word = int.from_bytes(msg.data, "little")
+            values = [plan.value(word) for plan in frame.plans]
+            if None in values:
+                out += decode(msg)
+                continue
+            moment = datetime.fromtimestamp(timestamp, UTC)
+            out += [Reading(feeder_id, moment, plan.channel, value, source)
+                    for plan, value in zip(frame.plans, values, strict=True)
+                    if value is not None]
+            fast += 1
+            readings += len(values)
+        counters["frames"] += fast
+        counters["readings_decoded"] += readings
+        return out
+
+    def _drop(self, key: tuple[int, bool], msg: can.Message) -> None:
+        """Count an unmapped frame as :meth:`_unmapped` does, when DEBUG is not logged."""
+        if key in self._known:
+            self.counters["unmapped_id"] += 1
+            return
+        self.counters["unknown_id"] += 1
+        if _power_of_ten(self.counters["unknown_id"]):
+            self._log(logging.WARNING, "unknown_id", msg, UNKNOWN_ID)
+
+    @property
+    def most_readings_per_frame(self) -> int:
+        """The most readings one frame can give [-]"""
+        return max(len(frame.targets) for frame in self._frames.values())
+
     def is_bus_off(self, msg: can.Message) -> bool:
         return bool(msg.is_error_frame and msg.arbitration_id & CAN_ERR_BUSOFF)
 
     def _readings(self, frame: _Frame, msg: can.Message) -> list[Reading]:
         try:
-            data = bytes(msg.data)
-            values = frame.message.decode_simple(data, decode_choices=False)
-            raw = (frame.message.decode_simple(data, decode_choices=False, scaling=False)
-                   if frame.raw_signals else {})
+            values, raw = frame.decode(bytes(msg.data))
         except (cantools.database.DecodeError, ValueError, KeyError) as error:
             self._count("decode_error", msg, str(error))
             return []
@@ -344,15 +476,17 @@ class Decoder:
         if (msg.arbitration_id, msg.is_extended_id) in self._known:
             self._count("unmapped_id", msg, "in the DBC, no signal mapped", warn=False)
         else:
-            self._count("unknown_id", msg, "not in the DBC")
+            self._count("unknown_id", msg, UNKNOWN_ID)
 
     def _count(self, kind: str, msg: can.Message, detail: str, *, warn: bool = True) -> None:
         self.counters[kind] += 1
-        n = self.counters[kind]
         # the 1st, 10th, 100th ... of a kind: a flood of bad frames cannot flood the log
-        level = logging.WARNING if warn and _power_of_ten(n) else logging.DEBUG
-        log.log(level, "feeder %d: %s #%d: id 0x%X: %s", self.feeder_id, kind, n,
-                msg.arbitration_id, detail)
+        warned = warn and _power_of_ten(self.counters[kind])
+        self._log(logging.WARNING if warned else logging.DEBUG, kind, msg, detail)
+
+    def _log(self, level: int, kind: str, msg: can.Message, detail: str) -> None:
+        log.log(level, "feeder %d: %s #%d: id 0x%X: %s", self.feeder_id, kind,
+                self.counters[kind], msg.arbitration_id, detail)
 
 
 def _power_of_ten(n: int) -> bool:
@@ -381,8 +515,39 @@ def _frames(db: Database, signals: Mapping[str, SignalMap]) -> dict[tuple[int, b
     for name, found in targets.items():
         message = db.get_message_by_name(name)
         raw = tuple(sorted({s for t in found for s, _ in t.valid_when}))
-        frames[(message.frame_id, message.is_extended_frame)] = _Frame(message, tuple(found), raw)
+        layout = _layout(message, [t.signal for t in found], raw)
+        frames[(message.frame_id, message.is_extended_frame)] = _Frame(
+            message, tuple(found), raw, layout, _plans(found, layout))
     return frames
+
+
+def _plans(targets: Sequence[_Target], layout: _Layout | None) -> tuple[_Plan, ...] | None:
+    if layout is None:
+        return None
+    raw = {f.name: f for f in layout.raw_fields}
+    return tuple(_Plan(t, f, tuple((raw[name], wanted) for name, wanted in t.valid_when))
+                 for t, f in zip(targets, layout.fields, strict=True))
+
+
+def _layout(message: DbcMessage, scaled: Sequence[str], raw: Sequence[str]) -> _Layout | None:
+    """The fast decoding of these signals, if each is a little-endian integer of a message
+    without multiplexing; None otherwise."""
+    if message.is_multiplexed():
+        return None
+    fields = [_field(message.get_signal_by_name(name)) for name in (*scaled, *raw)]
+    if any(f is None for f in fields):
+        return None
+    found = [f for f in fields if f is not None]
+    return _Layout(tuple(found[:len(scaled)]), tuple(found[len(scaled):]))
+
+
+def _field(signal: Any) -> _Field | None:
+    if signal.byte_order != "little_endian" or signal.is_float:
+        return None
+    length = int(signal.length)
+    return _Field(signal.name, int(signal.start), (1 << length) - 1,
+                  1 << (length - 1) if signal.is_signed else 0, signal.conversion.scale,
+                  signal.conversion.offset)
 
 
 def _target(db: Database, key: str, mapping: SignalMap) -> tuple[DbcMessage, _Target]:

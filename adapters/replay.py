@@ -11,17 +11,22 @@ from __future__ import annotations
 import gzip
 import logging
 import re
+import struct
 import time
-from collections.abc import Iterator, Mapping, Sequence
+import zlib
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from itertools import islice
 from pathlib import Path
 from typing import Any, ClassVar
 
 import can
+from can.io.blf import BLFParseError
 from can.io.generic import BinaryIOMessageReader, MessageReader, TextIOMessageReader
 from tqdm import tqdm
 
 from adapters.base import Adapter, AdapterConfigError, AdapterOptions, Sink
 from adapters.can import CanConfig, Decoder
+from core.limits import MAX_BATCH_READINGS
 from core.reading import Reading
 
 log = logging.getLogger("plugwatch.adapters.replay")
@@ -71,7 +76,8 @@ def open_log(path: Path) -> MessageReader:
         source = gzip.open(path, mode)  # noqa: SIM115 - the reader closes it
     try:
         return reader_class(source, **kwargs)
-    except (OSError, ValueError, ImportError) as error:
+    except (OSError, ValueError, ImportError, EOFError, struct.error, zlib.error,
+            BLFParseError) as error:
         raise AdapterConfigError(f"replay: cannot read {path}: {error}") from error
 
 
@@ -84,7 +90,7 @@ class ReplayAdapter(Adapter):
     def __init__(self, sink: Sink, options: AdapterOptions | None = None, *, path: Path | str,
                  can_config: CanConfig | Mapping[str, Any], speed: float = 1.0,
                  progress: bool = False) -> None:
-        super().__init__(sink, options)
+        super().__init__(sink, options or AdapterOptions(batch_size=MAX_BATCH_READINGS))
         if not speed >= 0:
             raise AdapterConfigError(f"replay: speed must be ≥ 0, got {speed}")
         self.path = Path(path)
@@ -98,6 +104,10 @@ class ReplayAdapter(Adapter):
         self._pending: can.Message | None = None
         self._bar: tqdm[Any] | None = None
         self._clock: _Pace | None = None
+        self._expected: int | None = None
+        """Frames the file's header counts (BLF), None when the format keeps no count"""
+        self._position: Callable[[], int] | None = None
+        """Bytes of the file read so far, for a progress bar without a frame count"""
 
     def open(self) -> None:
         if self._messages is not None:
@@ -105,19 +115,72 @@ class ReplayAdapter(Adapter):
         if not self.path.is_file():
             raise AdapterConfigError(f"replay: no such file: {self.path}")
         self._reader = open_log(self.path)
-        self._messages = iter(self._reader)
+        self._messages = self._frames_of(self._reader)
+        if isinstance(self._reader, can.BLFReader):
+            self._check_blf(self._reader)
         if self.progress:
-            self._bar = tqdm(total=self._count_frames(), unit="frame", desc=self.path.name)
+            self._bar = tqdm(total=self._expected, unit="frame", desc=self.path.name)
+            if self._expected is None:
+                self._position = _file_position(self._reader)
         self._clock = _Pace(self.speed)
 
-    def _count_frames(self) -> int | None:
-        try:
-            with open_log(self.path) as reader:
-                return sum(1 for _ in reader)
-        except Exception:  # a damaged file still replays, without a total
-            return None
-
     def receive(self, timeout_s: float) -> Sequence[Reading] | None:
+        before = self.counters["frames"]
+        readings = (self._receive_unpaced() if self.speed == 0
+                    else self._receive_paced(timeout_s))
+        if self._bar is not None:
+            self._show_progress(self._bar, self.counters["frames"] - before)
+        return readings
+
+    def _show_progress(self, bar: tqdm[Any], frames: int) -> None:
+        """Frames against the header's count; without one, the share of the file read."""
+        if self._position is not None:
+            bar.set_postfix_str(f"{self._share_read(self._position):.0f} % of the file",
+                                refresh=False)
+        bar.update(frames)
+
+    def _share_read(self, position: Callable[[], int]) -> float:
+        try:
+            done = position()
+        except (ValueError, OSError):  # the reader closes its file at the end
+            return 100.0
+        return min(100 * done / max(self.path.stat().st_size, 1), 100.0)
+
+    def _check_blf(self, reader: can.BLFReader) -> None:
+        """The frame total from the file's header (no counting pass), and a file shorter than
+        its header says counted as unread: python-can's reader ends a cut-off container
+        without a word. A recording never closed has zeros there: no total, no check."""
+        self._expected = reader.object_count or None
+        actual = self.path.stat().st_size
+        if reader.file_size and self.path.suffix.lower() == ".blf" and actual < reader.file_size:
+            self._read_error(ValueError(f"{actual} bytes, its header says {reader.file_size}: "
+                                        "truncated; replaying what it holds"))
+
+    def _frames_of(self, reader: MessageReader) -> Iterator[can.Message]:
+        try:
+            yield from reader
+        except Exception as error:  # a damaged log ends the replay, counted
+            self._read_error(error)
+
+    def _receive_unpaced(self) -> list[Reading] | None:
+        """As fast as the reader goes: no clock, whole batches decoded at a time."""
+        readings: list[Reading] = []
+        if self._pending is not None:
+            readings += self.decoder.decode(self._pending)
+            self._pending = None
+        if self._messages is None:
+            return readings or None
+        per_frame = self.decoder.most_readings_per_frame
+        while (room := self.options.batch_size - len(readings)) > 0:
+            frames = max(room // per_frame, 1)
+            before = self.counters["frames"]
+            readings += self.decoder.decode_all(islice(self._messages, frames))
+            if self.counters["frames"] - before < frames:
+                self._end_of_log()
+                return readings or None
+        return readings
+
+    def _receive_paced(self, timeout_s: float) -> list[Reading] | None:
         deadline = time.monotonic() + timeout_s
         readings: list[Reading] = []
         while len(readings) < self.options.batch_size:
@@ -128,21 +191,19 @@ class ReplayAdapter(Adapter):
                 break
             self._pending = None
             readings.extend(self.decoder.decode(msg))
-            if self._bar is not None:
-                self._bar.update()
         return readings
 
     def _peek(self) -> can.Message | None:
         if self._pending is None and self._messages is not None:
-            try:
-                self._pending = next(self._messages)
-            except StopIteration:
-                self._messages = iter(())
-            except Exception as error:  # a damaged log ends the replay, counted
-                self.counters["log_read_errors"] += 1
-                log.warning("replay: %s: stopped reading: %s", self.path.name, error)
-                self._messages = iter(())
+            self._pending = next(self._messages, None)
         return self._pending
+
+    def _read_error(self, error: Exception) -> None:
+        self.counters["log_read_errors"] += 1
+        log.warning("replay: %s: stopped reading: %s", self.path.name, error)
+
+    def _end_of_log(self) -> None:
+        self._messages = iter(())  # not None: open() would start the file again
 
     def _wait_for(self, msg: can.Message, deadline: float) -> bool:
         """Sleep until ``msg`` is due; False if it is not due before ``deadline``."""
@@ -163,6 +224,18 @@ class ReplayAdapter(Adapter):
         bar, self._bar = self._bar, None
         if bar is not None:
             bar.close()
+
+
+def _file_position(reader: MessageReader) -> Callable[[], int] | None:
+    """How far into the file on disk ``reader`` is, where python-can keeps a file object:
+    the compressed bytes of a ``.gz``, the bytes a text reader's buffer has taken."""
+    file: Any = getattr(reader, "file", None)
+    while hasattr(file, "buffer"):  # a text wrapper
+        file = file.buffer
+    if isinstance(file, gzip.GzipFile):
+        file = file.fileobj
+    tell = getattr(file, "tell", None)
+    return tell if callable(tell) else None
 
 
 class _Pace:

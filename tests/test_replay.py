@@ -226,13 +226,15 @@ def test_long_pauses_in_a_recording_are_cut(tmp_path: Path) -> None:
     assert got[1].time == datetime.fromtimestamp(T0 + 3600.0, UTC)
 
 
-def test_progress_bar_counts_the_frames(tmp_path: Path,
-                                        capsys: pytest.CaptureFixture[str]) -> None:
-    path = log_file(tmp_path, [T0 + 0.001 * i for i in range(25)])
+@pytest.mark.parametrize("name", ["paced.log", "paced.log.gz", "paced.asc"])
+def test_progress_bar_counts_the_frames_and_the_share_of_the_file(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str) -> None:
+    """Text formats keep no frame count: no counting pass, the bar shows the file read."""
+    path = log_file(tmp_path, [T0 + 0.001 * i for i in range(25)], name=name)
     got, _ = replay(path, speed=0, progress=True)
     assert len(got) == 25
-    err = capsys.readouterr().err
-    assert "paced.log" in err and "25/25" in err and "frame" in err
+    last = capsys.readouterr().err.split("\r")[-1]
+    assert name in last and "25frame" in last and "100 % of the file" in last, last
 
 
 def test_a_damaged_log_ends_the_replay_counted(tmp_path: Path) -> None:

@@ -324,12 +324,14 @@ class Decoder:
     """Turns frames into readings by the DBC and the mapping; counts what it cannot use."""
 
     def __init__(self, config: CanConfig, counters: Counter[str] | None = None,
-                 source: str = "can") -> None:
+                 source: str = "can", *, layouts: bool = True) -> None:
+        """``layouts`` False decodes every frame by cantools (the reference the fast
+        decoding is tested against)."""
         self.feeder_id = config.feeder_id
         self.source = source
         self.counters: Counter[str] = Counter() if counters is None else counters
         self.db = load_dbc(config.resolved_dbc)
-        self._frames = _frames(self.db, config.signals)
+        self._frames = _frames(self.db, config.signals, layouts)
         self._known = {(m.frame_id, m.is_extended_frame) for m in self.db.messages}
 
     def filters(self) -> list[dict[str, Any]]:
@@ -506,7 +508,8 @@ def load_dbc(path: Path) -> Database:
     return db
 
 
-def _frames(db: Database, signals: Mapping[str, SignalMap]) -> dict[tuple[int, bool], _Frame]:
+def _frames(db: Database, signals: Mapping[str, SignalMap],
+            layouts: bool) -> dict[tuple[int, bool], _Frame]:
     targets: dict[str, list[_Target]] = {}
     for key, mapping in signals.items():
         message, target = _target(db, key, mapping)
@@ -515,7 +518,7 @@ def _frames(db: Database, signals: Mapping[str, SignalMap]) -> dict[tuple[int, b
     for name, found in targets.items():
         message = db.get_message_by_name(name)
         raw = tuple(sorted({s for t in found for s, _ in t.valid_when}))
-        layout = _layout(message, [t.signal for t in found], raw)
+        layout = _layout(message, [t.signal for t in found], raw) if layouts else None
         frames[(message.frame_id, message.is_extended_frame)] = _Frame(
             message, tuple(found), raw, layout, _plans(found, layout))
     return frames

@@ -5,14 +5,17 @@ inside a network namespace the test makes (with python-can's own ``can.logger`` 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
+import random
 import signal
 import struct
 import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from datetime import UTC, datetime
@@ -23,7 +26,14 @@ from uuid import uuid4
 import can
 import pytest
 
-from adapters import AdapterConfigError, AdapterOptions, Reading, TransportError, adapter_class
+from adapters import (
+    AdapterConfigError,
+    AdapterOptions,
+    AdapterPolicy,
+    Reading,
+    TransportError,
+    adapter_class,
+)
 from adapters.can import (
     DEFAULT_DBC,
     DEMO_SIGNALS,
@@ -489,3 +499,107 @@ def test_udp_multicast_between_processes_in_a_network_namespace(tmp_path: Path) 
     assert all(abs(r.time.timestamp() - t) < 0.05 for r, (_, _, t) in zip(replayed, live,
                                                                             strict=True))
     assert {r.source for r in replayed} == {"replay"}
+
+
+# --------------------------------------------------------------- the fast decoding path
+
+EVERY_SIGNAL = {f"{m.name}.{s.name}": {"channel": "plug_pressure_pa"}
+                for m in DB.messages for s in m.signals}
+"""Every signal of the shipped DBC, unscaled, on the channel with the widest range"""
+
+
+def random_frames(count: int, seed: int, ts: float = T0) -> list[can.Message]:
+    """Frames of every DBC message: most encoded from values inside the DBC's ranges, some
+    random bytes (out of range, bad status), some of the wrong length, and unmapped IDs."""
+    rng = random.Random(seed)
+    out = []
+    for i in range(count):
+        message = rng.choice(DB.messages)
+        kind = rng.random()
+        if kind < 0.6:
+            values = {s.name: rng.uniform(float(s.minimum or 0), float(s.maximum or 0))
+                      for s in message.signals}
+            data = bytes(message.encode(values, strict=False))
+        elif kind < 0.85:
+            data = rng.randbytes(message.length)
+        elif kind < 0.9:
+            data = rng.randbytes(rng.choice([0, 3, 7]))
+        else:
+            out.append(frame(rng.choice([0x123, 0x701, 0x18FEF100]), rng.randbytes(8),
+                             ts + i / 8000))
+            continue
+        out.append(frame(message.frame_id, data, ts + i / 8000))
+    return out
+
+
+Decoded = tuple[list[Reading], Counter[str]]
+
+
+def decode_both(signals: dict[str, Any], msgs: Sequence[can.Message],
+                policy: AdapterPolicy | None = None, **extra: Any) -> tuple[Decoded, Decoded]:
+    """``decode_all`` with precomputed layouts, and ``decode`` frame by frame by cantools."""
+    cfg = CanConfig.from_dict(config(signals=signals, **extra), policy or AdapterPolicy())
+    fast, reference = Decoder(cfg), Decoder(cfg, layouts=False)
+    return ((fast.decode_all(msgs), fast.counters),
+            ([r for m in msgs for r in reference.decode(m)], reference.counters))
+
+
+@pytest.mark.parametrize("signals", [EVERY_SIGNAL, DEMO_SIGNALS, EEC1_SIGNALS],
+                         ids=["every signal", "demo", "eec1"])
+def test_fast_decoding_equals_cantools_on_every_mapped_message(signals: dict[str, Any]) -> None:
+    msgs = random_frames(4000, seed=len(signals))
+    (got, counters), (want, reference) = decode_both(signals, msgs)
+    assert got == want  # values to the bit, times, channels, order
+    assert len(want) > len(msgs) // 10
+    assert counters == reference
+    assert counters["frames"] == len(msgs) and counters["wrong_dlc"] > 0
+    assert counters["out_of_range"] + counters["out_of_channel_range"] > 0
+
+
+def test_fast_decoding_takes_the_status_of_the_frame_into_account() -> None:
+    msgs = [pressure(0x3A2, 236_000 + i, status=i % 4) for i in range(40)]
+    (got, counters), (want, reference) = decode_both(DEMO_SIGNALS, msgs)
+    assert got == want and len(got) == 10
+    assert counters == reference and counters["sensor_status"] == 30
+
+
+def test_signals_the_layouts_cannot_express_decode_by_cantools(tmp_path: Path) -> None:
+    """Big-endian and IEEE float signals (and a multiplexed message) fall back to cantools."""
+    (tmp_path / "odd.dbc").write_text(ODD_DBC)
+    signals = {"ODD.Motorola": {"channel": "plug_pressure_pa"},
+               "ODD.Single": {"channel": "plug_pressure_pa"},
+               "ODD.Little": {"channel": "reactor_pressure_pa"},
+               "MUX.Value": {"channel": "plug_pressure_pa"}}
+    rng = random.Random(3)
+    msgs = [frame(0x100, rng.randbytes(8)) for _ in range(300)]
+    msgs += [frame(0x101, bytes([i % 2]) + rng.randbytes(3)) for i in range(300)]
+    (got, counters), (want, reference) = decode_both(
+        signals, msgs, policy=AdapterPolicy(dbc_dir=tmp_path), dbc="odd.dbc")
+    assert got == want and len(got) > 300
+    assert counters == reference
+
+
+ODD_DBC = """VERSION ""
+NS_ :
+BS_:
+BU_: X
+BO_ 256 ODD: 8 X
+ SG_ Motorola : 7|16@0- (0.5,3) [-20000|20000] "" X
+ SG_ Single : 16|32@1- (1,0) [-1e30|1e30] "" X
+ SG_ Little : 48|12@1- (2.5,-1) [-6000|6000] "" X
+BO_ 257 MUX: 4 X
+ SG_ Selector M : 0|8@1+ (1,0) [0|255] "" X
+ SG_ Value m1 : 8|16@1+ (1,0) [0|65535] "" X
+SIG_VALTYPE_ 256 Single : 1;
+"""
+
+
+def test_dropped_ids_are_counted_and_logged_as_before(caplog: pytest.LogCaptureFixture) -> None:
+    msgs = [frame(0x701, b"\x05") for _ in range(120)] + [frame(EEC1_ID, bytes(8))] * 5
+    decoder_ = decoder()
+    with caplog.at_level(logging.INFO, logger="plugwatch.adapters.can"):
+        assert decoder_.decode_all(msgs) == []
+    assert (decoder_.counters["unknown_id"], decoder_.counters["unmapped_id"],
+            decoder_.counters["frames"]) == (120, 5, 125)
+    assert [r.message.split(": ")[1] for r in caplog.records] == [
+        "unknown_id #1", "unknown_id #10", "unknown_id #100"]

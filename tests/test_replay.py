@@ -20,14 +20,19 @@ from uuid import uuid4
 
 import can
 import pytest
+from sqlalchemy import func, select
+from test_can import random_frames
 
 from adapters import AdapterConfigError, AdapterOptions, Reading, adapter_class
-from adapters.can import DEMO_SIGNALS, CanAdapter
+from adapters.can import DEMO_SIGNALS, CanAdapter, CanConfig, Decoder
 from adapters.replay import MAX_GAP_S, ReplayAdapter, open_log
+from core.channels import SOURCE_CODE
 from served import run_cli
+from service.db import make_engine
 from service.demo import seed_demo
 from service.runtime import build_runtime
 from service.settings import Settings
+from service.tables import ReadingRow
 from test_serve import free_port
 
 EXACT = (".log", ".log.gz", ".blf", ".blf.gz", ".csv", ".csv.gz", ".db")
@@ -325,3 +330,139 @@ def test_replay_to_a_service_that_is_down_exits_non_zero(tmp_path: Path) -> None
                                     "--spool", str(tmp_path / "spool"))
     assert code == 1 and summary["sink"]["spooled"] == 5
     assert "5 readings still in the spool" in err
+
+
+# ------------------------------------------------------------ a full-bus BLF recording
+
+BUS_FRAMES = 6_000
+
+
+@pytest.fixture(scope="module")
+def full_bus(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A BLF written by python-can's writer: every DBC message (EEC1 unmapped by the demo
+    configuration) in and out of range, wrong lengths, IDs the DBC does not know, error
+    frames."""
+    path = tmp_path_factory.mktemp("bus") / "full-bus.blf"
+    msgs = random_frames(BUS_FRAMES - 3, seed=17, ts=T0)
+    for k in range(3):
+        msgs.insert(1000 + 2000 * k, can.Message(timestamp=msgs[1000 + 2000 * k].timestamp,
+                                                 arbitration_id=0x040, is_error_frame=True,
+                                                 data=bytes(8)))
+    with can.BLFWriter(path) as writer:
+        for msg in msgs:
+            writer.on_message_received(msg)
+    return path
+
+
+def by_cantools(path: Path, feeder_id: int = 3) -> tuple[list[Reading], Counter[str]]:
+    """What the replay gave before it decoded in batches: cantools, frame by frame."""
+    decoder = Decoder(CanConfig.from_dict({**config(), "feeder_id": feeder_id}),
+                      source="replay", layouts=False)
+    with can.BLFReader(path) as reader:
+        return [r for msg in reader for r in decoder.decode(msg)], decoder.counters
+
+
+BAD_KINDS = ("unknown_id", "wrong_dlc", "out_of_range", "unmapped_id", "sensor_status",
+             "error_frames", "frames", "readings_decoded")
+
+
+@pytest.mark.parametrize("batch_size", [None, 7, 2_500])
+def test_a_full_bus_blf_replays_to_the_readings_cantools_gives(full_bus: Path,
+                                                               batch_size: int | None) -> None:
+    want, reference = by_cantools(full_bus)
+    got = ListSink()
+    options = AdapterOptions(batch_size=batch_size) if batch_size else None
+    adapter = ReplayAdapter(got, options, path=full_bus, can_config=config(), speed=0)
+    counters = adapter.run()
+    assert got == want  # values to the bit, times, channels, order, source
+    assert len(want) > BUS_FRAMES // 3
+    assert [counters[k] for k in BAD_KINDS] == [reference[k] for k in BAD_KINDS]
+    assert counters["frames"] == BUS_FRAMES and counters["error_frames"] == 3
+    assert counters["emitted"] == counters["received"] == len(want)
+    assert not counters["log_read_errors"]
+
+
+def test_paced_and_unpaced_replays_give_the_same_readings(full_bus: Path) -> None:
+    fast, _ = replay(full_bus, speed=0)
+    paced, _ = replay(full_bus, speed=1e6)
+    assert fast == paced
+
+
+def header_count(path: Path, count: int) -> Path:
+    """A copy of ``path`` whose BLF header says it holds ``count`` objects."""
+    copy = path.with_name(f"counted-{count}.blf")
+    data = bytearray(path.read_bytes())
+    struct.pack_into("<L", data, BLF_OBJECT_COUNT_AT, count)
+    copy.write_bytes(data)
+    return copy
+
+
+BLF_OBJECT_COUNT_AT = 32
+"""Offset of the object count in a BLF file header: LOGG, header size, 8 version bytes, file
+size and uncompressed size (8 bytes each)"""
+
+
+def test_progress_comes_from_the_header_count_without_a_counting_pass(
+        full_bus: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    replay(full_bus, speed=0, progress=True)
+    assert f"{BUS_FRAMES}/{BUS_FRAMES}" in capsys.readouterr().err.split("\r")[-1]
+    # a header that counts otherwise shows through: the total was never counted
+    _, counters = replay(header_count(full_bus, 9_999), speed=0, progress=True)
+    assert f"{BUS_FRAMES}/9999" in capsys.readouterr().err.split("\r")[-1]
+    assert counters["frames"] == BUS_FRAMES and not counters["log_read_errors"]
+    # a recording never closed keeps zeros there: a bar without a total
+    replay(header_count(full_bus, 0), speed=0, progress=True)
+    assert f"{BUS_FRAMES}frame " in capsys.readouterr().err.split("\r")[-1]
+
+
+def truncated(path: Path, share: float) -> Path:
+    cut = path.with_name(f"cut-{share}.blf")
+    data = path.read_bytes()
+    cut.write_bytes(data[:int(len(data) * share)])
+    return cut
+
+
+@pytest.mark.parametrize("share", [0.5, 0.999])
+def test_a_truncated_blf_replays_what_it_holds_and_says_so(full_bus: Path,
+                                                           share: float) -> None:
+    want, _ = by_cantools(full_bus)
+    got, counters = replay(truncated(full_bus, share), speed=0)
+    assert 0 < len(got) < len(want)
+    assert got == want[:len(got)]
+    assert counters["log_read_errors"] == 1
+
+
+def test_cli_replays_a_full_bus_blf_into_the_database(demo_database: str, full_bus: Path,
+                                                      tmp_path: Path) -> None:
+    want, _ = by_cantools(full_bus, feeder_id=1)
+    code, summary, _ = replay_cli(full_bus, demo_database, tmp_path)
+    assert code == 0
+    assert summary["adapter"]["frames"] == BUS_FRAMES
+    assert summary["sink"]["stored"] == len(want) and summary["sink"]["rejected"] == 0
+    engine = make_engine(demo_database)
+    with engine.connect() as conn:
+        stored = conn.execute(select(func.count()).select_from(ReadingRow).where(
+            ReadingRow.source == SOURCE_CODE["replay"])).scalar_one()
+    engine.dispose()
+    assert stored == len(want)
+
+
+def test_cli_stores_what_a_truncated_blf_holds_and_exits_1(demo_database: str, full_bus: Path,
+                                                           tmp_path: Path) -> None:
+    want, _ = by_cantools(truncated(full_bus, 0.5), feeder_id=1)
+    code, summary, err = replay_cli(truncated(full_bus, 0.5), demo_database, tmp_path)
+    assert code == 1 and summary["sink"]["stored"] == len(want) > 0
+    assert err.splitlines()[-1] == "plugwatch: incomplete: the log could not be read to its end"
+
+
+@pytest.mark.parametrize("content", [b"", b"LOGG", b"not a BLF file at all" * 10,
+                                     b"LOGG" + bytes(200)], ids=["empty", "short", "text",
+                                                                  "zeros"])
+def test_cli_refuses_a_blf_it_cannot_open_in_one_line(demo_database: str, tmp_path: Path,
+                                                      content: bytes) -> None:
+    path = tmp_path / "broken.blf"
+    path.write_bytes(content)
+    code, out, err = run_cli(["replay", str(path), "--speed", "0"],
+                             database_url=demo_database)
+    assert code == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and "broken.blf" in err, err

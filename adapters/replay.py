@@ -8,13 +8,17 @@ as possible. Readings keep their recorded times and have source ``replay``.
 
 from __future__ import annotations
 
+import gc
 import gzip
 import logging
 import re
 import struct
+import threading
 import time
 import zlib
+from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from itertools import islice
 from pathlib import Path
 from typing import Any, ClassVar
@@ -108,6 +112,10 @@ class ReplayAdapter(Adapter):
         """Frames the file's header counts (BLF), None when the format keeps no count"""
         self._position: Callable[[], int] | None = None
         """Bytes of the file read so far, for a progress bar without a frame count"""
+
+    def run(self, stop: threading.Event | None = None) -> Counter[str]:
+        with _fewer_collections():
+            return super().run(stop)
 
     def open(self) -> None:
         if self._messages is not None:
@@ -224,6 +232,26 @@ class ReplayAdapter(Adapter):
         bar, self._bar = self._bar, None
         if bar is not None:
             bar.close()
+
+
+GC_THRESHOLD = (50_000, 20, 100)
+"""The collector's thresholds while a replay runs (CPython's default: 700, 10, 10)"""
+
+
+@contextmanager
+def _fewer_collections() -> Iterator[None]:
+    """A replay allocates and frees millions of tuples a minute, none in a cycle; at
+    CPython's thresholds the collector ran every 700 of them and took a seventh of the time.
+    Frozen, the objects already alive (the DBC, the database engine, the alarm state) are no
+    longer traversed either. Process-wide, so only for the replay's duration."""
+    thresholds = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(*GC_THRESHOLD)
+    try:
+        yield
+    finally:
+        gc.set_threshold(*thresholds)
+        gc.unfreeze()
 
 
 def _file_position(reader: MessageReader) -> Callable[[], int] | None:

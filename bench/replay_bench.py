@@ -32,6 +32,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:  # run as ``python bench/replay_bench.py``
@@ -207,7 +208,8 @@ def profile_shares(path: Path, alarms: bool) -> dict[str, float]:
     (cProfile slows Python code more than C code such as SQLite: the shares are a guide)."""
     profile = cProfile.Profile()
     replay(path, alarms, profile)
-    stats = pstats.Stats(profile).stats  # type: ignore[attr-defined]
+    stats: dict[tuple[str, int, str], tuple[int, int, float, float, Any]] = \
+        pstats.Stats(profile).stats  # type: ignore[attr-defined]
     cumulative = {(file, name): ct for (file, _, name), (_, _, _, ct, _) in stats.items()}
     total = next(ct for (file, name), ct in cumulative.items()
                  if file.endswith("adapters/base.py") and name == "run")

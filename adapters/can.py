@@ -275,29 +275,36 @@ class _Layout:
 @dataclass(frozen=True, slots=True)
 class _Plan:
     """One target's whole way from a frame read as an integer to its value, for frames with
-    nothing to count: the same arithmetic as ``_Field`` then ``Decoder._value``."""
+    nothing to count: the arithmetic of ``_Field.raw`` then ``Decoder._value``, flattened."""
 
-    target: _Target
+    channel: str
     field: _Field
+    dbc_low: float
+    dbc_high: float
+    scale: float
+    offset: float
+    channel_low: float
+    channel_high: float
     checks: tuple[tuple[_Field, int], ...]
     """``valid_when``: raw values other signals of the frame must hold"""
 
-    @property
-    def channel(self) -> str:
-        return self.target.channel
+    @classmethod
+    def of(cls, t: _Target, field: _Field, checks: tuple[tuple[_Field, int], ...]) -> _Plan:
+        return cls(t.channel, field, t.dbc_low, t.dbc_high, t.scale, t.offset, t.channel_low,
+                   t.channel_high, checks)
 
     def value(self, word: int) -> float | None:
         """The channel value, or None if anything would be counted (the slow path does)."""
-        for field, wanted in self.checks:
-            if field.raw(word) != wanted:
+        for check, wanted in self.checks:
+            if check.raw(word) != wanted:
                 return None
-        t, f = self.target, self.field
+        f = self.field
         raw = (word >> f.shift) & f.mask
         physical = float((raw - ((raw & f.sign_bit) << 1)) * f.scale + f.offset)
-        if not (math.isfinite(physical) and t.dbc_low <= physical <= t.dbc_high):
+        if not (math.isfinite(physical) and self.dbc_low <= physical <= self.dbc_high):
             return None
-        value = physical * t.scale + t.offset
-        return value if t.channel_low <= value <= t.channel_high else None
+        value = physical * self.scale + self.offset
+        return value if self.channel_low <= value <= self.channel_high else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -366,23 +373,29 @@ class Decoder:
         Two fast paths: a frame whose ID nothing maps is counted and dropped before any
         decoding, and a frame whose every mapped signal has a precomputed layout and a good
         value is decoded without cantools or dicts. Any other frame, and any doubt, goes
-        through :meth:`decode`, which counts why.
+        through :meth:`decode`, which counts why. One loop with its names bound up front: it
+        is the replay's innermost.
         """
         out: list[Reading] = []
+        append, new = out.append, tuple.__new__  # Reading's own __new__ is a Python call
         frames, decode, counters, feeder_id, source = (self._frames, self.decode, self.counters,
                                                        self.feeder_id, self.source)
         quiet = not log.isEnabledFor(logging.DEBUG)  # else every dropped frame is logged
         latest = time.time() + FUTURE_TOLERANCE_S
-        fast = readings = 0
+        fast = readings = unmapped = 0
+        known = self._known
         for msg in msgs:
             key = (msg.arbitration_id, msg.is_extended_id)
             frame = frames.get(key)
             if frame is None:
-                if quiet and not (msg.is_error_frame or msg.is_remote_frame):
-                    fast += 1
-                    self._drop(key, msg)
-                else:
+                if not quiet or msg.is_error_frame or msg.is_remote_frame:
                     out += decode(msg)
+                    continue
+                if key in known:
+                    unmapped += 1
+                else:
+                    self._drop_unknown(msg)
+                fast += 1
                 continue
             timestamp = msg.timestamp
             if (frame.plans is None or msg.is_error_frame or msg.is_remote_frame
@@ -390,26 +403,27 @@ class Decoder:
                     or not EARLIEST_S <= timestamp <= latest):
                 out += decode(msg)
                 continue
-            word = int.from_bytes(msg.data, "little")
-            values = [plan.value(word) for plan in frame.plans]
-            if None in values:
-                out += decode(msg)
-                continue
+            word, start = int.from_bytes(msg.data, "little"), len(out)
             moment = datetime.fromtimestamp(timestamp, UTC)
-            out += [Reading(feeder_id, moment, plan.channel, value, source)
-                    for plan, value in zip(frame.plans, values, strict=True)
-                    if value is not None]
-            fast += 1
-            readings += len(values)
+            for plan in frame.plans:
+                value = plan.value(word)
+                if value is None:
+                    del out[start:]
+                    out += decode(msg)
+                    break
+                append(new(Reading, (feeder_id, moment, plan.channel, value, source)))
+            else:
+                fast += 1
+                readings += len(frame.plans)
         counters["frames"] += fast
         counters["readings_decoded"] += readings
+        if unmapped:
+            counters["unmapped_id"] += unmapped
         return out
 
-    def _drop(self, key: tuple[int, bool], msg: can.Message) -> None:
-        """Count an unmapped frame as :meth:`_unmapped` does, when DEBUG is not logged."""
-        if key in self._known:
-            self.counters["unmapped_id"] += 1
-            return
+    def _drop_unknown(self, msg: can.Message) -> None:
+        """Count a frame the DBC does not know as :meth:`_unmapped` does, when DEBUG is not
+        logged."""
         self.counters["unknown_id"] += 1
         if _power_of_ten(self.counters["unknown_id"]):
             self._log(logging.WARNING, "unknown_id", msg, UNKNOWN_ID)
@@ -528,7 +542,7 @@ def _plans(targets: Sequence[_Target], layout: _Layout | None) -> tuple[_Plan, .
     if layout is None:
         return None
     raw = {f.name: f for f in layout.raw_fields}
-    return tuple(_Plan(t, f, tuple((raw[name], wanted) for name, wanted in t.valid_when))
+    return tuple(_Plan.of(t, f, tuple((raw[name], wanted) for name, wanted in t.valid_when))
                  for t, f in zip(targets, layout.fields, strict=True))
 
 

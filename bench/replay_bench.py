@@ -56,6 +56,7 @@ CYCLE = 10
 READINGS_PER_CYCLE = 2 * (2 + 1 + 1 + 1)
 """TPDO1 carries torque and speed; TPDO2, reactor and plug pressure one reading each [-]"""
 ROUNDS = 2
+PROFILED_FRAMES = 200_000
 TARGET_FPS = 150_000.0
 TARGET_RATIO = 1 / 3
 
@@ -274,8 +275,9 @@ def markdown(results: list[Result], frames: int, quick: bool, started: dt.dateti
                      f"{r.readings_stored:,} / "
                      f"{r.readings_expected:,} | {r.batches:,} | {target} |")
     if shares:
-        lines += ["", "Where the time goes (cProfile of one more replay each, share of the "
-                  "replay's time; cProfile weighs Python code more than C code):", "",
+        lines += ["", f"Where the time goes (cProfile of one more replay each, of the first "
+                  f"{min(frames, PROFILED_FRAMES):,} frames; share of the replay's time; "
+                  "cProfile weighs Python code more than C code):", "",
                   "| part | alarms off [%] | alarms on [%] |", "| --- | ---: | ---: |"]
         lines += [f"| {label} | {shares[False][label]:.0f} | {shares[True][label]:.0f} |"
                   for label in shares[False]]
@@ -302,8 +304,11 @@ def main(argv: list[str] | None = None) -> int:
         start_s = (started - dt.timedelta(days=1)).replace(microsecond=0).timestamp()
         write_recording(path, frames, start_s)
         results = run(path, frames, args.rounds)
-        shares = ({alarms: profile_shares(path, alarms) for alarms in (False, True)}
-                  if args.profile else {})
+        shares = {}
+        if args.profile:  # on a shorter recording: cProfile triples the time
+            profiled = Path(folder) / "profiled.blf"
+            write_recording(profiled, min(frames, PROFILED_FRAMES), start_s)
+            shares = {alarms: profile_shares(profiled, alarms) for alarms in (False, True)}
         file_bytes = path.stat().st_size
     print_table(results)
     for alarms, parts in shares.items():

@@ -16,7 +16,7 @@ from service.webhooks.dispatcher import DispatchConfig
 BENCHES: dict[str, str] = {"model": "model_bench.py", "ingest": "ingest_bench.py",
                            "can": "can_bench.py", "alarms": "alarm_bench.py",
                            "tuning": "tuning/main.py", "alarm-quality": "alarm_quality.py",
-                           "history": "history_bench.py"}
+                           "history": "history_bench.py", "replay": "replay_bench.py"}
 """``plugwatch bench TARGET`` → the script in bench/ it runs"""
 
 

@@ -4,6 +4,7 @@ writes, compressed too; pacing at the recorded speed, faster, or as fast as poss
 
 from __future__ import annotations
 
+import gc
 import gzip
 import json
 import math
@@ -466,3 +467,11 @@ def test_cli_refuses_a_blf_it_cannot_open_in_one_line(demo_database: str, tmp_pa
                              database_url=demo_database)
     assert code == 2 and out == ""
     assert len(err.strip().splitlines()) == 1 and "broken.blf" in err, err
+
+
+def test_the_collector_is_as_it_was_after_a_replay(full_bus: Path) -> None:
+    thresholds, frozen = gc.get_threshold(), gc.get_freeze_count()
+    replay(full_bus, speed=0)
+    with pytest.raises(AdapterConfigError):
+        replay(full_bus.with_name("missing.blf"), speed=0)
+    assert (gc.get_threshold(), gc.get_freeze_count()) == (thresholds, frozen)

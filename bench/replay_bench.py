@@ -40,6 +40,7 @@ if str(REPO_ROOT) not in sys.path:  # run as ``python bench/replay_bench.py``
 
 import can  # noqa: E402
 
+from adapters.base import AdapterOptions  # noqa: E402
 from adapters.can import DEMO_SIGNALS  # noqa: E402
 from adapters.replay import ReplayAdapter  # noqa: E402
 from bench.can_bench import database, machine, stored  # noqa: E402
@@ -141,14 +142,15 @@ def read_alone(path: Path) -> tuple[int, float, float]:
     return n, time.perf_counter() - start, time.process_time() - cpu
 
 
-def replay(path: Path, alarms: bool, profile: cProfile.Profile | None
-           ) -> tuple[int, float, float, int, int, int]:
+def replay(path: Path, alarms: bool, profile: cProfile.Profile | None,
+           batch_size: int | None = None) -> tuple[int, float, float, int, int, int]:
     """Frames, wall and CPU seconds, readings stored, readings decoded, batches."""
     with tempfile.TemporaryDirectory() as folder:
         url, feeder_id = database(Path(folder))
         runtime = build_runtime(Settings(database_url=url, data_dir=Path(folder)),
                                 alarms=alarms)
-        adapter = ReplayAdapter(runtime.sink(), path=path, speed=0, progress=True,
+        options = AdapterOptions(batch_size=batch_size) if batch_size else None
+        adapter = ReplayAdapter(runtime.sink(), options, path=path, speed=0, progress=True,
                                 can_config={"feeder_id": feeder_id, "interface": "virtual",
                                             "signals": DEMO_SIGNALS})
         start, cpu = time.perf_counter(), time.process_time()
@@ -188,6 +190,23 @@ def run(path: Path, frames: int, rounds: int) -> list[Result]:
 def keep(best: dict[str, Result], result: Result) -> None:
     if result.run not in best or result.cpu_s < best[result.run].cpu_s:
         best[result.run] = result
+
+
+# ---------------------------------------------------------------------- batch size
+
+BATCH_SIZES = (500, 2_500, 10_000)
+"""Readings a replay hands the pipeline at a time: the adapters' default, and up to the
+pipeline's limit (MAX_BATCH_READINGS, the replay's default) [-]"""
+
+
+def batch_sweep(path: Path) -> dict[tuple[bool, int], float]:
+    """Frames per CPU second at each batch size, alarms off and on."""
+    frames = {}
+    for alarms in (False, True):
+        for size in BATCH_SIZES:
+            n, _, cpu_s, _, _, _ = replay(path, alarms, None, size)
+            frames[(alarms, size)] = n / cpu_s
+    return frames
 
 
 # ------------------------------------------------------------------------- profile
@@ -250,7 +269,8 @@ def write_csv(results: list[Result], path: Path) -> None:
 
 
 def markdown(results: list[Result], frames: int, quick: bool, started: dt.datetime,
-             file_bytes: int, rounds: int, shares: dict[bool, dict[str, float]]) -> str:
+             file_bytes: int, rounds: int, shares: dict[bool, dict[str, float]],
+             sweep: dict[tuple[bool, int], float]) -> str:
     lines = [
         "# Replay benchmark", "",
         f"Run {started:%Y-%m-%d %H:%M} UTC with `python bench/replay_bench.py"
@@ -274,6 +294,13 @@ def markdown(results: list[Result], frames: int, quick: bool, started: dt.dateti
                      f"{r.ratio_to_reader:.2f} | {r.cpu_ratio_to_reader:.2f} | "
                      f"{r.readings_stored:,} / "
                      f"{r.readings_expected:,} | {r.batches:,} | {target} |")
+    if sweep:
+        lines += ["", f"Batch size (readings handed to the pipeline at a time, one transaction "
+                  f"each), on the first {min(frames, PROFILED_FRAMES):,} frames, frames per "
+                  "CPU second:", "", "| batch [readings] | alarms off | alarms on |",
+                  "| ---: | ---: | ---: |"]
+        lines += [f"| {size:,} | {sweep[(False, size)]:,.0f} | {sweep[(True, size)]:,.0f} |"
+                  for size in BATCH_SIZES]
     if shares:
         lines += ["", f"Where the time goes (cProfile of one more replay each, of the first "
                   f"{min(frames, PROFILED_FRAMES):,} frames; share of the replay's time; "
@@ -295,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument("--rounds", type=int, default=ROUNDS, help="rounds of each run")
     parser.add_argument("--profile", action="store_true",
-                        help="profile one more replay each and say where the time goes")
+                        help="profile one more replay each and say where the time goes; "
+                        "sweep the batch size")
     args = parser.parse_args(argv)
     frames = args.frames or (QUICK_FRAMES if args.quick else FRAMES)
     started = dt.datetime.now(dt.UTC)
@@ -304,11 +332,13 @@ def main(argv: list[str] | None = None) -> int:
         start_s = (started - dt.timedelta(days=1)).replace(microsecond=0).timestamp()
         write_recording(path, frames, start_s)
         results = run(path, frames, args.rounds)
-        shares = {}
+        shares: dict[bool, dict[str, float]] = {}
+        sweep: dict[tuple[bool, int], float] = {}
         if args.profile:  # on a shorter recording: cProfile triples the time
-            profiled = Path(folder) / "profiled.blf"
-            write_recording(profiled, min(frames, PROFILED_FRAMES), start_s)
-            shares = {alarms: profile_shares(profiled, alarms) for alarms in (False, True)}
+            shorter = Path(folder) / "shorter.blf"
+            write_recording(shorter, min(frames, PROFILED_FRAMES), start_s)
+            shares = {alarms: profile_shares(shorter, alarms) for alarms in (False, True)}
+            sweep = batch_sweep(shorter)
         file_bytes = path.stat().st_size
     print_table(results)
     for alarms, parts in shares.items():
@@ -316,8 +346,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{label} {share:.0f} %" for label, share in parts.items()))
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv(results, args.out / f"{STEM}.csv")
+    for (alarms, size), rate in sweep.items():
+        print(f"batch {size:,}, alarms {'on' if alarms else 'off'}: {rate:,.0f} frames per CPU s")
     (args.out / f"{STEM}.md").write_text(markdown(results, frames, args.quick, started,
-                                                  file_bytes, args.rounds, shares))
+                                                  file_bytes, args.rounds, shares, sweep))
     print(f"wrote {STEM}.csv, {STEM}.md to {args.out}")
     return 0 if all(r.passed for r in results) else 1
 

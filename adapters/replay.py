@@ -161,14 +161,14 @@ class ReplayAdapter(Adapter):
         self._expected = reader.object_count or None
         actual = self.path.stat().st_size
         if reader.file_size and self.path.suffix.lower() == ".blf" and actual < reader.file_size:
-            self._read_error(ValueError(f"{actual} bytes, its header says {reader.file_size}: "
-                                        "truncated; replaying what it holds"))
+            self._read_error(f"{actual} bytes, its header says {reader.file_size}: "
+                             "truncated; replaying the frames it holds")
 
     def _frames_of(self, reader: MessageReader) -> Iterator[can.Message]:
         try:
             yield from reader
         except Exception as error:  # a damaged log ends the replay, counted
-            self._read_error(error)
+            self._read_error(f"stopped reading: {error}")
 
     def _receive_unpaced(self) -> list[Reading] | None:
         """As fast as the reader goes: no clock, whole batches decoded at a time."""
@@ -206,9 +206,9 @@ class ReplayAdapter(Adapter):
             self._pending = next(self._messages, None)
         return self._pending
 
-    def _read_error(self, error: Exception) -> None:
+    def _read_error(self, problem: str) -> None:
         self.counters["log_read_errors"] += 1
-        log.warning("replay: %s: stopped reading: %s", self.path.name, error)
+        log.warning("replay: %s: %s", self.path.name, problem)
 
     def _end_of_log(self) -> None:
         self._messages = iter(())  # not None: open() would start the file again

@@ -7,6 +7,7 @@ from __future__ import annotations
 import gc
 import gzip
 import json
+import logging
 import math
 import shutil
 import struct
@@ -424,13 +425,18 @@ def truncated(path: Path, share: float) -> Path:
 
 
 @pytest.mark.parametrize("share", [0.5, 0.999])
-def test_a_truncated_blf_replays_what_it_holds_and_says_so(full_bus: Path,
-                                                           share: float) -> None:
+def test_a_truncated_blf_replays_what_it_holds_and_says_so(
+        full_bus: Path, share: float, caplog: pytest.LogCaptureFixture) -> None:
     want, _ = by_cantools(full_bus)
-    got, counters = replay(truncated(full_bus, share), speed=0)
+    with caplog.at_level(logging.WARNING, logger="plugwatch.adapters.replay"):
+        got, counters = replay(truncated(full_bus, share), speed=0)
     assert 0 < len(got) < len(want)
     assert got == want[:len(got)]
     assert counters["log_read_errors"] == 1
+    assert [r.getMessage() for r in caplog.records
+            if r.name == "plugwatch.adapters.replay"] == [
+        f"replay: cut-{share}.blf: {int(full_bus.stat().st_size * share)} bytes, its header says "
+        f"{full_bus.stat().st_size}: truncated; replaying the frames it holds"]
 
 
 def test_cli_replays_a_full_bus_blf_into_the_database(demo_database: str, full_bus: Path,

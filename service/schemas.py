@@ -283,6 +283,27 @@ class KeyCreated(KeyPublic):
     key: str = Field(description="The API key (Authorization: Bearer <key>); shown only now")
 
 
+class SessionCreate(_In):
+    api_key: str = Field(min_length=1, max_length=300, description="The API key to sign in "
+                         "with (pw_...); the session acts with its scope")
+
+
+class SessionPublic(BaseModel):
+    """A browser session: the key it acts for and the CSRF token its state-changing requests
+    send in ``X-CSRF-Token``. The session itself is the HttpOnly ``plugwatch_session``
+    cookie."""
+
+    key_id: int
+    key_name: str
+    scope: Scope = Field(description="The broadest of the key's scopes (admin, operate, "
+                         "ingest, read)")
+    scopes: list[Scope] = Field(description="Every scope of the key")
+    csrf_token: str = Field(description="Send as header X-CSRF-Token with every POST, PUT, "
+                            "PATCH and DELETE made with the cookie")
+    expires_at: datetime = Field(description="When the session ends (never after the key's "
+                                 "own expiry)")
+
+
 # ------------------------------------------------------------------------------- the model
 
 

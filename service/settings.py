@@ -34,6 +34,9 @@ class Settings(BaseSettings):
         None, description="SQLAlchemy URL; default sqlite:///<data_dir>/plugwatch.db. "
         "PostgreSQL: postgresql+psycopg://user:password@host:5432/db")
     secret_key: str = Field(DEV_SECRET, description="Server secret that peppers API-key hashes")
+    session_ttl_s: float = Field(43200.0, gt=0, le=30 * 86400, description="How long a "
+                                 "browser session (POST /v1/session) lasts, never past its "
+                                 "key's expiry [s]")
     host: str = Field("127.0.0.1", description="Address plugwatch serve binds")
     port: int = Field(8000, ge=1, le=65535, description="Port plugwatch serve binds")
     max_body_bytes: int = Field(16 * 1024 * 1024, gt=0, description="Largest request body [B]")

@@ -100,6 +100,26 @@ class ApiKeyRow(Base):
     """When the key last authenticated a request, to the minute [µs]"""
 
 
+class WebSessionRow(Base):
+    """A browser session exchanged for an API key (``POST /v1/session``): it acts with the
+    key's scope and ends with the key (revoked, expired) or on sign-out."""
+
+    __tablename__ = "web_sessions"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    """HMAC-SHA256 of the cookie's opaque token with the server secret (never the token)"""
+    key_id: Mapped[int] = mapped_column(ForeignKey("api_keys.id", ondelete="CASCADE"),
+                                        index=True)
+    csrf_token: Mapped[str] = mapped_column(String(64))
+    """Sent back in ``X-CSRF-Token`` with every state-changing request made with the cookie"""
+    created_us: Mapped[int] = mapped_column(BigInteger)
+    expires_us: Mapped[int] = mapped_column(BigInteger)
+    """After this the session no longer works [µs]"""
+    revoked_us: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
+    """When it was signed out [µs]"""
+
+
 class CalibrationRow(Base):
     """A per-feeder calibration: k = median(measured / model torque) over a healthy window."""
 

@@ -135,9 +135,9 @@ def migrated_url(request: pytest.FixtureRequest) -> str:
     return url
 
 
-TABLES = ("delivery_attempts", "outbox", "webhook_subscriptions", "rule_state", "alarm_journal",
-          "alarms", "calibrations", "readings", "feedstock_assignments", "feeders", "feedstocks",
-          "api_keys")
+TABLES = ("web_sessions", "delivery_attempts", "outbox", "webhook_subscriptions", "rule_state",
+          "alarm_journal", "alarms", "calibrations", "readings", "feedstock_assignments", "feeders",
+          "feedstocks", "api_keys")
 
 
 @pytest.fixture

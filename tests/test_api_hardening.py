@@ -185,8 +185,13 @@ def test_the_document_describes_the_errors_as_sent(document: dict[str, Any]) -> 
             where = f"{method.upper()} {path}"
             if path.startswith("/v1/"):
                 assert _schema(responses["422"]) == "ProblemsPublic", where
-                assert _schema(responses["401"]) == _schema(responses["403"]) == \
-                    "MessagePublic", where
+                # signing in names the field (body.api_key, header.origin); elsewhere a 403
+                # is a missing scope (a message) or, with the session cookie, a CSRF problem
+                signs_in = where == "POST /v1/session"
+                assert _schema(responses["401"]) == (
+                    "ProblemsPublic" if signs_in else "MessagePublic"), where
+                assert _schema(responses["403"]) == (
+                    "ProblemsPublic" if signs_in else "MessagePublic|ProblemsPublic"), where
             if "{" in path:
                 assert _schema(responses["404"]) == "MessagePublic", where
             if "requestBody" in op:
@@ -201,5 +206,8 @@ def test_the_document_describes_the_errors_as_sent(document: dict[str, Any]) -> 
 
 
 def _schema(response: dict[str, Any]) -> str:
-    ref: str = response["content"]["application/json"]["schema"]["$ref"]
-    return ref.rsplit("/", 1)[-1]
+    """The component a response refers to; ``A|B`` for any of several."""
+    schema = response["content"]["application/json"]["schema"]
+    refs: list[str] = [s["$ref"] for s in schema["anyOf"]] if "anyOf" in schema else [
+        schema["$ref"]]
+    return "|".join(ref.rsplit("/", 1)[-1] for ref in refs)

@@ -73,8 +73,12 @@ SCOPES: dict[tuple[str, str], str | None] = {
     ("POST", "/v1/keys"): "admin",
     ("GET", "/v1/keys/{key_id}"): "admin",
     ("POST", "/v1/keys/{key_id}/revoke"): "admin",
+    ("POST", "/v1/session"): None,
+    ("GET", "/v1/session"): "session",
+    ("DELETE", "/v1/session"): "session",
 }
-"""The scope each operation needs (None: open to anyone)"""
+"""The scope each operation needs (None: open to anyone; session: the session cookie itself,
+which no bearer caller has, tests/test_sessions.py)"""
 GRANTED = {"read": {"read"}, "operate": {"read", "operate"}, "ingest": {"ingest"},
            "admin": {"read", "operate", "ingest", "admin"}}
 """What each kind of key may do (docs/security.md)"""
@@ -121,14 +125,15 @@ def test_every_operation_for_every_caller(client: TestClient, settings: Settings
     wrong = []
     for (method, path), op in sorted(operations.items()):
         scope = SCOPES[(method, path)]
-        assert op.get("security", [{}]) == ([{"apiKey": [scope]}] if scope else [{}]), path
+        security = {None: [{}], "session": [{"session": []}]}.get(scope, [{"apiKey": [scope]}])
+        assert op.get("security", [{}]) == security, path
         has_body = "requestBody" in op
         for kind, headers in kinds.items():
             status = request(client, method, path, headers, has_body).status_code
             if scope is None:
-                expected = "open"
-                ok = status in (200, 503)
-            elif kind in UNUSABLE:
+                expected = "open (422: malformed body)" if has_body else "open"
+                ok = status == 422 if has_body else status in (200, 503)
+            elif kind in UNUSABLE or scope == "session":
                 expected, ok = "401", status == 401
             elif scope in GRANTED[kind]:
                 expected = "422 (malformed body)" if has_body else "not 401/403, not 5xx"

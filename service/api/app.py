@@ -19,12 +19,13 @@ from model import ModelError
 from model.scene_io import field_path
 from service.api.alarm_routes import router as alarm_router
 from service.api.deps import ReadScope, State, dependant_scope
-from service.api.docs import Responses, message, problems
+from service.api.docs import Responses, message, message_or_problems, problems
 from service.api.history_routes import router as history_router
 from service.api.key_routes import router as key_router
 from service.api.middleware import BodyLimit, KeyGate, NulGuard
 from service.api.params import query_checks
 from service.api.routes import router
+from service.api.session_routes import router as session_router
 from service.api.webhook_routes import router as webhook_router
 from service.db import SchemaNotAtHeadError, check_schema
 from service.errors import InvalidInputError, ServiceError
@@ -36,11 +37,13 @@ log = logging.getLogger("plugwatch.api")
 
 API_DESCRIPTION = """PlugWatch: compression screw feeder monitoring.
 
-Every endpoint but `/healthz` and `/readyz` needs an API key (`Authorization: Bearer <key>`;
-**Authorize** above) with the scope it names (the bearer scheme's role): `read` (dashboards,
-reports), `operate` (the control room: read, and acknowledge, comment, shelve and unshelve
-alarms), `ingest` (adapters) or `admin` (configuration, keys, webhooks; everything). The key is
-checked before the body is read. See docs/security.md.
+Every endpoint but `/healthz`, `/readyz` and `POST /v1/session` needs an API key
+(`Authorization: Bearer <key>`; **Authorize** above), or the browser session cookie that
+`POST /v1/session` exchanges for one (state-changing requests then send `X-CSRF-Token`),
+with the scope it names (the bearer scheme's role): `read` (dashboards, reports), `operate`
+(the control room: read, and acknowledge, comment, shelve and unshelve alarms), `ingest`
+(adapters) or `admin` (configuration, keys, webhooks; everything). The key is checked before
+the body is read. See docs/security.md.
 
 Errors: 401 / 403 / 404 / 409 answer `{"detail": "why"}`; bad input (422) and a body too large
 (413) answer `{"detail": [{"field", "reason", "index"?}]}`, one item per problem. A field is
@@ -54,7 +57,8 @@ def create_app(runtime: Runtime) -> FastAPI:
     settings = runtime.settings
     app = FastAPI(title="PlugWatch", version="1.0", description=API_DESCRIPTION)
     app.state.plugwatch = runtime
-    routers = (router, alarm_router, webhook_router, key_router, history_router)
+    routers = (router, alarm_router, webhook_router, key_router, history_router,
+               session_router)
     for included in routers:
         app.include_router(included, dependencies=[Depends(query_checks)])
     _add_health(app)
@@ -132,7 +136,11 @@ def _document_errors(routes: list[APIRoute], checks_query: bool) -> None:
             errors |= message(404, "Nothing with that id")
         if dependant_scope(route.dependant):
             errors |= message(401, "No key, or an unknown, revoked or expired key")
-            errors |= message(403, "The key lacks the scope")
+            errors |= message_or_problems(403, "The key lacks the scope (`detail`: why); with "
+                                          "the session cookie, also a state-changing request "
+                                          "without its X-CSRF-Token or from another Origin "
+                                          "(`detail`: the field header.x-csrf-token or "
+                                          "header.origin)")
         route.responses = {**errors, **route.responses}
 
 
@@ -157,7 +165,8 @@ def _add_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(InvalidInputError)
     async def on_invalid(_request: Request, error: InvalidInputError) -> JSONResponse:
-        return JSONResponse({"detail": [p.as_dict() for p in error.problems]}, status_code=422)
+        return JSONResponse({"detail": [p.as_dict() for p in error.problems]},
+                            status_code=error.status)
 
     @app.exception_handler(ServiceError)
     async def on_service(_request: Request, error: ServiceError) -> JSONResponse:

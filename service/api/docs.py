@@ -25,3 +25,11 @@ def _json(model: type[BaseModel], description: str) -> dict[str, Any]:
     # errors are JSON whatever the route's own media type (/metrics answers text/plain)
     return {"model": model, "description": description, "content": {"application/json": {
         "schema": {"$ref": f"#/components/schemas/{model.__name__}"}}}}
+
+
+def message_or_problems(status: int, description: str) -> Responses:
+    """``status`` answered with ``{"detail": "why"}`` or ``{"detail": [{"field", "reason"}]}``."""
+    return {status: {"model": MessagePublic, "description": description, "content": {
+        "application/json": {"schema": {"anyOf": [
+            {"$ref": f"#/components/schemas/{model.__name__}"}
+            for model in (MessagePublic, ProblemsPublic)]}}}}}

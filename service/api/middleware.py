@@ -1,7 +1,8 @@
 """What runs before FastAPI reads a request (pure ASGI, outermost first):
 
-1. :class:`KeyGate`: the API key, looked up on every request (401), and the route's scope (403),
-   before a byte of the body is read or parsed;
+1. :class:`KeyGate`: the API key (a bearer key, or the session cookie standing for one, with
+   its CSRF token and ``Origin`` check), looked up on every request (401), and the route's
+   scope (403), before a byte of the body is read or parsed;
 2. :class:`NulGuard`: a NUL character in the path or the query string (422; PostgreSQL cannot
    hold one in a text value);
 3. :class:`BodyLimit`: a body larger than the limit (413), declared or sent chunked.
@@ -13,16 +14,28 @@ from urllib.parse import parse_qsl
 
 from fastapi.routing import APIRoute
 from starlette.concurrency import run_in_threadpool
+from starlette.requests import cookie_parser
 from starlette.responses import JSONResponse
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.api.deps import NO_KEY, dependant_scope, scope_refusal
 from service.auth import ApiKey, Unauthenticated, authenticate
+from service.errors import FieldProblem
 from service.runtime import Runtime
+from service.sessions import (
+    CSRF_HEADER,
+    SESSION_COOKIE,
+    WebSession,
+    csrf_problem,
+    origin_problem,
+    resume_session,
+)
 
 PROTECTED = ("/v1/", "/metrics")
 """Paths that need a key (everything but /healthz, /readyz and the documentation)"""
+SIGN_IN_PATH = "/v1/session"
+"""POST here exchanges a key in the body for a session cookie: no key in the headers"""
 NUL_REASON = "must not contain NUL (U+0000) characters"
 
 
@@ -39,15 +52,27 @@ class KeyGate:
         if scope["type"] != "http" or not scope["path"].startswith(PROTECTED):
             await self.app(scope, receive, send)
             return
-        presented = _bearer(scope)
-        if presented is None:
-            await _unauthorized(NO_KEY)(scope, receive, send)
+        headers = _headers(scope)
+        if scope["path"] == SIGN_IN_PATH and scope["method"] == "POST":
+            await self._sign_in(scope, receive, send, headers)
             return
+        cookie = _session_cookie(headers)
         try:
-            key = await run_in_threadpool(self._authenticate, presented)
+            if "authorization" in headers or cookie is None:  # a bearer key wins
+                key = await run_in_threadpool(self._authenticate, _bearer(headers))
+            else:
+                web = await run_in_threadpool(self._resume, cookie)
+                key = web.key
         except Unauthenticated as error:
             await _unauthorized(str(error))(scope, receive, send)
             return
+        if "authorization" not in headers and cookie is not None:
+            problem = csrf_problem(scope["method"], headers.get("origin"), _own_origin(scope,
+                                   headers), headers.get(CSRF_HEADER), web)
+            if problem:
+                await _forbidden(problem)(scope, receive, send)
+                return
+            scope.setdefault("state", {})["web_session"] = web
         needed = self._route_scope(scope)
         refusal = scope_refusal(key, needed) if needed else None
         if refusal:
@@ -56,9 +81,24 @@ class KeyGate:
         scope.setdefault("state", {})["api_key"] = key
         await self.app(scope, receive, send)
 
-    def _authenticate(self, presented: str) -> ApiKey:
+    def _authenticate(self, presented: str | None) -> ApiKey:
+        if presented is None:
+            raise Unauthenticated(NO_KEY)
         with self.runtime.sessions() as session:
             return authenticate(session, presented, self.runtime.settings.secret_key)
+
+    def _resume(self, cookie: str) -> WebSession:
+        with self.runtime.sessions() as session:
+            return resume_session(session, cookie, self.runtime.settings.secret_key)
+
+    async def _sign_in(self, scope: Scope, receive: Receive, send: Send,
+                       headers: dict[str, str]) -> None:
+        """Signing in needs no key (the body holds it), only a same-origin ``Origin``."""
+        problem = origin_problem(headers.get("origin"), _own_origin(scope, headers))
+        if problem:
+            await _forbidden(problem)(scope, receive, send)
+            return
+        await self.app(scope, receive, send)
 
     def _route_scope(self, scope: Scope) -> str | None:
         for route, needed in self.scopes:
@@ -67,15 +107,32 @@ class KeyGate:
         return None
 
 
-def _bearer(scope: Scope) -> str | None:
+def _headers(scope: Scope) -> dict[str, str]:
+    """The request's headers by lower-case name (the first of repeated ones)."""
+    found: dict[str, str] = {}
     for name, value in scope.get("headers") or []:
-        if name == b"authorization":
-            header: str = value.decode("latin-1")
-            kind, _, credentials = header.partition(" ")
-            if kind.lower() == "bearer" and credentials.strip():
-                return credentials.strip()
-            return None
+        found.setdefault(name.decode("latin-1").lower(), value.decode("latin-1"))
+    return found
+
+
+def _bearer(headers: dict[str, str]) -> str | None:
+    kind, _, credentials = headers.get("authorization", "").partition(" ")
+    if kind.lower() == "bearer" and credentials.strip():
+        return credentials.strip()
     return None
+
+
+def _session_cookie(headers: dict[str, str]) -> str | None:
+    return cookie_parser(headers.get("cookie", "")).get(SESSION_COOKIE) or None
+
+
+def _own_origin(scope: Scope, headers: dict[str, str]) -> str:
+    """``scheme://host[:port]`` as the client addressed this service (its Host header)."""
+    return f"{scope.get('scheme', 'http')}://{headers.get('host', '')}"
+
+
+def _forbidden(problem: FieldProblem) -> JSONResponse:
+    return JSONResponse({"detail": [problem.as_dict()]}, status_code=403)
 
 
 def _unauthorized(reason: str) -> JSONResponse:

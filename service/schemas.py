@@ -554,6 +554,65 @@ class JournalEntryPublic(BaseModel):
     recorded: datetime = Field(description="When it was written")
 
 
+class ChannelValuePublic(BaseModel):
+    """A channel's latest stored value (in the channel's own unit, as its name says)."""
+
+    value: float
+    time: datetime = Field(description="When it was measured")
+    age_s: float = Field(description="How old it is by the server clock [s]")
+
+
+class AlarmCountsPublic(BaseModel):
+    """Annunciated alarms (unacknowledged, acknowledged, returned unacknowledged) by
+    priority."""
+
+    critical: int = 0
+    high: int = 0
+    medium: int = 0
+    low: int = 0
+
+
+class FeederTilePublic(BaseModel):
+    """One feeder at a glance; every figure null where it is unknown."""
+
+    feeder_id: int
+    name: str
+    screw_torque_nm: ChannelValuePublic | None = Field(description="Latest screw torque [N·m]")
+    reactor_pressure_pa: ChannelValuePublic | None = Field(
+        description="Latest reactor pressure [Pa]")
+    screw_speed_rad_s: ChannelValuePublic | None = Field(
+        description="Latest screw speed [rad/s]")
+    expected_torque_nm: float | None = Field(description="Calibrated expected torque at the "
+                                             "latest reactor pressure: k × model torque [N·m]")
+    band_low_nm: float | None = Field(description="Bottom of the calibrated band in force "
+                                      "[N·m]")
+    band_high_nm: float | None = Field(description="Top of the calibrated band in force [N·m]")
+    band_mode: str | None = Field(description="provisional, learned, frozen or override")
+    inferred_plug_pressure_pa: float | None = Field(
+        description="Torque-inferred plug pressure: model peak × measured / expected torque "
+        "[Pa]")
+    predicted_plug_pressure_pa: float | None = Field(
+        description="The model's peak plug pressure at the latest reactor pressure [Pa]")
+    plug_pressure_limit_pa: float | None = Field(
+        description="Where seizure_plug_pressure alarms [Pa]; null without "
+        "max_plug_pressure_pa")
+    torque_high_nm: float = Field(description="Where seizure_torque_high alarms [N·m]")
+    torque_high_high_nm: float = Field(description="Where seizure_torque_high_high alarms "
+                                       "[N·m]")
+    stale: bool = Field(description="No torque or reactor pressure reading within its "
+                        "staleness limit")
+    active_alarm_counts: AlarmCountsPublic
+    worst_alarm: AlarmPublic | None = Field(description="The annunciated alarm of highest "
+                                            "priority, the newest among equals")
+
+
+class OverviewPublic(BaseModel):
+    """Every feeder's tile, in id order."""
+
+    time: datetime = Field(description="The server time the tiles are for")
+    feeders: list[FeederTilePublic]
+
+
 class TopAlarm(BaseModel):
     feeder_id: int
     rule: str

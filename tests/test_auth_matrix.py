@@ -76,6 +76,7 @@ SCOPES: dict[tuple[str, str], str | None] = {
     ("POST", "/v1/session"): None,
     ("GET", "/v1/session"): "session",
     ("DELETE", "/v1/session"): "session",
+    ("GET", "/v1/overview"): "read",
 }
 """The scope each operation needs (None: open to anyone; session: the session cookie itself,
 which no bearer caller has, tests/test_sessions.py)"""

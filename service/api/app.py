@@ -23,6 +23,7 @@ from service.api.docs import Responses, message, message_or_problems, problems
 from service.api.history_routes import router as history_router
 from service.api.key_routes import router as key_router
 from service.api.middleware import BodyLimit, KeyGate, NulGuard
+from service.api.page_routes import router as page_router
 from service.api.params import query_checks
 from service.api.routes import router
 from service.api.session_routes import router as session_router
@@ -58,7 +59,7 @@ def create_app(runtime: Runtime) -> FastAPI:
     app = FastAPI(title="PlugWatch", version="1.0", description=API_DESCRIPTION)
     app.state.plugwatch = runtime
     routers = (router, alarm_router, webhook_router, key_router, history_router,
-               session_router)
+               session_router, page_router)
     for included in routers:
         app.include_router(included, dependencies=[Depends(query_checks)])
     _add_health(app)

@@ -28,6 +28,7 @@ from service.schemas import (
     AlarmCountsPublic,
     ChannelValuePublic,
     FeederTilePublic,
+    LimitsPublic,
     OverviewPublic,
 )
 from service.tables import AlarmRow, FeederRow, RuleStateRow
@@ -85,7 +86,7 @@ def _tile(feeder: FeederRow, points: dict[str, StoredPoint | None], evaluator: E
     evaluator.snap = None
     snap = Snapshot.of(evaluator, ctx)
     expected, band = snap.expected_nm, snap.band
-    plug_rule = ctx.rules.get(PLUG_PRESSURE)
+    limits = limits_of(ctx)
     counts = {p: 0 for p in PRIORITIES}
     for alarm in alarms:
         counts[alarm.priority] = counts.get(alarm.priority, 0) + 1
@@ -101,14 +102,21 @@ def _tile(feeder: FeederRow, points: dict[str, StoredPoint | None], evaluator: E
         band_high_nm=expected * band.upper if expected is not None and band else None,
         band_mode=band.mode if band else None,
         inferred_plug_pressure_pa=snap.inferred_pa, predicted_plug_pressure_pa=snap.peak_pa,
-        plug_pressure_limit_pa=(plug_rule.limit * ctx.max_plug_pressure_pa
-                                if plug_rule and ctx.max_plug_pressure_pa is not None
-                                else None),
-        torque_high_nm=ctx.rules[TORQUE_HIGH].limit * ctx.rated_torque_nm,
-        torque_high_high_nm=ctx.rules[TORQUE_HIGH_HIGH].limit * ctx.rated_torque_nm,
+        plug_pressure_limit_pa=limits.plug_pressure_high_pa,
+        torque_high_nm=limits.torque_high_nm, torque_high_high_nm=limits.torque_high_high_nm,
         stale=_stale(points, ctx, now_us),
         active_alarm_counts=AlarmCountsPublic(**counts),
         worst_alarm=alarm_public(worst) if worst is not None else None)
+
+
+def limits_of(ctx: FeederContext) -> LimitsPublic:
+    """Where the feeder's absolute rules alarm: torque high and high-high, plug pressure."""
+    plug = ctx.rules.get(PLUG_PRESSURE)
+    return LimitsPublic(
+        torque_high_nm=ctx.rules[TORQUE_HIGH].limit * ctx.rated_torque_nm,
+        torque_high_high_nm=ctx.rules[TORQUE_HIGH_HIGH].limit * ctx.rated_torque_nm,
+        plug_pressure_high_pa=(plug.limit * ctx.max_plug_pressure_pa
+                               if plug and ctx.max_plug_pressure_pa is not None else None))
 
 
 def _value(point: StoredPoint | None, now_us: int) -> ChannelValuePublic | None:

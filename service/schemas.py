@@ -613,6 +613,51 @@ class OverviewPublic(BaseModel):
     feeders: list[FeederTilePublic]
 
 
+class LimitsPublic(BaseModel):
+    """Where a feeder's absolute rules alarm."""
+
+    torque_high_nm: float = Field(description="seizure_torque_high's limit [N·m]")
+    torque_high_high_nm: float = Field(description="seizure_torque_high_high's limit [N·m]")
+    plug_pressure_high_pa: float | None = Field(description="seizure_plug_pressure's limit "
+                                                "[Pa]; null without max_plug_pressure_pa")
+
+
+Column = list[float | None]
+
+
+class TrendPublic(BaseModel):
+    """A feeder's trend over a window, columnar (uPlot's layout): every array is aligned with
+    ``time_s``, null where unknown."""
+
+    feeder_id: int
+    start: datetime = Field(description="Start of the first bucket (the window's start "
+                            "floored to the bucket grid)")
+    end: datetime = Field(description="End of the window (exclusive)")
+    bucket_s: float = Field(description="The resolution chosen [s]: the finest stored one "
+                            "(raw, 1 s, 10 s, 1 min, 10 min, 1 h) giving at most `points` "
+                            "buckets, a multiple of 1 h beyond; 0 = raw readings")
+    time_s: list[float] = Field(description="Bucket start, or a raw reading's time, as Unix "
+                                "time [s]")
+    screw_torque_nm_mean: Column = Field(description="Mean screw torque per bucket [N·m]")
+    screw_torque_nm_min: Column = Field(description="Least screw torque per bucket [N·m]")
+    screw_torque_nm_max: Column = Field(description="Greatest screw torque per bucket [N·m]")
+    reactor_pressure_pa: Column = Field(description="Mean reactor pressure per bucket [Pa]")
+    screw_speed_rad_s: Column = Field(description="Mean screw speed per bucket [rad/s]")
+    expected_torque_nm: Column = Field(description="k × model torque at the reactor pressure "
+                                       "(the latest at or before the bucket), with the "
+                                       "calibration and feedstock then [N·m]")
+    band_low_nm: Column = Field(description="Bottom of the band in force then [N·m]")
+    band_high_nm: Column = Field(description="Top of the band in force then [N·m]")
+    inferred_plug_pressure_pa: Column = Field(description="Torque-inferred plug pressure: "
+                                              "model peak × measured / expected torque [Pa]")
+    predicted_plug_pressure_pa: Column = Field(description="The model's peak plug pressure "
+                                               "at the reactor pressure [Pa]")
+    limits: LimitsPublic
+    transitions: list[JournalEntryPublic] = Field(description="The feeder's alarm journal "
+                                                  "inside the window, at most 2000 (the "
+                                                  "newest), newest last")
+
+
 class TopAlarm(BaseModel):
     feeder_id: int
     rule: str

@@ -77,6 +77,7 @@ SCOPES: dict[tuple[str, str], str | None] = {
     ("GET", "/v1/session"): "session",
     ("DELETE", "/v1/session"): "session",
     ("GET", "/v1/overview"): "read",
+    ("GET", "/v1/feeders/{feeder_id}/trend"): "read",
 }
 """The scope each operation needs (None: open to anyone; session: the session cookie itself,
 which no bearer caller has, tests/test_sessions.py)"""

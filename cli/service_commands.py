@@ -10,6 +10,7 @@ import signal
 import threading
 from collections.abc import Callable
 from datetime import datetime
+from types import FrameType
 
 import uvicorn
 from sqlalchemy.engine import make_url
@@ -123,10 +124,28 @@ def serve(runtime: Runtime, args: argparse.Namespace) -> int:
     gc.collect()
     gc.freeze()  # long-lived start-up objects out of the collector: shorter ingest pauses
     try:
-        uvicorn.run(app, host=host, port=port, log_level="info")
+        _Server(uvicorn.Config(app, host=host, port=port, log_level="info",
+                               timeout_graceful_shutdown=SHUTDOWN_GRACE_S), runtime).run()
     finally:
         background.stop()
     return 0
+
+
+SHUTDOWN_GRACE_S = 10
+"""How long a stopping server waits for open requests before it cancels them [s]"""
+
+
+class _Server(uvicorn.Server):
+    """uvicorn's server, ending the event streams when it is told to stop: they would
+    otherwise hold a graceful shutdown open until they time out."""
+
+    def __init__(self, config: uvicorn.Config, runtime: Runtime) -> None:
+        super().__init__(config)
+        self.runtime = runtime
+
+    def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+        self.runtime.hub.end_streams()
+        super().handle_exit(sig, frame)
 
 
 def demo_simulator(runtime: Runtime, scenario: str) -> Callable[[threading.Event], object]:

@@ -11,6 +11,7 @@ re-sends pays nothing for it.
 from __future__ import annotations
 
 import json
+import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -35,6 +36,8 @@ from core.limits import FUTURE_TOLERANCE_S, MAX_BATCH_READINGS
 from service.errors import FieldProblem, InvalidInputError
 from service.feeders import drive_of
 from service.tables import FeederRow
+
+log = logging.getLogger("plugwatch.ingest")
 
 
 class RawReading(Protocol):
@@ -111,6 +114,9 @@ class IngestPipeline:
         self.max_batch = max_batch
         self.future_tolerance_us = int(future_tolerance_s * 1e6)
         self.hooks: list[Hook] = []
+        self.after_commit: list[Callable[[Sequence[Reading]], None]] = []
+        """Called with what a batch stored once its transaction has committed (the live
+        event hub): never for a batch that rolled back"""
         self._postgres = engine.dialect.name == "postgresql"
 
     def ingest(self, items: Sequence[RawReading], field: str = "readings") -> IngestResult:
@@ -126,8 +132,14 @@ class IngestPipeline:
             conflicts = _conflicts(readings, held)
             stored_derived, held_derived = self._store(conn, derived) if derived else (0, {})
             not_derived = _not_derived(derived, motor, held_derived)
+            accepted = _accepted(readings, conflicts, derived, motor, not_derived)
             for hook in self.hooks:
-                hook(conn, _accepted(readings, conflicts, derived, motor, not_derived))
+                hook(conn, accepted)
+        for listener in self.after_commit:
+            try:
+                listener(accepted)
+            except Exception:  # the batch is stored and acknowledged whatever a listener does
+                log.exception("after-commit listener %r failed", listener)
         return IngestResult(len(items), stored, len(items) - stored - len(conflicts),
                             tuple(conflicts), stored_derived, tuple(not_derived),
                             tuple(readings))

@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from adapters import Adapter, AdapterError, AdapterPolicy, adapter_class
 from service.alarms.engine import AlarmEngine
 from service.db import check_schema, make_engine, session_factory
+from service.events import EventHub
 from service.history.rollups import RollupHook
 from service.ingest import IngestPipeline
 from service.integrations.metrics import MeteredPipeline
@@ -37,6 +38,16 @@ class Runtime:
     pipeline: IngestPipeline
     adapters: dict[int, list[Adapter]] = field(default_factory=dict)
     """Adapters this process runs, by feeder id (their counters show in the feeder status)"""
+    events: EventHub | None = None
+    """The live event hub (``GET /v1/events``), fed by the pipeline after each commit"""
+
+    @property
+    def hub(self) -> EventHub:
+        """The event hub, made on first use for a runtime assembled by hand"""
+        if self.events is None:
+            self.events = EventHub(self.sessions)
+            self.pipeline.after_commit.append(self.events.readings)
+        return self.events
 
     def sink(self) -> PipelineSink:
         """An in-process sink into this runtime's pipeline, for an adapter to feed."""
@@ -48,6 +59,8 @@ class Runtime:
         return AdapterPolicy(dbc_dir=self.settings.can_dbc_dir)
 
     def close(self) -> None:
+        if self.events is not None:
+            self.events.stop()
         self.engine.dispose()
 
 
@@ -72,7 +85,9 @@ def build_runtime(settings: Settings | None = None, *, require_schema: bool = Tr
     if settings.alarms_enabled if alarms is None else alarms:
         pipeline.hooks.append(AlarmEngine())
     pipeline.hooks.append(RollupHook())
-    return Runtime(settings, engine, session_factory(engine), pipeline)
+    runtime = Runtime(settings, engine, session_factory(engine), pipeline)
+    runtime.hub  # noqa: B018 - made here, so every batch of this process reaches it
+    return runtime
 
 
 def dispatch_config(settings: Settings) -> DispatchConfig:

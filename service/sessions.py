@@ -158,3 +158,17 @@ def origin_problem(origin: str | None, own_origin: str) -> FieldProblem | None:
         return None
     return FieldProblem("header.origin", f"must be this service's own origin ({own_origin}) "
                         "for requests made with the session cookie")
+
+
+def still_valid(session: Session, key_id: int, session_id: int | None) -> bool:
+    """Whether the key (and the session, if one) that opened a long-lived request may still
+    act: neither revoked nor expired (an event stream asks at every ping)."""
+    now = now_us()
+    key = session.get(ApiKeyRow, key_id)
+    if key is None or key.revoked_us is not None or (key.expires_us is not None
+                                                     and key.expires_us <= now):
+        return False
+    if session_id is None:
+        return True
+    web = session.get(WebSessionRow, session_id)
+    return web is not None and web.revoked_us is None and web.expires_us > now

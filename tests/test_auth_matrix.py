@@ -78,6 +78,7 @@ SCOPES: dict[tuple[str, str], str | None] = {
     ("DELETE", "/v1/session"): "session",
     ("GET", "/v1/overview"): "read",
     ("GET", "/v1/feeders/{feeder_id}/trend"): "read",
+    ("GET", "/v1/events"): "read",
 }
 """The scope each operation needs (None: open to anyone; session: the session cookie itself,
 which no bearer caller has, tests/test_sessions.py)"""
@@ -109,6 +110,8 @@ def request(client: TestClient, method: str, path: str, headers: dict[str, str],
     url = path.replace("{rule}", "seizure_torque_high")
     for name in ("feedstock_id", "feeder_id", "webhook_id", "outbox_id", "key_id"):
         url = url.replace("{" + name + "}", str(2**31 - 1))  # nothing there: nothing changes
+    if url == "/v1/events":
+        url += "?duration_s=0.01"  # an event stream lasts until told otherwise
     if has_body:
         return client.request(method, url, content=b'{"not json',
                               headers={**headers, "content-type": "application/json"})

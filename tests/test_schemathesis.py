@@ -76,6 +76,8 @@ def test_every_operation_answers_as_documented(service: Served,
     assert operations, "the document lists no operation"
     for operation in operations:
         raw = operation.definition.raw
+        if "text/event-stream" in raw["responses"].get("200", {}).get("content", {}):
+            continue  # never ends by itself: tests/test_events.py reads it as a client does
         takes_input = bool(raw.get("parameters") or raw.get("requestBody"))
         modes = (GenerationMode.POSITIVE, GenerationMode.NEGATIVE) if takes_input else (
             GenerationMode.POSITIVE,)  # nothing to make invalid

@@ -9,7 +9,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Any
 
 from fastapi.testclient import TestClient
-from sqlalchemy import update
+from sqlalchemy import select, update
 
 from conftest import make_key
 from core.clock import now_us
@@ -154,3 +154,27 @@ def test_a_read_session_cannot_shelve(client: TestClient, admin: dict[str, str],
                     json={"reason": "maintenance", "duration_s": 600},
                     headers=with_cookie(cookie, **{"X-CSRF-Token": session["csrf_token"]}))
     assert r.status_code == 403 and "operate" in r.json()["detail"]
+
+
+def test_a_long_lived_request_learns_that_its_key_or_session_ended(
+        client: TestClient, settings: Settings, admin: dict[str, str],
+        operator: dict[str, str]) -> None:
+    from service import sessions  # only here: the domain check the event stream asks at pings
+
+    cookie, session = sign_in(client, operator)
+    engine = make_engine(settings.resolved_database_url)
+    factory = session_factory(engine)
+
+    def valid(session_id: int | None) -> bool:
+        with factory() as db:
+            return sessions.still_valid(db, session["key_id"], session_id)
+
+    with factory() as db:
+        web_id = db.scalars(select(WebSessionRow.id)).one()
+    assert valid(None) and valid(web_id)
+    client.delete("/v1/session", headers=with_cookie(cookie, **{
+        "X-CSRF-Token": session["csrf_token"]}))
+    assert valid(None) and not valid(web_id)
+    client.post(f"/v1/keys/{session['key_id']}/revoke", headers=admin)
+    assert not valid(None)
+    engine.dispose()

@@ -14,12 +14,12 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 
 from sqlalchemy import Connection, select, text
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, undefer
 
 from core.channels import BY_NAME
 from core.clock import from_us
 from service.alarms import lifecycle
-from service.alarms.engine import contexts, load_evaluator
+from service.alarms.engine import base_context, feedstock_context, load_evaluator
 from service.alarms.evaluator import Evaluator
 from service.alarms.queries import alarm_public
 from service.alarms.rules import PRESSURE, PRIORITIES, SPEED, TORQUE, FeederContext, Snapshot
@@ -31,7 +31,13 @@ from service.schemas import (
     LimitsPublic,
     OverviewPublic,
 )
-from service.tables import AlarmRow, FeederRow, RuleStateRow
+from service.tables import (
+    AlarmRow,
+    FeederRow,
+    FeedstockAssignmentRow,
+    FeedstockRow,
+    RuleStateRow,
+)
 
 TILE_CHANNELS = (TORQUE, PRESSURE, SPEED)
 STALE_RULES = {TORQUE: "dq_stale_screw_torque_nm", PRESSURE: "dq_stale_reactor_pressure_pa"}
@@ -65,7 +71,9 @@ def overview(session: Session, now_us: int) -> OverviewPublic:
     ids = [f.id for f in feeders]
     codes = {name: BY_NAME[name].code for name in TILE_CHANNELS}
     latest = latest_values(session.connection(), ids, codes.values(), now_us)
-    states = {r.feeder_id: r for r in session.scalars(select(RuleStateRow))}
+    states = {r.feeder_id: r for r in session.scalars(
+        select(RuleStateRow).options(undefer(RuleStateRow.learner)))}
+    ctxs = current_contexts(session, feeders, now_us)
     alarms: dict[int, list[AlarmRow]] = defaultdict(list)
     for row in session.scalars(select(AlarmRow).where(
             AlarmRow.state.in_(lifecycle.ANNUNCIATED))):
@@ -75,9 +83,29 @@ def overview(session: Session, now_us: int) -> OverviewPublic:
         points = {name: latest.get((feeder.id, code)) for name, code in codes.items()}
         state = states.get(feeder.id)
         evaluator = load_evaluator(state) if state is not None else Evaluator()
-        ctx = contexts(session, feeder, now_us, now_us)[-1][1]
-        tiles.append(_tile(feeder, points, evaluator, ctx, alarms[feeder.id], now_us))
+        tiles.append(_tile(feeder, points, evaluator, ctxs[feeder.id], alarms[feeder.id],
+                           now_us))
     return OverviewPublic(time=from_us(now_us), feeders=tiles)
+
+
+def current_contexts(session: Session, feeders: Sequence[FeederRow],
+                     now_us: int) -> dict[int, FeederContext]:
+    """Each feeder's rule context with the feedstock loaded at ``now_us`` (two queries for
+    every feeder together, where :func:`service.alarms.engine.contexts` asks per feeder)."""
+    holding: dict[int, FeedstockAssignmentRow] = {}
+    for row in session.scalars(select(FeedstockAssignmentRow).where(
+            FeedstockAssignmentRow.start_us <= now_us).order_by(
+            FeedstockAssignmentRow.start_us, FeedstockAssignmentRow.id)):
+        holding[row.feeder_id] = row  # the latest start wins
+    stocks = {f.id: f for f in session.scalars(select(FeedstockRow).where(
+        FeedstockRow.id.in_({r.feedstock_id for r in holding.values()})))}
+    out = {}
+    for feeder in feeders:
+        base, held = base_context(feeder), holding.get(feeder.id)
+        stock = stocks.get(held.feedstock_id) if held is not None else None
+        out[feeder.id] = (feedstock_context(base, feeder, held, stock)
+                          if held is not None and stock is not None else base)
+    return out
 
 
 def _tile(feeder: FeederRow, points: dict[str, StoredPoint | None], evaluator: Evaluator,

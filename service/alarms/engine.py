@@ -90,12 +90,16 @@ def contexts(session: Session, feeder: FeederRow, start_us: int, end_us: int,
         feedstock = session.get(FeedstockRow, row.feedstock_id)
         if feedstock is None:
             continue
-        unit = unit_result(model_geometry(feeder), model_feedstock(feedstock),
-                           feeder.trailing_flight)
-        out.append((row.start_us, replace(base, torque_per_pa=unit.torque.total_nm,
-                                          peak_ratio=unit.peak_pressure_pa,
-                                          feedstock_since_us=row.start_us)))
+        out.append((row.start_us, feedstock_context(base, feeder, row, feedstock)))
     return out or [(start_us, base)]
+
+
+def feedstock_context(base: FeederContext, feeder: FeederRow, row: FeedstockAssignmentRow,
+                      feedstock: FeedstockRow) -> FeederContext:
+    """The feeder's context while ``row`` (loading ``feedstock``) holds: the model per Pa."""
+    unit = unit_result(model_geometry(feeder), model_feedstock(feedstock), feeder.trailing_flight)
+    return replace(base, torque_per_pa=unit.torque.total_nm, peak_ratio=unit.peak_pressure_pa,
+                   feedstock_since_us=row.start_us)
 
 
 def latest_calibration(session: Session, feeder_id: int) -> CalibrationRow | None:

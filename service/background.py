@@ -66,7 +66,6 @@ class Background:
             try:
                 with self.runtime.sessions() as session, session.begin():
                     alarms.tick(session, now_us())
-                self.runtime.hub.poke()  # committed: its journal rows may go out now
             except Exception:  # a failed round (database busy) is retried next tick
                 log.exception("alarm tick failed")
 

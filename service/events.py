@@ -9,8 +9,8 @@ What it publishes, each event with a strictly increasing integer id:
 - ``alarm``: every alarm journal row (a transition or an operator action), read from the
   append-only journal once committed, whoever wrote it: ingest, the wall-clock tick, the
   action endpoints, the OPC UA / Modbus actions, and other processes sharing the database.
-  Committed writers in this process :meth:`EventHub.poke` the tail; it also polls every
-  :data:`JOURNAL_POLL_S`. On PostgreSQL ids can commit out of order, so ids skipped over are
+  Every commit of this process (a batch; any ORM session, by the runtime's ``after_commit``
+  listener) :meth:`EventHub.poke` s the tail; it also polls every :data:`JOURNAL_POLL_S`. On PostgreSQL ids can commit out of order, so ids skipped over are
   looked for again for :data:`GAP_WAIT_S` before they are given up.
 
 Every event enters a bounded ring buffer (:data:`BUFFER_EVENTS`) from which a client

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 
-from sqlalchemy import Engine, select
+from sqlalchemy import Engine, event, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from adapters import Adapter, AdapterError, AdapterPolicy, adapter_class
@@ -45,8 +45,11 @@ class Runtime:
     def hub(self) -> EventHub:
         """The event hub, made on first use for a runtime assembled by hand"""
         if self.events is None:
-            self.events = EventHub(self.sessions)
-            self.pipeline.after_commit.append(self.events.readings)
+            hub = self.events = EventHub(self.sessions)
+            self.pipeline.after_commit.append(hub.readings)
+            # an action endpoint, the wall-clock tick, an OPC UA acknowledge: any session of
+            # this process that commits may have written journal rows; read them at once
+            event.listen(self.sessions, "after_commit", lambda _session: hub.poke())
         return self.events
 
     def sink(self) -> PipelineSink:

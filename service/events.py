@@ -10,7 +10,8 @@ What it publishes, each event with a strictly increasing integer id:
   append-only journal once committed, whoever wrote it: ingest, the wall-clock tick, the
   action endpoints, the OPC UA / Modbus actions, and other processes sharing the database.
   Every commit of this process (a batch; any ORM session, by the runtime's ``after_commit``
-  listener) :meth:`EventHub.poke` s the tail; it also polls every :data:`JOURNAL_POLL_S`. On PostgreSQL ids can commit out of order, so ids skipped over are
+  listener) pokes the tail (:meth:`EventHub.poke`); it also polls every
+  :data:`JOURNAL_POLL_S`. On PostgreSQL ids can commit out of order, so ids skipped over are
   looked for again for :data:`GAP_WAIT_S` before they are given up.
 
 Every event enters a bounded ring buffer (:data:`BUFFER_EVENTS`) from which a client

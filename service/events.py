@@ -58,7 +58,8 @@ BUFFER_EVENTS = 10_000
 CLIENT_QUEUE_EVENTS = 2_000
 """Events a client may fall behind before it is dropped"""
 PING_S = 15.0
-"""A ``: ping`` comment this often keeps proxies and the browser from timing out [s]"""
+"""A ``: ping`` comment this often keeps proxies and the browser from timing out [s]
+(PLUGWATCH_EVENTS_PING_S)"""
 JOURNAL_POLL_S = 0.25
 """How often the journal is read for rows no poke announced (other processes) [s]"""
 GAP_WAIT_S = 30.0
@@ -296,16 +297,16 @@ def format_retry() -> bytes:
 
 
 async def stream(hub: EventHub, subscriber: Subscriber,
-                 still_valid: Callable[[], Awaitable[bool]],
-                 duration_s: float | None = None) -> AsyncIterator[bytes]:
+                 still_valid: Callable[[], Awaitable[bool]], duration_s: float | None = None,
+                 ping_s: float = PING_S) -> AsyncIterator[bytes]:
     """The text/event-stream of one client: the retry hint, then its events as they come, a
-    ``: ping`` every :data:`PING_S` (when the key that opened it is asked about again: a
+    ``: ping`` every ``ping_s`` (when the key that opened it is asked about again: a
     revoked or expired key, or a signed-out session, ends the stream). It ends when the
     client is dropped for falling behind, after ``duration_s`` if given, or when the client
     goes away (the server cancels it), and always unsubscribes."""
     loop = asyncio.get_running_loop()
     ends = loop.time() + duration_s if duration_s is not None else math.inf
-    next_ping = loop.time() + PING_S
+    next_ping = loop.time() + ping_s
     try:
         yield format_retry()
         while True:
@@ -321,7 +322,7 @@ async def stream(hub: EventHub, subscriber: Subscriber,
                 if not await still_valid():
                     return
                 yield format_ping()
-                next_ping = now + PING_S
+                next_ping = now + ping_s
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(subscriber.wake.wait(),
                                        max(0.0, min(next_ping, ends) - now))

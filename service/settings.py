@@ -37,6 +37,8 @@ class Settings(BaseSettings):
     session_ttl_s: float = Field(43200.0, gt=0, le=30 * 86400, description="How long a "
                                  "browser session (POST /v1/session) lasts, never past its "
                                  "key's expiry [s]")
+    events_ping_s: float = Field(15.0, gt=0, le=300, description="How often an event stream "
+                                 "(GET /v1/events) sends `: ping` and checks its key again [s]")
     host: str = Field("127.0.0.1", description="Address plugwatch serve binds")
     port: int = Field(8000, ge=1, le=65535, description="Port plugwatch serve binds")
     max_body_bytes: int = Field(16 * 1024 * 1024, gt=0, description="Largest request body [B]")

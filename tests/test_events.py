@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from itertools import pairwise
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -199,3 +200,16 @@ def test_the_stream_needs_a_reading_key(service: Served) -> None:
     post_torque(service, [701.0])
     assert listener.until(is_value(701.0))[-1].data["feeder_id"] == 1
 
+
+
+def test_revoking_the_key_ends_an_open_stream(tmp_path: Path) -> None:
+    """At the next ping (here every second) the stream learns that its key was revoked."""
+    with database("sqlite", tmp_path) as url, served(url, tmp_path,
+                                                     events_ping_s="1") as service:
+        made = httpx.post(f"{service.base}/v1/keys", headers=service.admin,
+                          json={"name": "screen", "scopes": ["read"]}).json()
+        listener = Listener(service, headers={"Authorization": f"Bearer {made['key']}"})
+        httpx.post(f"{service.base}/v1/keys/{made['id']}/revoke", headers=service.admin)
+        listener.thread.join(WAIT_S)
+        assert not listener.thread.is_alive(), "the stream outlived its key"
+        assert listener.pings <= 2

@@ -97,7 +97,8 @@ async def event_stream(
 
     hub = state.hub
     subscriber = hub.subscribe(asyncio.get_running_loop(), feeder_id, last_event_id)
-    return StreamingResponse(events.stream(hub, subscriber, valid, duration_s),
+    return StreamingResponse(events.stream(hub, subscriber, valid, duration_s,
+                                           state.settings.events_ping_s),
                              media_type="text/event-stream", headers={
                                  "cache-control": "no-cache", "x-accel-buffering": "no"})
 

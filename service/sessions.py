@@ -17,7 +17,7 @@ import hmac
 import secrets
 from dataclasses import dataclass
 
-from sqlalchemy import select, update
+from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session
 
 from core.clock import from_us, now_us
@@ -31,6 +31,8 @@ CSRF_HEADER = "x-csrf-token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 """Methods that change nothing: no CSRF token needed"""
 BROADEST_FIRST = ("admin", "operate", "ingest", "read")
+KEEP_ENDED_US = 86_400_000_000
+"""An ended session's row is kept this long (its 401 says why), then deleted [µs]"""
 _SIGNING_CONTEXT = b"plugwatch-session-cookie:"
 """Keeps the cookie's signature apart from every other use of the secret"""
 
@@ -90,6 +92,7 @@ def open_session(session: Session, api_key: str, secret_key: str,
     expires_us = now + round(ttl_s * 1e6)
     if row.expires_us is not None:
         expires_us = min(expires_us, row.expires_us)
+    forget_ended(session, now)
     token = secrets.token_urlsafe(32)
     stored = WebSessionRow(token_hash=hash_key(token, secret_key), key_id=key.id,
                            csrf_token=secrets.token_urlsafe(32), created_us=now,
@@ -97,6 +100,14 @@ def open_session(session: Session, api_key: str, secret_key: str,
     session.add(stored)
     session.flush()
     return WebSession(stored.id, key, stored.csrf_token, expires_us), sign(token, secret_key)
+
+
+def forget_ended(session: Session, now: int) -> None:
+    """Delete sessions that ended (expired or signed out) over :data:`KEEP_ENDED_US` ago:
+    sign-ins are rare, so doing it at each keeps the table to the sessions of a day."""
+    cutoff = now - KEEP_ENDED_US
+    session.execute(delete(WebSessionRow).where(
+        (WebSessionRow.expires_us < cutoff) | (WebSessionRow.revoked_us < cutoff)))
 
 
 def resume_session(session: Session, cookie: str, secret_key: str) -> WebSession:

@@ -178,3 +178,22 @@ def test_a_long_lived_request_learns_that_its_key_or_session_ended(
     client.post(f"/v1/keys/{session['key_id']}/revoke", headers=admin)
     assert not valid(None)
     engine.dispose()
+
+
+def test_sessions_that_ended_a_day_ago_are_forgotten_at_the_next_sign_in(
+        client: TestClient, settings: Settings, reader: dict[str, str]) -> None:
+    sign_in(client, reader)
+    sign_in(client, reader)
+    engine = make_engine(settings.resolved_database_url)
+    with session_factory(engine)() as session:
+        first, second = session.scalars(select(WebSessionRow.id).order_by(WebSessionRow.id))
+        session.execute(update(WebSessionRow).where(WebSessionRow.id == first)
+                        .values(expires_us=now_us() - 2 * 86_400_000_000))
+        session.execute(update(WebSessionRow).where(WebSessionRow.id == second)
+                        .values(revoked_us=now_us() - 3_600_000_000))  # an hour: kept
+        session.commit()
+    sign_in(client, reader)
+    with session_factory(engine)() as session:
+        kept = list(session.scalars(select(WebSessionRow.id).order_by(WebSessionRow.id)))
+    engine.dispose()
+    assert first not in kept and second in kept and len(kept) == 2

@@ -283,6 +283,27 @@ class KeyCreated(KeyPublic):
     key: str = Field(description="The API key (Authorization: Bearer <key>); shown only now")
 
 
+class SessionCreate(_In):
+    api_key: str = Field(min_length=1, max_length=300, description="The API key to sign in "
+                         "with (pw_...); the session acts with its scope")
+
+
+class SessionPublic(BaseModel):
+    """A browser session: the key it acts for and the CSRF token its state-changing requests
+    send in ``X-CSRF-Token``. The session itself is the HttpOnly ``plugwatch_session``
+    cookie."""
+
+    key_id: int
+    key_name: str
+    scope: Scope = Field(description="The broadest of the key's scopes (admin, operate, "
+                         "ingest, read)")
+    scopes: list[Scope] = Field(description="Every scope of the key")
+    csrf_token: str = Field(description="Send as header X-CSRF-Token with every POST, PUT, "
+                            "PATCH and DELETE made with the cookie")
+    expires_at: datetime = Field(description="When the session ends (never after the key's "
+                                 "own expiry)")
+
+
 # ------------------------------------------------------------------------------- the model
 
 
@@ -531,6 +552,110 @@ class JournalEntryPublic(BaseModel):
                            "readings' time for what readings caused, the server's for "
                            "operator actions, staleness, shelve expiry and re-alarms")
     recorded: datetime = Field(description="When it was written")
+
+
+class ChannelValuePublic(BaseModel):
+    """A channel's latest stored value (in the channel's own unit, as its name says)."""
+
+    value: float
+    time: datetime = Field(description="When it was measured")
+    age_s: float = Field(description="How old it is by the server clock [s]")
+
+
+class AlarmCountsPublic(BaseModel):
+    """Annunciated alarms (unacknowledged, acknowledged, returned unacknowledged) by
+    priority."""
+
+    critical: int = 0
+    high: int = 0
+    medium: int = 0
+    low: int = 0
+
+
+class FeederTilePublic(BaseModel):
+    """One feeder at a glance; every figure null where it is unknown."""
+
+    feeder_id: int
+    name: str
+    screw_torque_nm: ChannelValuePublic | None = Field(description="Latest screw torque [N·m]")
+    reactor_pressure_pa: ChannelValuePublic | None = Field(
+        description="Latest reactor pressure [Pa]")
+    screw_speed_rad_s: ChannelValuePublic | None = Field(
+        description="Latest screw speed [rad/s]")
+    expected_torque_nm: float | None = Field(description="Calibrated expected torque at the "
+                                             "latest reactor pressure: k × model torque [N·m]")
+    band_low_nm: float | None = Field(description="Bottom of the calibrated band in force "
+                                      "[N·m]")
+    band_high_nm: float | None = Field(description="Top of the calibrated band in force [N·m]")
+    band_mode: str | None = Field(description="provisional, learned, frozen or override")
+    inferred_plug_pressure_pa: float | None = Field(
+        description="Torque-inferred plug pressure: model peak × measured / expected torque "
+        "[Pa]")
+    predicted_plug_pressure_pa: float | None = Field(
+        description="The model's peak plug pressure at the latest reactor pressure [Pa]")
+    plug_pressure_limit_pa: float | None = Field(
+        description="Where seizure_plug_pressure alarms [Pa]; null without "
+        "max_plug_pressure_pa")
+    torque_high_nm: float = Field(description="Where seizure_torque_high alarms [N·m]")
+    torque_high_high_nm: float = Field(description="Where seizure_torque_high_high alarms "
+                                       "[N·m]")
+    stale: bool = Field(description="No torque or reactor pressure reading within its "
+                        "staleness limit")
+    active_alarm_counts: AlarmCountsPublic
+    worst_alarm: AlarmPublic | None = Field(description="The annunciated alarm of highest "
+                                            "priority, the newest among equals")
+
+
+class OverviewPublic(BaseModel):
+    """Every feeder's tile, in id order."""
+
+    time: datetime = Field(description="The server time the tiles are for")
+    feeders: list[FeederTilePublic]
+
+
+class LimitsPublic(BaseModel):
+    """Where a feeder's absolute rules alarm."""
+
+    torque_high_nm: float = Field(description="seizure_torque_high's limit [N·m]")
+    torque_high_high_nm: float = Field(description="seizure_torque_high_high's limit [N·m]")
+    plug_pressure_high_pa: float | None = Field(description="seizure_plug_pressure's limit "
+                                                "[Pa]; null without max_plug_pressure_pa")
+
+
+Column = list[float | None]
+
+
+class TrendPublic(BaseModel):
+    """A feeder's trend over a window, columnar (uPlot's layout): every array is aligned with
+    ``time_s``, null where unknown."""
+
+    feeder_id: int
+    start: datetime = Field(description="Start of the first bucket (the window's start "
+                            "floored to the bucket grid)")
+    end: datetime = Field(description="End of the window (exclusive)")
+    bucket_s: float = Field(description="The resolution chosen [s]: the finest stored one "
+                            "(raw, 1 s, 10 s, 1 min, 10 min, 1 h) giving at most `points` "
+                            "buckets, a multiple of 1 h beyond; 0 = raw readings")
+    time_s: list[float] = Field(description="Bucket start, or a raw reading's time, as Unix "
+                                "time [s]")
+    screw_torque_nm_mean: Column = Field(description="Mean screw torque per bucket [N·m]")
+    screw_torque_nm_min: Column = Field(description="Least screw torque per bucket [N·m]")
+    screw_torque_nm_max: Column = Field(description="Greatest screw torque per bucket [N·m]")
+    reactor_pressure_pa: Column = Field(description="Mean reactor pressure per bucket [Pa]")
+    screw_speed_rad_s: Column = Field(description="Mean screw speed per bucket [rad/s]")
+    expected_torque_nm: Column = Field(description="k × model torque at the reactor pressure "
+                                       "(the latest at or before the bucket), with the "
+                                       "calibration and feedstock then [N·m]")
+    band_low_nm: Column = Field(description="Bottom of the band in force then [N·m]")
+    band_high_nm: Column = Field(description="Top of the band in force then [N·m]")
+    inferred_plug_pressure_pa: Column = Field(description="Torque-inferred plug pressure: "
+                                              "model peak × measured / expected torque [Pa]")
+    predicted_plug_pressure_pa: Column = Field(description="The model's peak plug pressure "
+                                               "at the reactor pressure [Pa]")
+    limits: LimitsPublic
+    transitions: list[JournalEntryPublic] = Field(description="The feeder's alarm journal "
+                                                  "inside the window, at most 2000 (the "
+                                                  "newest), newest last")
 
 
 class TopAlarm(BaseModel):

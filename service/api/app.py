@@ -31,6 +31,7 @@ from service.errors import InvalidInputError, ServiceError
 from service.integrations.metrics import render as render_metrics
 from service.runtime import Runtime
 from service.schemas import HealthPublic, ReadinessPublic
+from service.web.routes import router as web_router
 
 log = logging.getLogger("plugwatch.api")
 
@@ -57,6 +58,7 @@ def create_app(runtime: Runtime) -> FastAPI:
     routers = (router, alarm_router, webhook_router, key_router, history_router)
     for included in routers:
         app.include_router(included, dependencies=[Depends(query_checks)])
+    app.include_router(web_router)
     _add_health(app)
     _add_handlers(app)
     v1 = [r for source in routers for r in source.routes if isinstance(r, APIRoute)]

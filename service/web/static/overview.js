@@ -78,6 +78,7 @@
     tiles.clear();
     for (const tile of overview.feeders) { tiles.set(tile.feeder_id, tile); render(tile); }
     board.dataset.loaded = "true";
+    if (!document.body.dataset.overviewRender) document.body.dataset.overviewRender = String(performance.now());
   }
 
   /** A live reading: the tile's values now, without waiting for the next overview. */

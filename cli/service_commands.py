@@ -109,9 +109,10 @@ def serve(runtime: Runtime, args: argparse.Namespace) -> int:
     extra: list[Callable[[threading.Event], object]] = []
     if args.demo:
         key = seed_demo(runtime)
-        print(f"PlugWatch on http://{host}:{port}  (API docs: http://{host}:{port}/docs)")
+        print(f"PlugWatch control room: open http://{host}:{port}/ and sign in with this key")
         print(f"admin API key (shown once): {key}")
-        print(f"try: curl -H 'Authorization: Bearer {key}' http://{host}:{port}/v1/feeders")
+        print(f"API docs: http://{host}:{port}/docs   try: curl -H 'Authorization: Bearer "
+              f"{key}' http://{host}:{port}/v1/feeders")
         if args.simulate != "none":
             extra.append(demo_simulator(runtime, args.simulate))
     extra += [adapter.run for adapter in start_feeder_adapters(runtime)]

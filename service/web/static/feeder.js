@@ -30,7 +30,8 @@
       if (ts < min || ts > max) continue;
       const x = Math.round(u.valToPos(ts, "x", true));
       const colour = PRIORITY_COLOUR[t.priority] || GREY;
-      const returned = t.state === "normal" || t.event === "return" || t.event === "rtn";
+      const returned = t.event === "cleared" || t.event === "returned_to_normal";
+      if (!returned && t.event !== "activated" && t.event !== "re_alarm") continue;  // actions, comments
       ctx.strokeStyle = returned ? "#7b8189" : colour;
       ctx.lineWidth = 1.5 * devicePixelRatio;
       ctx.setLineDash(returned ? [3 * devicePixelRatio, 3 * devicePixelRatio] : []);
@@ -126,7 +127,7 @@
     if (charts.length === 0) { buildCharts(data); return; }
     const keys = ["torque", "plug", "reactor", "speed"];
     charts.forEach((c, i) => {
-      c.setData(data[keys[i]], false);
+      c.setData(data[keys[i]]);
       c.setScale("x", { min: view.start, max: view.end });
     });
   }

@@ -18,13 +18,19 @@
   }
   let fetchedAt = Date.now();
 
-  function bar(value, low, high, limits, scaleMax) {
-    const top = Math.max(scaleMax || 0, ...limits.filter((l) => l), high || 0, value || 0) * 1.08;
-    if (!top || value === null) return '<div class="bar unknown"></div>';
+  /** A moving-analog bar: the band as a darker range, the value as a pointer, limits as
+      ticks. The scale reaches twice the band's top (normal running fills a readable part of
+      it), further only when the value or a limit near it needs more. */
+  function bar(value, low, high, limits, normalTop) {
+    if (value === null || value === undefined) return '<div class="bar unknown"></div>';
+    const known = limits.filter((l) => l !== null && l !== undefined);
+    let top = Math.max(normalTop || 0, value * 1.08);
+    if (!top) return '<div class="bar unknown"></div>';
+    if (known.some((l) => l < top * 1.6)) top = Math.max(top, ...known.map((l) => l * 1.05));
     const pct = (x) => `${Math.min(100, Math.max(0, (100 * x) / top)).toFixed(2)}%`;
     const band = low !== null && high !== null && low !== undefined && high !== undefined
       ? `<div class="band" style="left:${pct(low)};width:calc(${pct(high)} - ${pct(low)})"></div>` : "";
-    const marks = limits.map((l, i) => (l ? `<div class="limit${i ? " hh" : ""}" style="left:${pct(l)}"></div>` : "")).join("");
+    const marks = known.filter((l) => l <= top).map((l, i) => `<div class="limit${i ? " hh" : ""}" style="left:${pct(l)}"></div>`).join("");
     return `<div class="bar">${band}${marks}<div class="ptr" style="left:${pct(value)}"></div></div>`;
   }
 
@@ -56,13 +62,15 @@
         <span class="name">${PW.esc(tile.name)}</span>
         <span class="fresh" title="age of the newest reading">${tile.stale ? "STALE " : ""}${PW.age(ageS)}</span></div>
       <div class="barlabel"><span>Screw torque <b>${PW.num(torque.value)}</b> N·m</span><span>band ${band}</span></div>
-      ${bar(torque.value, tile.band_low_nm, tile.band_high_nm, [tile.torque_high_nm, tile.torque_high_high_nm], tile.expected_torque_nm * 2)}
+      ${bar(torque.value, tile.band_low_nm, tile.band_high_nm, [tile.torque_high_nm, tile.torque_high_high_nm],
+        2 * (tile.band_high_nm || tile.expected_torque_nm || torque.value || 0))}
       <div class="barlabel"><span>Plug pressure (inferred) <b>${PW.mpa(tile.inferred_plug_pressure_pa)}</b> MPa</span>
         <span>limit ${PW.mpa(tile.plug_pressure_limit_pa)}</span></div>
-      ${bar(tile.inferred_plug_pressure_pa, null, null, [tile.plug_pressure_limit_pa], 0)}
+      ${bar(tile.inferred_plug_pressure_pa, null, null, [tile.plug_pressure_limit_pa], (tile.plug_pressure_limit_pa || 0) * 1.05)}
       <div class="kv"><span>Reactor pressure</span><span class="v">${PW.kpa(pressure.value)} kPa</span>
         <span>Screw speed</span><span class="v">${PW.num(speed.value, 2)} rad/s</span>
-        <span>Expected torque</span><span class="v">${PW.num(tile.expected_torque_nm)} N·m</span></div>
+        <span>Expected torque</span><span class="v">${PW.num(tile.expected_torque_nm)} N·m</span>
+        <span>Torque limits H / HH</span><span class="v">${PW.num(tile.torque_high_nm)} / ${PW.num(tile.torque_high_high_nm)} N·m</span></div>
       <div class="alarmline">${abnormal
         ? `${PW.esc(worst.title)}${more > 1 ? ` (+${more - 1} more)` : ""}`
         : "No active alarms"}</div>`;

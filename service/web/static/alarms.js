@@ -9,7 +9,11 @@
   const knownRules = new Set();
   let alarms = [];
 
-  function valueCell(v) { return v === null || v === undefined ? "—" : PW.num(v, Math.abs(v) < 10 ? 3 : 0); }
+  function valueCell(v) {
+    if (v === null || v === undefined) return "—";
+    if (Math.abs(v) >= 1e5) return `${PW.num(v / 1e6, 2)} M`;  // pascals: the message has the unit
+    return PW.num(v, Math.abs(v) < 10 ? 3 : 0);
+  }
 
   function actionButtons(a) {
     const buttons = [];

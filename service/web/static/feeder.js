@@ -332,10 +332,11 @@
   $("pan-fwd").addEventListener("click", () => pan(0.5));
   $("go-live").addEventListener("click", () => { const span = view.end - view.start; view = { start: nowS() - span, end: nowS(), live: true }; loadTrend(); });
   view = { start: nowS() - 3600, end: nowS(), live: true };
-  await Promise.all([loadTrend(), loadTile()]);
-  document.body.dataset.firstRender = String(performance.now());
   renderFeederAlarms();
   wireRecalibration();
+  const trendShown = loadTrend().catch((e) => { $("trend-info").textContent = `No trend: ${e.message}`; });
+  await Promise.all([trendShown, loadTile().catch(console.warn)]);
+  document.body.dataset.firstRender = String(performance.now());
   await Promise.all([loadProfile(), loadFeedstock(), loadCalibration()].map((p) => p.catch(console.warn)));
 
   const alarmSoon = PW.debounce(async () => {

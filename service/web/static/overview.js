@@ -60,17 +60,15 @@
     el.innerHTML = `<div class="head">
         ${abnormal ? PW.prio(worst.priority, worst.state !== "acknowledged") : ""}
         <span class="name">${PW.esc(tile.name)}</span>
-        <span class="fresh" title="age of the newest reading">${tile.stale ? "STALE " : ""}${PW.age(ageS)}</span></div>
-      <div class="barlabel"><span>Screw torque <b>${PW.num(torque.value)}</b> N·m</span><span>band ${band}</span></div>
+        <span class="fresh" title="age of the newest reading">${tile.stale ? "STALE " : ""}${PW.age(ageS).replace(" ", "\u00a0")}</span></div>
+      <div class="barlabel"><span>Torque <b>${PW.num(torque.value)}</b> N·m</span><span>band ${band}</span></div>
       ${bar(torque.value, tile.band_low_nm, tile.band_high_nm, [tile.torque_high_nm, tile.torque_high_high_nm],
         2 * (tile.band_high_nm || tile.expected_torque_nm || torque.value || 0))}
-      <div class="barlabel"><span>Plug pressure (inferred) <b>${PW.mpa(tile.inferred_plug_pressure_pa)}</b> MPa</span>
+      <div class="barlabel"><span>Plug pressure <b>${PW.mpa(tile.inferred_plug_pressure_pa)}</b> MPa</span>
         <span>limit ${PW.mpa(tile.plug_pressure_limit_pa)}</span></div>
       ${bar(tile.inferred_plug_pressure_pa, null, null, [tile.plug_pressure_limit_pa], (tile.plug_pressure_limit_pa || 0) * 1.05)}
-      <div class="kv"><span>Reactor pressure</span><span class="v">${PW.kpa(pressure.value)} kPa</span>
-        <span>Screw speed</span><span class="v">${PW.num(speed.value, 2)} rad/s</span>
-        <span>Expected torque</span><span class="v">${PW.num(tile.expected_torque_nm)} N·m</span>
-        <span>Torque limits H / HH</span><span class="v">${PW.num(tile.torque_high_nm)} / ${PW.num(tile.torque_high_high_nm)} N·m</span></div>
+      <div class="barlabel"><span>Reactor <b>${PW.kpa(pressure.value)}</b> kPa</span>
+        <span>Speed <b>${PW.num(speed.value, 2)}</b> rad/s</span></div>
       <div class="alarmline">${abnormal
         ? `${PW.esc(worst.title)}${more > 1 ? ` (+${more - 1} more)` : ""}`
         : "No active alarms"}</div>`;

@@ -12,6 +12,7 @@ import os
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs, urlparse
@@ -169,10 +170,19 @@ def test_the_trend_draws_the_data(page: Page, plant: Plant) -> None:
     assert accent_pixels(page, "#chart-reactor") > 300
 
 
-def trend_request(page: Page, act: Any) -> tuple[int, float]:
+def span_s(url: str) -> float:
+    query = parse_qs(urlparse(url).query)
+    start, end = (datetime.fromisoformat(query[k][0].replace("Z", "+00:00"))
+                  for k in ("start", "end"))
+    return (end - start).total_seconds()
+
+
+def trend_request(page: Page, act: Any, shorter_than_s: float,
+                  longer_than_s: float = 0.0) -> tuple[int, float]:
     """The ``points`` the page asked for and the ``bucket_s`` it got, for the trend call
-    ``act()`` makes."""
-    with page.expect_response(lambda r: "/trend?" in r.url) as caught:
+    ``act()`` makes (the one whose window lies between the bounds: not a live refresh)."""
+    with page.expect_response(lambda r: "/trend?" in r.url
+                              and longer_than_s < span_s(r.url) < shorter_than_s) as caught:
         act()
     response = caught.value
     points = int(parse_qs(urlparse(response.url).query)["points"][0])
@@ -184,7 +194,7 @@ def test_zooming_in_asks_for_finer_data(page: Page, plant: Plant) -> None:
     page.wait_for_selector("body[data-trend-loaded]")
     width = page.evaluate("document.querySelector('#chart-torque .u-over').clientWidth")
     points, wide_bucket_s = trend_request(
-        page, lambda: page.click("#ranges button[data-s='86400']"))
+        page, lambda: page.click("#ranges button[data-s='86400']"), 86_500, 86_300)
     assert points == page.evaluate("document.querySelector('#chart-torque').clientWidth")
     box = page.locator("#chart-torque .u-over").bounding_box()
     assert box is not None and width > 0
@@ -197,7 +207,7 @@ def test_zooming_in_asks_for_finer_data(page: Page, plant: Plant) -> None:
         page.mouse.move(box["x"] + box["width"] - 1, y, steps=3)
         page.mouse.up()
 
-    zoomed_points, fine_bucket_s = trend_request(page, drag)
+    zoomed_points, fine_bucket_s = trend_request(page, drag, 3600)
     assert zoomed_points == points
     assert fine_bucket_s < wide_bucket_s
     assert wide_bucket_s > 0

@@ -123,9 +123,12 @@ class LiveFeed:
         self.thread.join(10)
 
     def seize(self, feeder_id: int, seconds: float = 3.0) -> None:
-        """The seizure's readings, committed when this returns; the feeder stays seized."""
+        """The seizure's readings (from after the feed's last instant, in order: the rules
+        judge readings in their own time), committed when this returns; the feeder stays
+        seized."""
         with self.lock:
-            seize(self.site, feeder_id, seconds)
+            time.sleep(seconds)
+            seize(self.site, feeder_id, seconds - 0.2)
             self.seized.add(feeder_id)
 
     def _run(self) -> None:

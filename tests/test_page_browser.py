@@ -48,7 +48,7 @@ def plant(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Plant]:
     with served(f"sqlite:///{folder / 'page.db'}", folder) as site:
         ids = [1, *add_feeders(site, 19)]
         history(site, ids, seconds=1800, step_s=5.0)
-        history(site, ids[:1], seconds=300, step_s=1.0)
+        history(site, ids[:1], seconds=7200, step_s=1.0)  # more than a chart's width
         with LiveFeed(site, ids) as feed:
             yield Plant(site, create_key(site, "operate"), create_key(site, "read"), ids, ids[2],
                         feed)
@@ -105,7 +105,7 @@ def test_the_overview_shows_every_feeder_grey(page: Page, plant: Plant) -> None:
 def test_a_seizure_turns_tile_and_banner_abnormal_at_once(page: Page, plant: Plant) -> None:
     sign_in(page, plant.site, plant.operate_key)
     page.wait_for_selector("#tiles[data-loaded=true]")
-    page.wait_for_selector("#banner-live:has-text('live')")
+    page.wait_for_selector("#banner-live:has-text('● live')")
     plant.feed.seize(plant.seized)  # returns once the readings and the alarm are committed
     committed = time.monotonic()
     tile = f".tile[data-feeder-id='{plant.seized}'][data-priority=critical]"
@@ -222,7 +222,11 @@ def test_csv_export_downloads_what_the_trend_shows(page: Page, plant: Plant) -> 
     assert rows, "the export is empty"
     channels = {r["channel"] for r in rows}
     assert {"screw_torque_nm", "reactor_pressure_pa"} <= channels
-    assert all(r["time"].endswith("Z") for r in rows[:50])
+    bucket_s = float(page.get_attribute("body", "data-trend-bucket-s") or "nan")
+    when, value = ("start", "mean") if bucket_s > 0 else ("time", "value")  # as the trend shows
+    assert all(r[when].endswith("Z") and float(r[value]) > 0 for r in rows)
+    torque = [float(r[value]) for r in rows if r["channel"] == "screw_torque_nm"]
+    assert 80 < sorted(torque)[len(torque) // 2] < 120  # the healthy plant's torque [N·m]
 
 
 def test_a_read_key_sees_no_shelve_button_and_the_api_refuses(page: Page, plant: Plant) -> None:

@@ -112,7 +112,7 @@ const PW = (() => {
     banner.innerHTML = `<span class="counts" id="banner-counts"></span>
       <span class="state-counts" id="banner-states"></span>
       <span class="newest none" id="banner-newest">No unacknowledged alarms</span>
-      <span class="live" id="banner-live">live</span>
+      <span class="live" id="banner-live">connecting</span>
       <a class="summary" href="/alarms">Alarm summary ›</a>`;
     document.body.prepend(header, banner);
     document.getElementById("signout").addEventListener("click", signOut);

@@ -65,6 +65,19 @@
     loadTrend();
   }
 
+  /** Time-axis labels in UTC, 24 h: the clock, with the date where the day changes. */
+  function timeTicks(u, splits) {
+    const span = (u.scales.x.max || 0) - (u.scales.x.min || 0);
+    let day = "";
+    return splits.map((ts) => {
+      const text = PW.time(new Date(ts * 1e3).toISOString(), span < 600);
+      const [date, clock] = text.split(" ");
+      const label = span > 3 * 86400 ? date.slice(5) : (date !== day ? `${clock}\n${date.slice(5)}` : clock);
+      day = date;
+      return label;
+    });
+  }
+
   function options(title, series, height, extra = {}) {
     return {
       width: chartWidth(), height,
@@ -72,7 +85,7 @@
       select: { show: true },
       scales: { x: { time: true } },
       axes: [
-        { stroke: "#444", grid: { stroke: "#d0d3d6", width: 1 }, ticks: { stroke: "#b9bdc2" } },
+        { stroke: "#444", grid: { stroke: "#d0d3d6", width: 1 }, ticks: { stroke: "#b9bdc2" }, values: timeTicks },
         { stroke: "#444", grid: { stroke: "#d0d3d6", width: 1 }, ticks: { stroke: "#b9bdc2" }, size: 60 },
       ],
       series: [{ label: "time (UTC)", value: (u, v) => (v === null ? "—" : PW.time(new Date(v * 1e3).toISOString())) }, ...series],

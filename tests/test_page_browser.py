@@ -213,6 +213,38 @@ def test_zooming_in_asks_for_finer_data(page: Page, plant: Plant) -> None:
     assert wide_bucket_s > 0
 
 
+def test_an_admin_recalibrates_over_a_window_chosen_on_the_trend(page: Page,
+                                                                 plant: Plant) -> None:
+    sign_in(page, plant.site, plant.site.admin_key, "/feeders/1")
+    page.wait_for_selector("body[data-trend-loaded]")
+    page.wait_for_selector("#calibration[data-k]")
+    page.click("#pick-window")
+    box = page.locator("#chart-torque .u-over").bounding_box()
+    assert box is not None
+    y = box["y"] + box["height"] / 2
+    page.mouse.move(box["x"] + box["width"] * 0.6, y)  # newer than the auto-calibration's
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] * 0.9, y, steps=4)
+    page.mouse.up()
+    with page.expect_response(lambda r: r.url.endswith("/v1/feeders/1/calibration")
+                              and r.request.method == "POST") as caught:
+        page.click("#recalibrate-button")
+    assert caught.value.status == 201, caught.value.text()
+    sent = caught.value.request.post_data_json
+    chosen = (datetime.fromisoformat(sent["end"].replace("Z", "+00:00"))
+              - datetime.fromisoformat(sent["start"].replace("Z", "+00:00"))).total_seconds()
+    assert 0.25 * 3600 < chosen < 0.35 * 3600  # 30 % of the 1 h trend
+    page.wait_for_selector("#cal-window:has-text('Recalibrated')")
+    page.wait_for_function("(k) => document.getElementById('calibration').dataset.k === k",
+                           arg=str(caught.value.json()["k"]))
+
+
+def test_an_operator_sees_no_recalibrate(page: Page, plant: Plant) -> None:
+    sign_in(page, plant.site, plant.operate_key, "/feeders/1")
+    page.wait_for_selector("#calibration[data-k]")
+    assert page.locator("#recalibrate").is_hidden()
+
+
 def test_csv_export_downloads_what_the_trend_shows(page: Page, plant: Plant) -> None:
     sign_in(page, plant.site, plant.read_key, "/feeders/1")
     page.wait_for_selector("body[data-trend-loaded]")

@@ -323,8 +323,9 @@
     });
     $("recalibrate-button").addEventListener("click", async () => {
       try {
-        await PW.api(`/v1/feeders/${feederId}/calibration`, { method: "POST", body: { ...calWindow, bucket_s: 10 } });
-        $("cal-window").textContent = "Recalibrated.";
+        const made = await PW.api(`/v1/feeders/${feederId}/calibration`, { method: "POST", body: { ...calWindow, bucket_s: 10 } });
+        $("cal-window").textContent = `Recalibrated: k = ${PW.num(made.k, 4)}, spread ${PW.num(100 * made.spread, 1)} %, ` +
+          `holding from ${PW.time(made.effective)} UTC (the window's end).`;
         $("recalibrate-button").disabled = true;
         await Promise.all([loadCalibration(), loadTile()]);
       } catch (e) {

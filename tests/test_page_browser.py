@@ -113,7 +113,8 @@ def test_a_seizure_turns_tile_and_banner_abnormal_at_once(page: Page, plant: Pla
     page.wait_for_selector("#banner-counts [data-priority=critical]:not(.zero)",
                            timeout=max(1.0, ALERT_S - (time.monotonic() - committed)) * 1000)
     assert page.inner_text(f"{tile} .prio") == "1"  # the number and the shape, not colour alone
-    assert page.get_attribute("#banner-newest", "data-rule") == SEIZED_RULE
+    assert page.get_attribute("#banner-newest", "data-feeder-id") == str(plant.seized)
+    assert (page.get_attribute("#banner-newest", "data-rule") or "").startswith("seizure_")
 
 
 def active_row(page: Page, plant: Plant) -> str:

@@ -143,6 +143,7 @@ const PW = (() => {
       Date.parse(b.changed || 0) - Date.parse(a.changed || 0))[0];
     newest.classList.toggle("none", !latest);
     newest.dataset.rule = latest ? latest.rule : "";
+    newest.dataset.feederId = latest ? String(latest.feeder_id) : "";
     newest.innerHTML = latest
       ? `${prio(latest.priority, true)} <b>${esc(time(latest.changed))}</b> feeder ${latest.feeder_id} ` +
         `· ${esc(latest.title)} · ${esc(latest.message)}`

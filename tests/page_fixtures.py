@@ -92,25 +92,19 @@ def history(site: Served, feeder_ids: list[int], seconds: float, step_s: float =
     post(site, readings)
 
 
-def seize(site: Served, feeder_id: int, seconds: float = 3.0) -> None:
-    """Torque past the high-high limit for the last ``seconds`` at 10 Hz, ending now."""
-    end = time.time()
-    readings = []
-    for i in range(int(seconds * 10) + 1):
-        t = end - seconds + i / 10
-        readings += [{**r, "value": SEIZED_TORQUE_NM} if r["channel"] == "screw_torque_nm" else r
-                     for r in healthy(feeder_id, t)]
-    post(site, readings)
-
-
 class LiveFeed:
-    """The plant running: every feeder's three channels posted once a second (seized feeders
-    at the seized torque) until stopped, so no feeder goes stale while a test looks at it."""
+    """The plant running: every feeder's three channels posted once a second until stopped, so
+    no feeder goes stale while a test looks at it; a seized feeder's torque at 10 Hz, past the
+    high-high limit."""
+
+    TICK_S = 1.0
 
     def __init__(self, site: Served, feeder_ids: list[int]) -> None:
         self.site, self.feeder_ids = site, feeder_ids
-        self.seized: set[int] = set()
-        self.lock = threading.Lock()
+        self.seized_since: dict[int, float] = {}
+        self.committed_until = 0.0
+        """Event time up to which the feed's readings are committed [s since the epoch]"""
+        self.ticked = threading.Condition()
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
 
@@ -123,26 +117,38 @@ class LiveFeed:
         self.thread.join(10)
 
     def seize(self, feeder_id: int, seconds: float = 3.0) -> None:
-        """The seizure's readings (from after the feed's last instant, in order: the rules
-        judge readings in their own time), committed when this returns; the feeder stays
-        seized."""
-        with self.lock:
-            time.sleep(seconds)
-            seize(self.site, feeder_id, seconds - 0.2)
-            self.seized.add(feeder_id)
+        """Seize the feeder from now on; returns once ``seconds`` of seized readings (and the
+        alarms they raise) are committed."""
+        with self.ticked:
+            since = self.seized_since.setdefault(feeder_id, time.time())
+            self.ticked.wait_for(lambda: self.committed_until >= since + seconds, timeout=60)
+
+    def _readings(self, last: float, now: float) -> list[dict[str, Any]]:
+        readings = []
+        for n, fid in enumerate(self.feeder_ids):
+            if fid not in self.seized_since:
+                readings += healthy(fid, now, wobble=n)
+                continue
+            steps = max(1, round((now - last) * 10))
+            for i in range(1, steps + 1):  # 10 Hz since the last tick, in order
+                t = last + (now - last) * i / steps
+                readings += [{**r, "value": SEIZED_TORQUE_NM + 4 * math.sin(t * 5)}
+                             if r["channel"] == "screw_torque_nm" else r
+                             for r in healthy(fid, t, wobble=n)]
+        return readings
 
     def _run(self) -> None:
-        while not self.stop.wait(1.0):
+        last = time.time()
+        while not self.stop.wait(self.TICK_S - (time.time() - last) % self.TICK_S):
             now = time.time()
-            with self.lock:
-                readings = [{**r, "value": SEIZED_TORQUE_NM}
-                            if fid in self.seized and r["channel"] == "screw_torque_nm" else r
-                            for n, fid in enumerate(self.feeder_ids)
-                            for r in healthy(fid, now, wobble=n)]
-                try:
-                    post(self.site, readings)
-                except (AssertionError, httpx.HTTPError):
-                    continue  # the server is going away at the end of the module
+            try:
+                post(self.site, self._readings(last, now))
+            except (AssertionError, httpx.HTTPError):
+                continue  # the server is going away at the end of the module
+            last = now
+            with self.ticked:
+                self.committed_until = now
+                self.ticked.notify_all()
 
 
 def sign_in(page: Page, site: Served, key: str, path: str = "/") -> None:

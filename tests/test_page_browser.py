@@ -232,6 +232,7 @@ def test_an_admin_recalibrates_over_a_window_chosen_on_the_trend(page: Page,
         page.click("#recalibrate-button")
     assert caught.value.status == 201, caught.value.text()
     sent = caught.value.request.post_data_json
+    assert sent is not None
     chosen = (datetime.fromisoformat(sent["end"].replace("Z", "+00:00"))
               - datetime.fromisoformat(sent["start"].replace("Z", "+00:00"))).total_seconds()
     assert 0.25 * 3600 < chosen < 0.35 * 3600  # 30 % of the 1 h trend
@@ -300,7 +301,7 @@ def test_screenshots_of_a_seizure(browser: Browser, plant: Plant,
     folder.mkdir(parents=True, exist_ok=True)
     context = browser.new_context(viewport=VIEWPORT)  # type: ignore[arg-type]
     shot = context.new_page()
-    plant.feed.seize(plant.feeder_ids[7], seconds=12.0)
+    plant.feed.seize(plant.feeder_ids[7], seconds=10.0)
     sign_in(shot, plant.site, plant.operate_key)
     shot.wait_for_selector(f".tile[data-feeder-id='{plant.feeder_ids[7]}'][data-state=abnormal]")
     shot.screenshot(path=str(folder / "overview.png"), animations="disabled")
@@ -310,7 +311,15 @@ def test_screenshots_of_a_seizure(browser: Browser, plant: Plant,
     shot.goto(f"{plant.site.base}/feeders/{plant.feeder_ids[7]}")
     shot.wait_for_selector("body[data-trend-loaded]")
     shot.click("#ranges button[data-s='600']")
+    shot.wait_for_timeout(1000)
+    box = shot.locator("#chart-torque .u-over").bounding_box()
+    assert box is not None
+    shot.mouse.move(box["x"] + box["width"] * 0.7, box["y"] + 20)  # zoom on the last 3 min
+    shot.mouse.down()
+    shot.mouse.move(box["x"] + box["width"] - 1, box["y"] + 20, steps=4)
+    shot.mouse.up()
     shot.wait_for_timeout(1500)
+    shot.mouse.move(box["x"] + box["width"] * 0.9, box["y"] + box["height"] * 0.5)
     shot.screenshot(path=str(folder / "feeder.png"), animations="disabled", full_page=True)
     context.close()
     names = ("overview.png", "alarm-summary.png", "feeder.png")

@@ -68,9 +68,10 @@
   /** Time-axis labels in UTC, 24 h: the clock, with the date where the day changes. */
   function timeTicks(u, splits) {
     const span = (u.scales.x.max || 0) - (u.scales.x.min || 0);
+    const step = splits.length > 1 ? splits[1] - splits[0] : span;
     let day = "";
     return splits.map((ts) => {
-      const text = PW.time(new Date(ts * 1e3).toISOString(), span < 600);
+      const text = PW.time(new Date(ts * 1e3).toISOString(), step < 60);
       const [date, clock] = text.split(" ");
       const label = span > 3 * 86400 ? date.slice(5) : (date !== day ? `${clock}\n${date.slice(5)}` : clock);
       day = date;
@@ -85,7 +86,7 @@
       select: { show: true },
       scales: { x: { time: true } },
       axes: [
-        { stroke: "#444", grid: { stroke: "#d0d3d6", width: 1 }, ticks: { stroke: "#b9bdc2" }, values: timeTicks },
+        { stroke: "#444", grid: { stroke: "#d0d3d6", width: 1 }, ticks: { stroke: "#b9bdc2" }, values: timeTicks, space: 70 },
         { stroke: "#444", grid: { stroke: "#d0d3d6", width: 1 }, ticks: { stroke: "#b9bdc2" }, size: 60 },
       ],
       series: [{ label: "time (UTC)", value: (u, v) => (v === null ? "—" : PW.time(new Date(v * 1e3).toISOString())) }, ...series],

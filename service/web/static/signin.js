@@ -7,6 +7,9 @@
     const wanted = new URLSearchParams(location.search).get("next") || "/";
     return wanted.startsWith("/") && !wanted.startsWith("//") ? wanted : "/";
   };
+  fetch("/v1/session", { credentials: "same-origin" }).then((r) => {  // signed in already
+    if (r.ok) location.replace(next());
+  });
   form.addEventListener("submit", async (event) => {
     event.preventDefault();
     error.hidden = true;

@@ -137,10 +137,11 @@ def sign_in(page: Page, base: str, key: str) -> None:
     page.wait_for_selector("#tiles[data-loaded=true]")
 
 
-def feeder_renders(page: Page, base: str, ids: list[int], runs: int) -> list[float]:
+def feeder_renders(page: Page, base: str, ids: list[int], runs: int,
+                   range_s: int = 3600) -> list[float]:
     times = []
     for n in range(runs):
-        page.goto(f"{base}/feeders/{ids[n % len(ids)]}")
+        page.goto(f"{base}/feeders/{ids[n % len(ids)]}?range_s={range_s}")
         page.wait_for_selector("body[data-first-render]")
         times.append(float(page.get_attribute("body", "data-first-render") or "nan"))
     return times
@@ -254,10 +255,12 @@ def measure(base: str, key: str, ids: list[int], runs: int) -> list[str]:
         sign_in(page, base, key)
         feeder_renders(page, base, ids, 2)  # warm: the first page load compiles the scripts
         feeder = feeder_renders(page, base, ids, runs)
+        feeder_day = feeder_renders(page, base, ids, runs, 86_400)
         overview = overview_renders(page, base, runs)
         live = live_latencies(page, base, key, ids[1], max(runs, 20))
         browser.close()
     rows = [figures("feeder page first full render (1 h window, 4 charts)", feeder, 1000),
+            figures("feeder page first full render (24 h window, 4 charts)", feeder_day, 1000),
             figures("  baseline: GET trend, 1 h, 1000 points (Python client)",
                     api_ms(base, key, trend_1h, runs), None),
             figures("  GET trend, 24 h, 1000 points (Python client)",

@@ -346,7 +346,9 @@
   $("pan-back").addEventListener("click", () => pan(-0.5));
   $("pan-fwd").addEventListener("click", () => pan(0.5));
   $("go-live").addEventListener("click", () => { const span = view.end - view.start; view = { start: nowS() - span, end: nowS(), live: true }; loadTrend(); });
-  view = { start: nowS() - 3600, end: nowS(), live: true };
+  const asked = Number(new URLSearchParams(location.search).get("range_s"));  // a link's window
+  const range = RANGES.some(([, s]) => s === asked) ? asked : 3600;
+  view = { start: nowS() - range, end: nowS(), live: true };
   renderFeederAlarms();
   wireRecalibration();
   const trendShown = loadTrend().catch((e) => { $("trend-info").textContent = `No trend: ${e.message}`; });

@@ -148,6 +148,26 @@ def test_shelve_moves_the_alarm_to_the_shelved_list(page: Page, plant: Plant) ->
     assert page.locator(f"{shelved} button[data-act=unshelve]").count() == 1
 
 
+def test_the_journal_filters_and_exports_csv(page: Page, plant: Plant) -> None:
+    sign_in(page, plant.site, plant.read_key, "/alarms")
+    page.wait_for_selector("body[data-journal-loaded]")
+    page.select_option("#f-feeder", str(plant.seized))
+    page.select_option("#journal-filters select[name=priority]", "critical")
+    before = page.get_attribute("body", "data-journal-loaded")
+    page.click("#journal-filters button[type=submit]")
+    page.wait_for_function("(before) => document.body.dataset.journalLoaded !== before",
+                           arg=before)
+    assert page.locator("#journal tbody tr").count() == page.locator(
+        f"#journal tr[data-rule={SEIZED_RULE}]").count()
+    shown = page.locator("#journal tbody tr").count()
+    with page.expect_download() as caught:
+        page.click("#journal-csv")
+    rows = list(csv.DictReader(io.StringIO(Path(caught.value.path()).read_text("utf-8"))))
+    assert len(rows) == shown
+    assert {(r["feeder_id"], r["priority"]) for r in rows} == {(str(plant.seized), "critical")}
+    assert {"activated", "acknowledged", "comment", "shelved"} <= {r["event"] for r in rows}
+
+
 def accent_pixels(page: Page, selector: str) -> int:
     """Pixels of the measured series' colour (#2c5d8a) drawn on the chart's canvas."""
     count: int = page.evaluate("""(selector) => {

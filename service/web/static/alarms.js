@@ -183,8 +183,7 @@
     PW.csvDownload("plugwatch-alarm-journal.csv", rows);
   });
 
-  await PW.start("alarms");
-  const feeders = await PW.api("/v1/feeders");
+  const [, feeders] = await Promise.all([PW.start("alarms"), PW.api("/v1/feeders")]);
   $("f-feeder").innerHTML += feeders.map((f) => `<option value="${f.id}">${f.id} · ${PW.esc(f.name)}</option>`).join("");
   await Promise.all([loadAlarms(), loadJournal(null), loadKpis()]);
   const reloadSoon = PW.debounce(() => {

@@ -11,6 +11,7 @@ const PW = (() => {
     admin: ["read", "operate", "ingest", "admin"],
   };
   let session = null;
+  let bannerReady = Promise.resolve();
 
   class ApiError extends Error {
     constructor(status, detail) {
@@ -204,7 +205,7 @@ const PW = (() => {
     session = await response.json();
     document.body.dataset.scope = session.scope;
     renderHeader(here);
-    await refreshBanner();
+    bannerReady = refreshBanner();  // not awaited: the page's own data loads meanwhile
     setInterval(refreshBanner, 30000);  // shelve expiries and the like between events
     return session;
   }
@@ -245,6 +246,6 @@ const PW = (() => {
     PRIORITIES, PRIORITY_NUMBER, ANNUNCIATED, ApiError, api, can, start, events, refreshBanner,
     renderBanner, bannerAlarms: () => bannerAlarms, esc, num, kpa, mpa, time, age, prio,
     stateLabel, byPriorityThenTime, debounce, ask, csvDownload,
-    session: () => session,
+    session: () => session, bannerReady: () => bannerReady,
   };
 })();

@@ -336,11 +336,7 @@
     });
   }
 
-  // ---- start ----
-  await PW.start("feeder");
-  feeder = await PW.api(`/v1/feeders/${feederId}`);
-  document.title = `${feeder.name} · PlugWatch`;
-  $("feeder-name").textContent = `Feeder ${feeder.id} · ${feeder.name}`;
+  // ---- start: the session, the feeder and the trend at once ----
   $("ranges").innerHTML = RANGES.map(([l, s]) => `<button type="button" data-s="${s}">${l}</button>`).join(" ");
   $("ranges").addEventListener("click", (e) => { const b = e.target.closest("button"); if (b) setRange(Number(b.dataset.s)); });
   $("pan-back").addEventListener("click", () => pan(-0.5));
@@ -349,11 +345,18 @@
   const asked = Number(new URLSearchParams(location.search).get("range_s"));  // a link's window
   const range = RANGES.some(([, s]) => s === asked) ? asked : 3600;
   view = { start: nowS() - range, end: nowS(), live: true };
-  renderFeederAlarms();
-  wireRecalibration();
+  const started = PW.start("feeder");
+  const feederRead = PW.api(`/v1/feeders/${feederId}`);
   const trendShown = loadTrend().catch((e) => { $("trend-info").textContent = `No trend: ${e.message}`; });
-  await Promise.all([trendShown, loadTile().catch(console.warn)]);
+  const tileShown = loadTile().catch(console.warn);
+  await started;
+  feeder = await feederRead;
+  document.title = `${feeder.name} · PlugWatch`;
+  $("feeder-name").textContent = `Feeder ${feeder.id} · ${feeder.name}`;
+  wireRecalibration();
+  await Promise.all([trendShown, tileShown]);
   document.body.dataset.firstRender = String(performance.now());
+  PW.bannerReady().then(renderFeederAlarms);
   await Promise.all([loadProfile(), loadFeedstock(), loadCalibration()].map((p) => p.catch(console.warn)));
 
   const alarmSoon = PW.debounce(async () => {

@@ -99,8 +99,7 @@
     render(tile);
   }
 
-  await PW.start("overview");
-  await load();
+  await Promise.all([PW.start("overview"), load()]);  // the tiles need no session to fetch
   const reloadSoon = PW.debounce(() => load().catch(console.warn), 150);
   PW.events([], { reading: onReading, alarm: reloadSoon, reset: reloadSoon });
   setInterval(() => load().catch(console.warn), 10000);  // inferred pressure, band, staleness

@@ -137,23 +137,30 @@ def sign_in(page: Page, base: str, key: str) -> None:
     page.wait_for_selector("#tiles[data-loaded=true]")
 
 
+LOADED = "performance.getEntriesByType('navigation')[0].domContentLoadedEventEnd"
+"""When the page's HTML, CSS and scripts were in and parsed [ms from navigation start]"""
+
+
+def renders(page: Page, urls: list[str], drawn: str) -> tuple[list[float], list[float]]:
+    """For each URL: navigation start → ``body[drawn]`` (the page's own mark) [ms], and
+    navigation start → DOMContentLoaded [ms] (the part no data call is in)."""
+    times, loaded = [], []
+    for url in urls:
+        page.goto(url)
+        page.wait_for_selector(f"body[{drawn}]")
+        times.append(float(page.get_attribute("body", drawn) or "nan"))
+        loaded.append(float(page.evaluate(LOADED)))
+    return times, loaded
+
+
 def feeder_renders(page: Page, base: str, ids: list[int], runs: int,
-                   range_s: int = 3600) -> list[float]:
-    times = []
-    for n in range(runs):
-        page.goto(f"{base}/feeders/{ids[n % len(ids)]}?range_s={range_s}")
-        page.wait_for_selector("body[data-first-render]")
-        times.append(float(page.get_attribute("body", "data-first-render") or "nan"))
-    return times
+                   range_s: int = 3600) -> tuple[list[float], list[float]]:
+    return renders(page, [f"{base}/feeders/{ids[n % len(ids)]}?range_s={range_s}"
+                          for n in range(runs)], "data-first-render")
 
 
-def overview_renders(page: Page, base: str, runs: int) -> list[float]:
-    times = []
-    for _ in range(runs):
-        page.goto(f"{base}/")
-        page.wait_for_selector("body[data-overview-render]")
-        times.append(float(page.get_attribute("body", "data-overview-render") or "nan"))
-    return times
+def overview_renders(page: Page, base: str, runs: int) -> tuple[list[float], list[float]]:
+    return renders(page, [f"{base}/"] * runs, "data-overview-render")
 
 
 def api_ms(base: str, key: str, path: str, runs: int) -> list[float]:
@@ -254,12 +261,13 @@ def measure(base: str, key: str, ids: list[int], runs: int) -> list[str]:
         page = browser.new_context(viewport={"width": 1600, "height": 1000}).new_page()
         sign_in(page, base, key)
         feeder_renders(page, base, ids, 2)  # warm: the first page load compiles the scripts
-        feeder = feeder_renders(page, base, ids, runs)
-        feeder_day = feeder_renders(page, base, ids, runs, 86_400)
-        overview = overview_renders(page, base, runs)
+        feeder, feeder_loaded = feeder_renders(page, base, ids, runs)
+        feeder_day, _ = feeder_renders(page, base, ids, runs, 86_400)
+        overview, overview_loaded = overview_renders(page, base, runs)
         live = live_latencies(page, base, key, ids[1], max(runs, 20))
         browser.close()
     rows = [figures("feeder page first full render (1 h window, 4 charts)", feeder, 1000),
+            figures("  of which the page itself loaded (DOMContentLoaded)", feeder_loaded, None),
             figures("feeder page first full render (24 h window, 4 charts)", feeder_day, 1000),
             figures("  baseline: GET trend, 1 h, 1000 points (Python client)",
                     api_ms(base, key, trend_1h, runs), None),
@@ -267,6 +275,7 @@ def measure(base: str, key: str, ids: list[int], runs: int) -> list[str]:
                     api_ms(base, key, trend_24h, runs), None),
             figures("reading posted → value on the feeder page (SSE)", live, 1000),
             figures("overview render (20 tiles)", overview, 500),
+            figures("  of which the page itself loaded (DOMContentLoaded)", overview_loaded, None),
             figures("  baseline: GET /v1/overview (Python client)",
                     api_ms(base, key, "/v1/overview", runs), None)]
     return rows

@@ -5,7 +5,8 @@
   const error = document.getElementById("signin-error");
   const next = () => {
     const wanted = new URLSearchParams(location.search).get("next") || "/";
-    return wanted.startsWith("/") && !wanted.startsWith("//") ? wanted : "/";
+    const safe = wanted.startsWith("/") && !wanted.startsWith("//") && !wanted.startsWith("/signin");
+    return safe ? wanted : "/";
   };
   fetch("/v1/session", { credentials: "same-origin" }).then((r) => {  // signed in already
     if (r.ok) location.replace(next());

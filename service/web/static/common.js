@@ -84,7 +84,7 @@ const PW = (() => {
   const stateLabel = (state) => ({
     unacknowledged: "Unack", acknowledged: "Ack", rtn_unacknowledged: "RTN unack",
     shelved: "Shelved", suppressed: "Suppressed", out_of_service: "Out of service",
-    normal: "Normal" }[state] || state);
+    normal: "Normal" }[state] || esc(state));
   /** Annunciated alarms first by priority, then newest first. */
   function byPriorityThenTime(a, b) {
     const rank = PRIORITY_NUMBER[a.priority] - PRIORITY_NUMBER[b.priority];

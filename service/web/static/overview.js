@@ -56,7 +56,7 @@
     const counts = tile.active_alarm_counts || {};
     const more = Object.values(counts).reduce((a, b) => a + b, 0);
     const band = (tile.band_low_nm ?? null) !== null
-      ? `${PW.num(tile.band_low_nm)}–${PW.num(tile.band_high_nm)}` : "not calibrated";
+      ? `${PW.num(tile.band_low_nm)}–${PW.num(tile.band_high_nm)}` : "not yet calibrated";
     el.innerHTML = `<div class="head">
         ${abnormal ? PW.prio(worst.priority, worst.state !== "acknowledged") : ""}
         <span class="name">${PW.esc(tile.name)}</span>

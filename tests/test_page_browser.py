@@ -21,7 +21,7 @@ import httpx
 import pytest
 from playwright.sync_api import Browser, BrowserContext, Page, sync_playwright
 
-from page_fixtures import LiveFeed, add_feeders, create_key, history, launch, sign_in
+from page_fixtures import LiveFeed, add_feeders, create_key, history, iso, launch, post, sign_in
 from served import Served, served
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -166,6 +166,19 @@ def test_the_journal_filters_and_exports_csv(page: Page, plant: Plant) -> None:
     assert len(rows) == shown
     assert {(r["feeder_id"], r["priority"]) for r in rows} == {(str(plant.seized), "critical")}
     assert {"activated", "acknowledged", "comment", "shelved"} <= {r["event"] for r in rows}
+
+
+def test_a_committed_reading_reaches_the_feeder_page_live(page: Page, plant: Plant) -> None:
+    sign_in(page, plant.site, plant.read_key, f"/feeders/{plant.feeder_ids[5]}")
+    page.wait_for_selector("#banner-live:has-text('● live')")
+    page.evaluate("""() => { window.__seen = [];
+        new MutationObserver(() => {
+            const el = document.querySelector("[data-fact=screw_torque_nm] .v");
+            if (el) window.__seen.push(el.textContent);
+        }).observe(document.getElementById("facts"), {childList: true, subtree: true}); }""")
+    post(plant.site, [{"feeder_id": plant.feeder_ids[5], "time": iso(time.time()),
+                       "channel": "screw_torque_nm", "value": 123.4}])
+    page.wait_for_function("window.__seen.some((t) => t.startsWith('123.4'))")
 
 
 def accent_pixels(page: Page, selector: str) -> int:

@@ -81,6 +81,9 @@ def _service_parsers(commands: Any) -> None:
     serve.add_argument("--simulate", default="steady", metavar="SCENARIO",
                        help="with --demo: the simulator's scenario (default steady; 'none': "
                        "no simulator)")
+    serve.add_argument("--workers", type=_positive_count, default=1,
+                       help="uvicorn worker processes sharing the port (default 1; more "
+                       "than 1 needs PostgreSQL)")
 
     db = commands.add_parser("db", help="database schema (Alembic), retention, backup")
     _db_parsers(db.add_subparsers(dest="action", required=True, parser_class=_Parser))
@@ -108,6 +111,12 @@ def _service_parsers(commands: Any) -> None:
     listing.add_argument("--json", action="store_true", help="JSON instead of a table")
     revoke = actions.add_parser("revoke", help="revoke a key at once")
     revoke.add_argument("key", help="its prefix (pw_<prefix>_...), the whole key, or its id")
+
+
+def _positive_count(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: a whole number, 1 or more")
+    return int(text)
 
 
 def _positive_days(text: str) -> float:

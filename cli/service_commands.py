@@ -3,18 +3,24 @@
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import gc
 import json
+import os
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
 from datetime import datetime
+from typing import Any
 
 import uvicorn
+from fastapi import FastAPI
 from sqlalchemy.engine import make_url
 
 from adapters.simulator import PlantConfig, SimulatorAdapter, scenario_named
+from cli.errors import CliError
 from cli.history_commands import database as history_database
 from core.clock import now_us
 from service.api.app import create_app
@@ -22,7 +28,11 @@ from service.auth import create_key, find_key, list_keys, revoke
 from service.background import Background
 from service.db import current_revision, downgrade, upgrade
 from service.demo import seed_demo
-from service.integrations.startup import integration_workers, startup_lines
+from service.integrations.startup import (
+    integration_servers,
+    per_process_workers,
+    startup_lines,
+)
 from service.runtime import Runtime, build_runtime, dispatch_config, start_feeder_adapters
 from service.schemas import KeyPublic
 from service.settings import Settings, check_bind, load_settings
@@ -30,6 +40,11 @@ from service.webhooks.worker import run_dispatch
 
 DEMO_SEGMENT_S = 3600.0
 """The demo simulator runs its scenario in one-hour segments, one after another [s]"""
+SIMULATE_ENV = "PLUGWATCH_SERVE_WORKER_SIMULATE"
+"""How ``serve --workers N`` tells its workers the demo simulator's scenario ('none': off)"""
+LOG_CONFIG: dict[str, Any] = copy.deepcopy(uvicorn.config.LOGGING_CONFIG)
+LOG_CONFIG["loggers"]["plugwatch"] = {"handlers": ["default"], "level": "INFO"}
+"""uvicorn's logging, plus the service's own lines (which process leads, background failures)"""
 
 
 def run(args: argparse.Namespace) -> int:
@@ -105,33 +120,73 @@ def serve(runtime: Runtime, args: argparse.Namespace) -> int:
     settings = runtime.settings
     host, port = args.host or settings.host, args.port or settings.port
     check_bind(settings, host)
-    app = create_app(runtime)
-    extra: list[Callable[[threading.Event], object]] = []
+    if args.workers > 1 and runtime.engine.dialect.name != "postgresql":
+        raise CliError(f"--workers {args.workers} needs PostgreSQL: SQLite has one writer, so "
+                       "one process serves it (set PLUGWATCH_DATABASE_URL=postgresql+psycopg://"
+                       "...)")
+    simulate = args.simulate if args.demo else "none"
+    if simulate != "none":
+        scenario_named(simulate)  # a bad name fails now, with the known names
     if args.demo:
         key = seed_demo(runtime)
         print(f"PlugWatch on http://{host}:{port}  (API docs: http://{host}:{port}/docs)")
         print(f"admin API key (shown once): {key}")
         print(f"try: curl -H 'Authorization: Bearer {key}' http://{host}:{port}/v1/feeders")
-        if args.simulate != "none":
-            extra.append(demo_simulator(runtime, args.simulate))
-    extra += [adapter.run for adapter in start_feeder_adapters(runtime)]
-    extra += integration_workers(runtime)
     for line in startup_lines(settings, f"http://{host}:{port}"):
-        print(line)
+        print(line, flush=True)
+    if args.workers > 1:
+        # each worker builds its own runtime from the environment (uvicorn spawns them)
+        os.environ[SIMULATE_ENV] = simulate
+        uvicorn.run(f"{__name__}:worker_app", factory=True, workers=args.workers, host=host,
+                    port=port, log_level="info", log_config=LOG_CONFIG)
+        return 0
+    app = create_app(runtime)
     background = Background(runtime)
-    background.start(extra)
+    background.start(cluster=lambda: cluster_jobs(runtime, simulate),
+                     per_process=per_process_workers(runtime))
     gc.collect()
     gc.freeze()  # long-lived start-up objects out of the collector: shorter ingest pauses
     try:
-        uvicorn.run(app, host=host, port=port, log_level="info")
+        uvicorn.run(app, host=host, port=port, log_level="info", log_config=LOG_CONFIG)
     finally:
         background.stop()
     return 0
 
 
+def worker_app() -> FastAPI:
+    """One worker process of ``plugwatch serve --workers N`` (uvicorn calls this factory in
+    each): its own runtime, and its background work started and stopped with the app."""
+    runtime = build_runtime()
+    app = create_app(runtime)
+    simulate = os.environ.get(SIMULATE_ENV, "none")
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        background = Background(runtime)
+        background.start(cluster=lambda: cluster_jobs(runtime, simulate),
+                         per_process=per_process_workers(runtime))
+        gc.collect()
+        gc.freeze()
+        try:
+            yield
+        finally:
+            background.stop()
+            runtime.close()
+
+    app.router.lifespan_context = lifespan
+    return app
+
+
+def cluster_jobs(runtime: Runtime, simulate: str) -> list[Callable[[threading.Event], object]]:
+    """What runs once per cluster besides the alarm tick and the dispatcher: the demo simulator,
+    the feeder adapters, the integration servers (built when this process starts to lead)."""
+    jobs = [demo_simulator(runtime, simulate)] if simulate != "none" else []
+    jobs += [adapter.run for adapter in start_feeder_adapters(runtime)]
+    return jobs + integration_servers(runtime)
+
+
 def demo_simulator(runtime: Runtime, scenario: str) -> Callable[[threading.Event], object]:
     """The simulated plant feeding the demo feeder in-process, in real time, until stopped."""
-    scenario_named(scenario)  # a bad name fails now, with the known names
     sink = runtime.sink()
 
     def run_segments(stop: threading.Event) -> None:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from core.clock import now_us
 from service.alarms.engine import AlarmEngine
 from service.history.retention import maintain
+from service.leadership import Leadership
 from service.runtime import Runtime, dispatch_config
 from service.webhooks.dispatcher import Dispatcher
 
@@ -21,35 +22,67 @@ TICK_S = 1.0
 """How often wall-clock alarm work runs [s]"""
 
 
+Worker = Callable[[threading.Event], object]
+"""A background job: runs until the event it is given is set"""
+
+
 @dataclass
 class Background:
-    """Threads started with :meth:`start` and joined by :meth:`stop`."""
+    """Threads started with :meth:`start` and joined by :meth:`stop`.
+
+    On SQLite (one process serves) every job runs here. On PostgreSQL the jobs that must run
+    once per cluster (the tick, the dispatcher, history upkeep and ``cluster`` jobs such as the
+    feeder adapters) run only while this process holds the leadership lock
+    (service/leadership.py); ``per_process`` jobs run in every process regardless."""
 
     runtime: Runtime
     stop_event: threading.Event = field(default_factory=threading.Event)
     threads: list[threading.Thread] = field(default_factory=list)
+    leadership: Leadership | None = None
+    """This process's candidacy (PostgreSQL only), once started"""
 
-    def start(self, extra: list[Callable[[threading.Event], object]] | None = None) -> None:
-        targets: list[Callable[[threading.Event], object]] = [self._tick_forever]
-        if self.runtime.settings.dispatch_in_serve:
-            targets.append(self._dispatch_forever)
-        if self.runtime.settings.retention_interval_s > 0:
-            targets.append(self._history_forever)
-        for target in targets + (extra or []):
-            thread = threading.Thread(target=self._guard(target), daemon=True,
-                                      name=getattr(target, "__name__", "worker"))
-            thread.start()
-            self.threads.append(thread)
+    def start(self, extra: list[Worker] | None = None, *,
+              cluster: Callable[[], list[Worker]] | None = None,
+              per_process: list[Worker] | None = None) -> None:
+        """Start the jobs: ``extra`` and what ``cluster()`` builds (when this process leads)
+        run once per cluster, ``per_process`` in every process."""
+        def singletons() -> list[Worker]:
+            return self._own_jobs() + (extra or []) + (cluster() if cluster else [])
+
+        if self.runtime.engine.dialect.name == "postgresql":
+            self.leadership = Leadership(self.runtime.engine, self._lead(singletons))
+            jobs: list[Worker] = [self.leadership.run]
+        else:
+            jobs = singletons()
+        self.threads += _spawn(self._guard, jobs + (per_process or []), self.stop_event)
 
     def stop(self, timeout_s: float = 20.0) -> None:
         self.stop_event.set()
         for thread in self.threads:
             thread.join(timeout_s)
 
-    def _guard(self, target: Callable[[threading.Event], object]) -> Callable[[], None]:
-        def run() -> None:
+    def _own_jobs(self) -> list[Worker]:
+        jobs: list[Worker] = [self._tick_forever]
+        if self.runtime.settings.dispatch_in_serve:
+            jobs.append(self._dispatch_forever)
+        if self.runtime.settings.retention_interval_s > 0:
+            jobs.append(self._history_forever)
+        return jobs
+
+    def _lead(self, singletons: Callable[[], list[Worker]]) -> Worker:
+        def lead_cluster(term: threading.Event) -> None:
+            threads = _spawn(self._guard, singletons(), term)
+            term.wait()
+            for thread in threads:
+                thread.join(20.0)
+            self.runtime.adapters.clear()  # their counters belong to the next leader now
+
+        return lead_cluster
+
+    def _guard(self, target: Worker) -> Callable[[threading.Event], None]:
+        def run(stop: threading.Event) -> None:
             try:
-                target(self.stop_event)
+                target(stop)
             except Exception:  # a crashed worker is logged; the service keeps answering
                 log.exception("background worker %s stopped", getattr(target, "__name__", ""))
 
@@ -83,3 +116,12 @@ class Background:
             except Exception:  # a failed round (database busy, lock timeout) is retried
                 log.exception("history maintenance failed")
             stop.wait(settings.retention_interval_s)
+
+
+def _spawn(guard: Callable[[Worker], Callable[[threading.Event], None]], jobs: list[Worker],
+           stop: threading.Event) -> list[threading.Thread]:
+    threads = [threading.Thread(target=guard(job), args=(stop,), daemon=True,
+                                name=getattr(job, "__name__", "worker")) for job in jobs]
+    for thread in threads:
+        thread.start()
+    return threads

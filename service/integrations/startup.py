@@ -63,12 +63,19 @@ SERVERS: dict[str, tuple[str, str]] = {
 
 
 def integration_workers(runtime: Runtime) -> list[Worker]:
-    """The background threads for the integrations that are on."""
-    workers = [_server(runtime, module, main) for setting, (module, main) in SERVERS.items()
-               if getattr(runtime.settings, setting)]
-    if multiprocess_dir():
-        workers.append(_counter_sync(runtime))
-    return workers
+    """The background threads for the integrations that are on (in one process)."""
+    return integration_servers(runtime) + per_process_workers(runtime)
+
+
+def integration_servers(runtime: Runtime) -> list[Worker]:
+    """The servers that are on: once per cluster (each binds its port)."""
+    return [_server(runtime, module, main) for setting, (module, main) in SERVERS.items()
+            if getattr(runtime.settings, setting)]
+
+
+def per_process_workers(runtime: Runtime) -> list[Worker]:
+    """What every serving process runs: its counters copied to the multiprocess files."""
+    return [_counter_sync(runtime)] if multiprocess_dir() else []
 
 
 def _server(runtime: Runtime, module: str, main: str) -> Worker:

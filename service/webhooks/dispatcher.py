@@ -19,7 +19,7 @@ import random
 import ssl
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -34,6 +34,7 @@ from service.tables import DeliveryAttemptRow, OutboxRow, SubscriptionRow
 from service.webhooks import signing
 from service.webhooks.destinations import DestinationPolicy, DestinationRefused, GuardedTransport
 from service.webhooks.outbox import UNDELIVERED
+from service.webhooks.wakeup import Wakeup
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +56,9 @@ class DispatchConfig:
     batch: int = 50
     """Most messages claimed (and sent concurrently) per round"""
     poll_interval_s: float = 0.2
-    """Pause after a round that found nothing due [s]"""
+    """Longest pause after a round that found nothing due [s]: a commit that queues a message
+    wakes the dispatcher sooner (service/webhooks/wakeup.py); the poll finds retries that
+    fell due and whatever no wake-up announced"""
     max_retry_after_s: float = 86_400.0
     """Longest wait a receiver's Retry-After can impose [s]"""
     destinations: DestinationPolicy = field(default_factory=DestinationPolicy)
@@ -155,24 +158,36 @@ class Dispatcher:
             pass
         return len(claims)
 
-    def run_forever(self, stop: threading.Event) -> None:
+    def run_forever(self, stop: threading.Event,
+                    started: Callable[[Wakeup], object] | None = None) -> None:
         """Dispatch until ``stop`` is set, keeping up to ``batch`` attempts in flight, so a
-        slow receiver holds up only its own messages; a failing round is logged and retried."""
+        slow receiver holds up only its own messages; a failing round is logged and retried.
+        Between rounds it sleeps until a commit queues a message, an attempt ends, or the
+        poll interval passes; ``started`` gets the wake-up once it exists."""
         in_flight: set[Future[Outcome]] = set()
-        while not stop.is_set():
-            in_flight = _settled(in_flight)
-            try:
-                claims = self.claim(self.config.batch - len(in_flight))
-            except Exception:
-                log.exception("claiming webhook messages failed; retrying in %.0f s",
-                              ERROR_PAUSE_S)
-                stop.wait(ERROR_PAUSE_S)
-                continue
-            in_flight |= {self._pool.submit(self.deliver, c) for c in claims}
-            if not claims:
-                stop.wait(self.config.poll_interval_s)
-        wait(in_flight)
-        _settled(in_flight)
+        wakeup = Wakeup(self.engine)
+        if started is not None:
+            started(wakeup)
+        try:
+            while not stop.is_set():
+                in_flight = _settled(in_flight)
+                try:
+                    claims = self.claim(self.config.batch - len(in_flight))
+                except Exception:
+                    log.exception("claiming webhook messages failed; retrying in %.0f s",
+                                  ERROR_PAUSE_S)
+                    stop.wait(ERROR_PAUSE_S)
+                    continue
+                for claim in claims:
+                    future = self._pool.submit(self.deliver, claim)
+                    future.add_done_callback(lambda _f: wakeup.event.set())
+                    in_flight.add(future)
+                if not claims:
+                    wakeup.wait(self.config.poll_interval_s, stop)
+            wait(in_flight)
+            _settled(in_flight)
+        finally:
+            wakeup.close()
 
     def claim(self, limit: int) -> list[Claim]:
         """Lease up to ``limit`` due queue heads to this dispatcher, in one short transaction."""

@@ -16,11 +16,11 @@ from core.clock import now_us
 from service.errors import ConflictError, NotFoundError
 from service.tables import OutboxRow, SubscriptionRow
 from service.webhooks.payloads import render
+from service.webhooks.wakeup import queued
 
 FILTER_FIELDS = ("feeder_ids", "rules", "priorities", "transitions")
 REPLAYABLE = ("dead", "disabled", "delivered")
 UNDELIVERED = ("pending", "sending")
-
 
 
 def _facets(event: dict[str, Any]) -> dict[str, Any]:
@@ -62,6 +62,7 @@ def enqueue(conn: Connection, event: dict[str, Any], external_url: str = "") -> 
     ]
     if rows:
         conn.execute(insert(OutboxRow), rows)
+        queued(conn)
     return len(rows)
 
 
@@ -80,3 +81,4 @@ def replay(conn: Connection, outbox_id: int) -> None:
                             "before replaying its messages")
     conn.execute(update(OutboxRow).where(OutboxRow.id == outbox_id).values(
         status="pending", attempts=0, next_attempt_us=now_us(), delivered_us=None))
+    queued(conn)

@@ -426,6 +426,8 @@ class ServerSpec:
     data_dir: Path
     name: str
     alarms: bool
+    env: dict[str, str] = field(default_factory=dict)
+    """More PLUGWATCH_* settings for this server"""
 
 
 @contextlib.contextmanager
@@ -446,7 +448,8 @@ def demo_servers(*specs: ServerSpec) -> Iterator[list[Server]]:
                            "none", "--host", "127.0.0.1", "--port", str(port)]
                 process = subprocess.Popen(command, cwd=REPO_ROOT, stdout=log,
                                            stderr=subprocess.STDOUT,
-                                           env=server_env(spec.url, spec.data_dir, spec.alarms))
+                                           env={**server_env(spec.url, spec.data_dir,
+                                                             spec.alarms), **spec.env})
                 started.append((process, f"http://127.0.0.1:{port}", log_path))
             servers = []
             for (process, base, log_path), spec in zip(started, specs, strict=True):
@@ -566,9 +569,11 @@ def delivery_log(client: httpx.Client,
     return out
 
 
-def run_latency(engine: str, url: str, data_dir: Path, cfg: Config) -> LatencyResult:
+def run_latency(engine: str, url: str, data_dir: Path, cfg: Config,
+                env: dict[str, str] | None = None) -> LatencyResult:
     with Receiver() as receiver, \
-            demo_servers(ServerSpec(url, data_dir, "latency", alarms=True)) as (srv,), \
+            demo_servers(ServerSpec(url, data_dir, "latency", alarms=True,
+                                    env=env or {})) as (srv,), \
             client_for(srv) as client:
         feeder_id, webhook_id, rated, limit = configure_latency(client, receiver)
         posted = drive_transitions(client, receiver, feeder_id, cfg)

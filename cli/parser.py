@@ -92,8 +92,8 @@ def _service_parsers(commands: Any) -> None:
                                    "plugwatch serve); options override the PLUGWATCH_WEBHOOK_* "
                                    "settings")
     for item in fields(DispatchConfig):
-        if item.name == "destinations":
-            continue  # a policy, not a number: PLUGWATCH_WEBHOOK_ALLOW_PRIVATE sets it
+        if item.name in ("destinations", "wake_on_commit"):
+            continue  # not numbers: PLUGWATCH_WEBHOOK_ALLOW_PRIVATE, ..._WAKE_ON_COMMIT set them
         kind = _seconds_list if item.name == "schedule_s" else type(item.default)
         dispatch.add_argument("--" + item.name.replace("_", "-"), type=kind, dest=item.name,
                               help=f"default: from settings, else {item.default}")

@@ -80,6 +80,7 @@ def dispatch_config(settings: Settings) -> DispatchConfig:
     return DispatchConfig(timeout_s=settings.webhook_timeout_s,
                           schedule_s=settings.webhook_schedule,
                           jitter_fraction=settings.webhook_jitter_fraction,
+                          wake_on_commit=settings.webhook_wake_on_commit,
                           destinations=settings.webhook_destinations)
 
 

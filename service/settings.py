@@ -47,6 +47,9 @@ class Settings(BaseSettings):
         "survive a power loss (docs/storage.md); NORMAL survives a crash of the process only")
     alarms_enabled: bool = Field(True, description="Evaluate alarm rules as readings arrive")
     dispatch_in_serve: bool = Field(True, description="plugwatch serve delivers webhooks too")
+    webhook_wake_on_commit: bool = Field(
+        True, description="A dispatcher wakes when a commit queues a message (PostgreSQL "
+        "NOTIFY; SQLite: in-process); false: it only polls (a baseline for benchmarks)")
     webhook_timeout_s: float = Field(15.0, gt=0, description="Webhook request timeout [s]")
     webhook_retry_schedule_s: str = Field("1,5,30,120,600,1800,3600", description="Delays "
                                           "before each webhook retry, comma-separated [s]")

@@ -28,8 +28,9 @@ from standardwebhooks.webhooks import Webhook
 from conftest import LOOPBACK_RECEIVERS
 from core.clock import now_us
 from receiver import LOOPBACK, Answer, Received, Receiver
+from served import database
 from service.api.webhook_routes import router
-from service.db import make_engine, session_factory
+from service.db import make_engine, session_factory, upgrade
 from service.tables import DeliveryAttemptRow, OutboxRow, SubscriptionRow
 from service.webhooks.dispatcher import (
     DispatchConfig,
@@ -662,3 +663,130 @@ def test_api_delivery_log_and_replay(api: TestClient, admin: dict[str, str],
         assert after[1]["status"] == "delivered" and len(after[1]["attempt_log"]) == 6
     finally:
         engine.dispose()
+
+
+# ------------------------------------------------------------------------------ wake-up
+
+SLOW_POLL = DispatchConfig(timeout_s=5.0, lease_s=5.0, destinations=LOOPBACK,
+                           poll_interval_s=30.0)
+"""A poll so long that a message arriving within ARRIVAL_S was announced by its commit"""
+ARRIVAL_S = 10.0
+
+
+def running(dispatcher: Dispatcher, stop: threading.Event) -> threading.Thread:
+    """``dispatcher.run_forever`` in a thread, returned once it hears commits."""
+    listening: list[threading.Event] = []
+    thread = threading.Thread(target=dispatcher.run_forever, args=(stop,),
+                              kwargs={"started": lambda w: listening.append(w.listening)})
+    thread.start()
+    deadline = time.monotonic() + ARRIVAL_S
+    while not (listening and listening[0].is_set()):
+        assert time.monotonic() < deadline, "the dispatcher never started listening"
+        time.sleep(0.01)
+    return thread
+
+
+def at_least(count: int) -> Callable[[list[Received]], bool]:
+    return lambda requests: len(requests) >= count
+
+
+def settle(engine: Engine, count: int) -> None:
+    """Wait until ``count`` messages are delivered, then a moment more, so the round that an
+    attempt's end triggers is over and the dispatcher sleeps on its 30 s poll."""
+    deadline = time.monotonic() + ARRIVAL_S
+    while statuses(engine).count("delivered") < count:
+        assert time.monotonic() < deadline, statuses(engine)
+        time.sleep(0.01)
+    time.sleep(1.0)
+
+
+def test_a_commit_wakes_the_dispatcher_long_before_its_poll(engine: Engine) -> None:
+    stop = threading.Event()
+    with Receiver() as receiver, Dispatcher(engine, SLOW_POLL) as dispatcher:
+        subscribe(engine, receiver.url)
+        thread = running(dispatcher, stop)
+        try:
+            for n in range(1, 4):
+                settle(engine, n - 1)
+                started_s = time.monotonic()
+                publish(engine, event(transition=["activated", "acknowledged", "cleared"][n - 1]))
+                assert receiver.wait_for(at_least(n), ARRIVAL_S), \
+                    f"message {n} waited for the poll"
+                assert receiver.requests[-1].at_s - started_s < SLOW_POLL.poll_interval_s
+        finally:
+            stop.set()
+            thread.join(10)
+    assert [r.json()["transition"] for r in receiver.requests] == \
+        ["activated", "acknowledged", "cleared"]
+    assert not thread.is_alive()
+
+
+def test_an_alarm_acknowledged_through_the_session_wakes_it_too(engine: Engine) -> None:
+    """Messages queued by an ORM session's commit (operator actions) wake it the same way."""
+    stop = threading.Event()
+    with Receiver() as receiver, Dispatcher(engine, SLOW_POLL) as dispatcher:
+        subscribe(engine, receiver.url)
+        thread = running(dispatcher, stop)
+        try:
+            settle(engine, 0)
+            with session_factory(engine)() as session:
+                enqueue(session.connection(), event(transition="acknowledged"))
+                session.commit()
+            assert receiver.wait_for(lambda rs: len(rs) == 1, ARRIVAL_S)
+        finally:
+            stop.set()
+            thread.join(10)
+
+
+def test_a_rolled_back_transaction_wakes_nobody_and_loses_nothing(engine: Engine) -> None:
+    stop = threading.Event()
+    with Receiver() as receiver, Dispatcher(engine, SLOW_POLL) as dispatcher:
+        subscribe(engine, receiver.url)
+        thread = running(dispatcher, stop)
+        try:
+            settle(engine, 0)
+            with pytest.raises(RuntimeError), engine.begin() as conn:
+                enqueue(conn, event())
+                raise RuntimeError("the transition failed")
+            publish(engine, event(transition="cleared"))
+            assert receiver.wait_for(lambda rs: len(rs) == 1, ARRIVAL_S)
+        finally:
+            stop.set()
+            thread.join(10)
+    assert [r.json()["transition"] for r in receiver.requests] == ["cleared"]
+    assert statuses(engine) == ["delivered"]
+
+
+def test_a_dispatch_worker_in_another_process_is_woken_by_notify(tmp_path: Path) -> None:
+    """PostgreSQL: ``plugwatch dispatch`` polling every 30 s delivers a message committed by
+    this process within seconds: the NOTIFY of the outbox transaction reached it."""
+    with database("postgresql", tmp_path) as url:
+        upgrade(url)
+        engine = make_engine(url)
+        log_path = tmp_path / "worker.log"
+        env = {**os.environ, "PLUGWATCH_DATABASE_URL": url,
+               "PLUGWATCH_WEBHOOK_ALLOW_PRIVATE": LOOPBACK_RECEIVERS}
+        try:
+            with Receiver() as receiver, log_path.open("ab") as log:
+                subscribe(engine, receiver.url)
+                worker = subprocess.Popen([sys.executable, "-m", "cli", "dispatch",
+                                           "--poll-interval-s", "30"], cwd=ROOT, env=env,
+                                          stdout=log, stderr=subprocess.STDOUT)
+                try:
+                    deadline = time.monotonic() + 30
+                    while "listening for outbox notifications" not in log_path.read_text():
+                        assert time.monotonic() < deadline and worker.poll() is None, \
+                            log_path.read_text()
+                        time.sleep(0.05)
+                    time.sleep(1.0)  # past its first round: it now sleeps on the 30 s poll
+                    for n, transition in enumerate(("activated", "cleared"), 1):
+                        publish(engine, event(transition=transition))
+                        assert receiver.wait_for(at_least(n), ARRIVAL_S), \
+                            log_path.read_text()
+                        settle(engine, n)
+                finally:
+                    worker.send_signal(signal.SIGTERM)
+                    assert worker.wait(15) == 0, log_path.read_text()
+        finally:
+            engine.dispose()
+    assert [r.json()["transition"] for r in receiver.requests] == ["activated", "cleared"]

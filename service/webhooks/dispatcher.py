@@ -61,6 +61,8 @@ class DispatchConfig:
     fell due and whatever no wake-up announced"""
     max_retry_after_s: float = 86_400.0
     """Longest wait a receiver's Retry-After can impose [s]"""
+    wake_on_commit: bool = True
+    """Wake when a commit queues a message; False: poll only (the benchmarks' baseline)"""
     destinations: DestinationPolicy = field(default_factory=DestinationPolicy)
     """Non-public receivers allowed (default: none; PLUGWATCH_WEBHOOK_ALLOW_PRIVATE)"""
 
@@ -165,7 +167,7 @@ class Dispatcher:
         Between rounds it sleeps until a commit queues a message, an attempt ends, or the
         poll interval passes; ``started`` gets the wake-up once it exists."""
         in_flight: set[Future[Outcome]] = set()
-        wakeup = Wakeup(self.engine)
+        wakeup = Wakeup(self.engine, listen=self.config.wake_on_commit)
         if started is not None:
             started(wakeup)
         try:

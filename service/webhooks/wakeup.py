@@ -68,14 +68,17 @@ class Wakeup:
     """What a running dispatcher waits on between rounds: set by a commit that queued messages
     (and by the dispatcher itself when an attempt in flight ends)."""
 
-    def __init__(self, engine: Engine) -> None:
+    def __init__(self, engine: Engine, *, listen: bool = True) -> None:
         self.event = threading.Event()
         self.listening = threading.Event()
         """Set once notifications reach this dispatcher (at once on SQLite)"""
         self._key = _key(engine)
         self._closed = threading.Event()
         self._thread: threading.Thread | None = None
-        if engine.dialect.name == "postgresql":
+        self._listen_on_commit = listen
+        if not listen:
+            self.listening.set()
+        elif engine.dialect.name == "postgresql":
             conninfo = engine.url.set(drivername="postgresql").render_as_string(
                 hide_password=False)
             self._thread = threading.Thread(target=self._listen, args=(conninfo,), daemon=True,
@@ -88,6 +91,9 @@ class Wakeup:
 
     def wait(self, timeout_s: float, stop: threading.Event) -> bool:
         """Wait up to ``timeout_s`` for a wake-up (or ``stop``); whether one came."""
+        if not self._listen_on_commit:
+            stop.wait(timeout_s)
+            return False
         deadline = time.monotonic() + timeout_s
         while not stop.is_set():
             left = deadline - time.monotonic()

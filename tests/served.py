@@ -60,9 +60,11 @@ def database(engine: str, folder: Path) -> Iterator[str]:
 
 
 @contextmanager
-def served(database_url: str, folder: Path, **settings: str) -> Iterator[Served]:
-    """``plugwatch db upgrade`` then ``plugwatch serve --demo --simulate none`` until the block
-    ends; ``settings`` are more PLUGWATCH_* variables (``webhook_allow_private="..."``)."""
+def served(database_url: str, folder: Path, workers: int = 1,
+           **settings: str) -> Iterator[Served]:
+    """``plugwatch db upgrade`` then ``plugwatch serve --demo --simulate none [--workers N]``
+    until the block ends; ``settings`` are more PLUGWATCH_* variables
+    (``webhook_allow_private="..."``)."""
     env = {**env_for(folder), "PLUGWATCH_DATABASE_URL": database_url,
            "PLUGWATCH_DISPATCH_IN_SERVE": "false",
            **{f"PLUGWATCH_{k.upper()}": v for k, v in settings.items()}}
@@ -71,7 +73,8 @@ def served(database_url: str, folder: Path, **settings: str) -> Iterator[Served]
     log_path = folder / f"serve-{port}.log"
     with log_path.open("w") as log:  # a file, not a pipe: a full pipe would stall the server
         proc = subprocess.Popen([EXE, "serve", "--demo", "--simulate", "none", "--port",
-                                 str(port)], env=env, stdout=log, stderr=subprocess.STDOUT)
+                                 str(port), "--workers", str(workers)], env=env, stdout=log,
+                                stderr=subprocess.STDOUT)
     try:
         key = _printed_key(proc, log_path)
         base = f"http://127.0.0.1:{port}"

@@ -102,7 +102,7 @@ def post_all(server: Served, batches: list[list[dict[str, Any]]]) -> list[dict[s
 def sql(server: Served, query: str, *args: object) -> list[tuple[Any, ...]]:
     url = server.database_url.replace("postgresql+psycopg://", "postgresql://")
     with psycopg.connect(url) as conn:
-        return conn.execute(query, args).fetchall()  # type: ignore[arg-type]
+        return conn.execute(query, args).fetchall()
 
 
 def journal(server: Served, feeder_id: int) -> list[tuple[Any, ...]]:

@@ -428,6 +428,8 @@ class ServerSpec:
     alarms: bool
     env: dict[str, str] = field(default_factory=dict)
     """More PLUGWATCH_* settings for this server"""
+    workers: int = 1
+    """``serve --workers``"""
 
 
 @contextlib.contextmanager
@@ -445,7 +447,8 @@ def demo_servers(*specs: ServerSpec) -> Iterator[list[Server]]:
                 log_path = spec.data_dir / f"server-{spec.name}.log"
                 log = stack.enter_context(log_path.open("wb"))
                 command = [sys.executable, "-m", "cli", "serve", "--demo", "--simulate",
-                           "none", "--host", "127.0.0.1", "--port", str(port)]
+                           "none", "--host", "127.0.0.1", "--port", str(port),
+                           "--workers", str(spec.workers)]
                 process = subprocess.Popen(command, cwd=REPO_ROOT, stdout=log,
                                            stderr=subprocess.STDOUT,
                                            env={**server_env(spec.url, spec.data_dir,

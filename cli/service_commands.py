@@ -26,7 +26,7 @@ from core.clock import now_us
 from service.api.app import create_app
 from service.auth import create_key, find_key, list_keys, revoke
 from service.background import Background
-from service.db import current_revision, downgrade, upgrade
+from service.db import current_revision, downgrade, is_sqlite, upgrade
 from service.demo import seed_demo
 from service.integrations.startup import (
     integration_servers,
@@ -52,6 +52,11 @@ def run(args: argparse.Namespace) -> int:
     settings = load_settings()
     if args.command == "db":
         return database(settings, args)
+    if args.command == "serve" and args.workers > 1 and is_sqlite(
+            settings.resolved_database_url):
+        raise CliError(f"--workers {args.workers} needs PostgreSQL: SQLite has one writer, so "
+                       "one process serves it (set PLUGWATCH_DATABASE_URL=postgresql+psycopg://"
+                       "...)")
     runtime = build_runtime(settings)
     try:
         if args.command == "keys":
@@ -120,10 +125,6 @@ def serve(runtime: Runtime, args: argparse.Namespace) -> int:
     settings = runtime.settings
     host, port = args.host or settings.host, args.port or settings.port
     check_bind(settings, host)
-    if args.workers > 1 and runtime.engine.dialect.name != "postgresql":
-        raise CliError(f"--workers {args.workers} needs PostgreSQL: SQLite has one writer, so "
-                       "one process serves it (set PLUGWATCH_DATABASE_URL=postgresql+psycopg://"
-                       "...)")
     simulate = args.simulate if args.demo else "none"
     if simulate != "none":
         scenario_named(simulate)  # a bad name fails now, with the known names

@@ -178,7 +178,6 @@ def _leaders(server: Served) -> list[int]:
 
 def test_several_workers_are_refused_on_sqlite(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'one.db'}"
-    assert run_cli(["db", "upgrade"], database_url=url)[0] == 0
     code, _out, err = run_cli(["serve", "--workers", "2"], database_url=url,
                               data_dir=str(tmp_path))
     assert code == 2 and err.count("\n") == 1
@@ -193,3 +192,25 @@ def _alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     return True
+
+
+def test_batches_naming_feeders_in_opposite_orders_never_deadlock(cluster: Served) -> None:
+    """Each batch takes its feeders' rule-state locks in feeder-id order, whatever order its
+    readings name them in; otherwise these two clients deadlock (PostgreSQL aborts one: 5xx)."""
+    first, second = new_feeder(cluster, "crossed a"), new_feeder(cluster, "crossed b")
+    size, rounds = 1_000, 12
+    start = started_us()
+
+    def chunk(feeder_id: int, n: int) -> list[dict[str, Any]]:
+        return [{"feeder_id": feeder_id, "channel": "screw_torque_nm", "source": "http",
+                 "time": iso(start + (n * size + i) * 1_000), "value": 300.0 + i % 7}
+                for i in range(size)]
+
+    forward = [[*chunk(first, 2 * n), *chunk(second, 2 * n)] for n in range(rounds)]
+    backward = [[*chunk(second, 2 * n + 1), *chunk(first, 2 * n + 1)] for n in range(rounds)]
+    with ThreadPoolExecutor(2) as pool:
+        answers = [a for part in pool.map(post_all, [cluster] * 2, [forward, backward])
+                   for a in part]
+    assert sum(a["stored"] for a in answers) == 4 * rounds * size
+    assert sql(cluster, "SELECT feeder_id, message FROM alarm_journal WHERE rule = "
+               "'dq_alarms_not_evaluated'") == []  # a deadlock victim's feeder raises it

@@ -325,7 +325,9 @@ class AlarmEngine:
         for r in readings:
             by_feeder[r.feeder_id].append(r)
         session = Session(bind=conn)
-        for feeder_id, batch in by_feeder.items():
+        # feeders in id order, as the tick and the rollup hook take them: two batches naming
+        # the same feeders in other orders must not deadlock on their rule-state locks
+        for feeder_id, batch in sorted(by_feeder.items()):
             batch.sort(key=lambda r: r.ts_us)
             self._guarded(session, feeder_id, batch)
         session.close()
@@ -402,7 +404,8 @@ class AlarmEngine:
     def tick(self, session: Session, wall_us: int) -> None:
         """Wall-clock work, for every feeder: stale channels, expired shelves, re-alarms (one
         feeder failing is logged and leaves the others ticking)."""
-        for feeder_id in list(session.scalars(select(RuleStateRow.feeder_id))):
+        for feeder_id in list(session.scalars(select(RuleStateRow.feeder_id)
+                                              .order_by(RuleStateRow.feeder_id))):
             try:
                 with session.begin_nested():
                     self._tick_feeder(session, feeder_id, wall_us)

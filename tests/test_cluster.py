@@ -6,12 +6,14 @@ the cluster and another takes over when it dies. And ``--workers`` > 1 is refuse
 
 from __future__ import annotations
 
+import functools
 import itertools
 import os
 import re
 import signal
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from pathlib import Path
@@ -23,6 +25,11 @@ import pytest
 
 from served import Served, database, run_cli, served
 from service.alarms.rules import DEFAULT_RULES
+from service.background import Background
+from service.db import upgrade
+from service.leadership import CANDIDATE_RETRY_S
+from service.runtime import build_runtime
+from service.settings import Settings
 
 RULE = "seizure_torque_high"
 COMPARED_RULES = ("seizure_torque_high", "seizure_torque_high_high")
@@ -170,6 +177,51 @@ def test_one_worker_leads_and_another_takes_over_when_it_dies(cluster: Served) -
         [successor]
     answers = post_all(cluster, stream(new_feeder(cluster, "after failover"), started_us())[:4])
     assert [a["stored"] for a in answers] == [READINGS_PER_BATCH] * 4
+
+
+def test_cluster_jobs_run_in_one_candidate_and_move_when_it_stops(tmp_path: Path) -> None:
+    """Two processes' background work on one database (two runtimes here): the cluster jobs,
+    the feeder adapters among them, are built and run by one; when it stops, by the other."""
+    with database("postgresql", tmp_path) as url:
+        upgrade(url)
+        settings = Settings(database_url=url, data_dir=tmp_path, dispatch_in_serve=False,
+                            retention_interval_s=0)
+        runtimes = [build_runtime(settings) for _ in range(2)]
+        built: list[int] = []
+        running: set[int] = set()
+
+        def jobs(n: int) -> list[Callable[[threading.Event], object]]:
+            built.append(n)
+
+            def adapter(stop: threading.Event) -> None:
+                running.add(n)
+                stop.wait()
+                running.discard(n)
+
+            return [adapter]
+
+        backgrounds = [Background(r) for r in runtimes]
+        try:
+            for n, background in enumerate(backgrounds):
+                background.start(cluster=functools.partial(jobs, n))
+            until(lambda: len(running) == 1)
+            time.sleep(3 * CANDIDATE_RETRY_S)  # the other candidate tries, and fails, again
+            first = built[0]
+            assert built == [first] and running == {first}
+            backgrounds[first].stop()
+            until(lambda: running == {1 - first})
+            assert built == [first, 1 - first]
+        finally:
+            for background, runtime in zip(backgrounds, runtimes, strict=True):
+                background.stop()
+                runtime.close()
+
+
+def until(condition: Callable[[], bool], timeout_s: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.02)
 
 
 def _leaders(server: Served) -> list[int]:

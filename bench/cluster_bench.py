@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = parser.parse_args(argv)
     loads = [Load("bulk", 3 if args.quick else 6, 2),
-             Load("plant", 3 if args.quick else 6, 40 if args.quick else 150)]
+             Load("plant", 3 if args.quick else 6, 40 if args.quick else 60)]
     started = dt.datetime.now(dt.UTC)
     results: dict[str, dict[str, Measured]] = {}
     with tempfile.TemporaryDirectory(prefix="plugwatch-cluster-bench-") as tmp, \

@@ -97,8 +97,13 @@ class Background:
         alarms = AlarmEngine()
         while not stop.wait(TICK_S):
             try:
-                with self.runtime.sessions() as session, session.begin():
-                    alarms.tick(session, now_us())
+                with self.runtime.sessions() as session:
+                    feeder_ids = alarms.ticked(session)
+                for feeder_id in feeder_ids:
+                    # a transaction per feeder: a feeder's rule-state lock is held for its own
+                    # work only, not while the tick walks every other feeder
+                    with self.runtime.sessions() as session, session.begin():
+                        alarms.tick(session, now_us(), [feeder_id])
             except Exception:  # a failed round (database busy) is retried next tick
                 log.exception("alarm tick failed")
 

@@ -401,17 +401,26 @@ class AlarmEngine:
 
     # ------------------------------------------------------------------- the wall clock
 
-    def tick(self, session: Session, wall_us: int) -> None:
-        """Wall-clock work, for every feeder: stale channels, expired shelves, re-alarms (one
-        feeder failing is logged and leaves the others ticking)."""
-        for feeder_id in list(session.scalars(select(RuleStateRow.feeder_id)
-                                              .order_by(RuleStateRow.feeder_id))):
+    def tick(self, session: Session, wall_us: int,
+             feeder_ids: Sequence[int] | None = None) -> None:
+        """Wall-clock work, for every feeder (or those of ``feeder_ids``): stale channels,
+        expired shelves, re-alarms (one feeder failing is logged and leaves the others
+        ticking)."""
+        if feeder_ids is None:
+            feeder_ids = self.ticked(session)
+        for feeder_id in feeder_ids:
             try:
                 with session.begin_nested():
                     self._tick_feeder(session, feeder_id, wall_us)
             except Exception:
                 log.exception("feeder %s: wall-clock alarm work failed", feeder_id)
         session.flush()
+
+    @staticmethod
+    def ticked(session: Session) -> list[int]:
+        """The feeders the tick judges (those with rule state), in id order."""
+        return list(session.scalars(select(RuleStateRow.feeder_id)
+                                    .order_by(RuleStateRow.feeder_id)))
 
     def _tick_feeder(self, session: Session, feeder_id: int, wall_us: int) -> None:
         # Take the feeder's state under its lock *before* reading it, as ingest does: a tick

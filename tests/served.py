@@ -97,7 +97,7 @@ def _printed_key(proc: subprocess.Popen[bytes], log_path: Path) -> str:
 
 
 def _wait_ready(base: str) -> None:
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 60  # a loaded machine starting several workers
     while time.monotonic() < deadline:
         try:
             if httpx.get(f"{base}/readyz", timeout=2).status_code == 200:

@@ -282,11 +282,11 @@ def write(results: dict[str, dict[str, Measured]], out: Path, started: dt.dateti
         "Where a small batch's time goes (cProfile of the in-process pipeline on PostgreSQL, "
         "50-reading batches of the demo feeder): about 31 statements, i.e. round trips, per "
         "batch (feeder and drive lookup, COPY and insert, the rule-state lock, the feedstock "
-        "timeline, calibrations, alarm rows, the rule-state update, five rollup levels, the "
+        "timeline, calibrations, alarm rows, the rule-state update, the rollup levels, the "
         "commit), and most of the wall time waiting on them; the readings themselves cost "
-        "little. Fewer statements per batch (the alarm engine's loads in one query, the "
-        "rollups in one round trip) is what would raise the plant figure; a plant's adapters "
-        "can also batch 5 s per feeder instead of 1 s.", "",
+        "little. Fewer statements per batch (the alarm engine's loads in one query) is what "
+        "would raise the plant figure; a plant's adapters can also batch 5 s per feeder "
+        "instead of 1 s.", "",
     ]
     (out / f"{STEM}.md").write_text("\n".join(text))
 

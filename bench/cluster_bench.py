@@ -263,7 +263,12 @@ def write(results: dict[str, dict[str, Measured]], out: Path, started: dt.dateti
         "A second worker adds throughput only where a core is idle: here the cores were "
         "already saturated by the client, PostgreSQL, the other server and other work (the "
         "load average above), so two worker processes shared the same CPU time as one and "
-        "paid for the switching between them. Measure on the plant's own machine, with the "
+        "paid for the switching between them. "
+        "uvicorn's workers share one listening socket, so the kernel spreads connections, "
+        "not requests: a client's keep-alive connection stays with the worker that accepted "
+        "it (6 client connections in a check on this machine split their CPU time 3:1 "
+        "between the two workers), so many concurrent connections spread best. "
+        "Measure on the plant's own machine, with the "
         "client elsewhere, before sizing by worker count; what the figures here do show is "
         "that nothing is lost, doubled or deadlocked with two workers (tests/test_cluster.py) "
         "and what one batch costs.", "",

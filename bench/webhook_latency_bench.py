@@ -82,12 +82,16 @@ def run(transitions: int, root: Path) -> tuple[list[Case], dict[str, str]]:
 
 def row(case: Case) -> list[str]:
     stats = case.result.latency
+    to_send = case.result.to_send
     return [case.engine, case.mode, str(stats.count), str(len(case.result.lost)),
-            f"{stats.p(50):.1f}", f"{stats.p(90):.1f}", f"{stats.p(99):.1f}", f"{stats.max:.1f}"]
+            f"{stats.p(50):.1f}", f"{stats.p(90):.1f}", f"{stats.p(99):.1f}", f"{stats.max:.1f}",
+            f"{to_send.p(50):.1f}", f"{to_send.p(99):.1f}"]
 
 
 HEADER = ["engine", "mode", "transitions", "lost", "p50 [ms]", "p90 [ms]", "p99 [ms]",
-          "max [ms]"]
+          "max [ms]", "to send p50 [ms]", "to send p99 [ms]"]
+"""to send: the POST's response → the dispatcher starts the request (its delivery log): the
+wait for the wake-up or the poll and the claim"""
 
 
 def ratios(cases: list[Case]) -> list[str]:
@@ -123,7 +127,9 @@ def write(cases: list[Case], versions: dict[str, str], out: Path, started: dt.da
         f"Reading committed → webhook request at the receiver, {transitions} transitions per "
         f"case (after {WARMUP} warm-up ones), poll interval {POLL_S:g} s in both modes. "
         "Method: the module docstring of `bench/webhook_latency_bench.py` (the latency run "
-        "of `bench/alarm_bench.py`, with `PLUGWATCH_WEBHOOK_WAKE_ON_COMMIT` true or false).", "",
+        "of `bench/alarm_bench.py`, with `PLUGWATCH_WEBHOOK_WAKE_ON_COMMIT` true or false). "
+        "*to send*: the POST's response → the dispatcher starts the request (its delivery "
+        "log; the server's clock): the wait for the wake-up or the poll, and the claim.", "",
         *table, "", *ratios(cases), "",
         "With the wake-up what is left is the claim transaction, the POST itself and the "
         "delivery log; the poll stays as the fallback (retries that fell due, a dispatcher in "

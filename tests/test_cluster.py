@@ -239,11 +239,12 @@ def test_several_workers_are_refused_on_sqlite(tmp_path: Path) -> None:
 
 
 def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a killed worker stays a zombie until uvicorn reaps it)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
         return False
-    return True
+    return "\nState:\tZ" not in status
 
 
 def test_batches_naming_feeders_in_opposite_orders_never_deadlock(cluster: Served) -> None:

@@ -76,17 +76,20 @@ def new_feeder(server: Served, name: str) -> int:
         return feeder_id
 
 
-def stream(feeder_id: int, start_us: int) -> list[list[dict[str, Any]]]:
+def stream(feeder_id: int, start_us: int, each: bool = False) -> list[list[dict[str, Any]]]:
     """Batches of screw torque in time order, high and low by turns, so the torque rule
-    changes at every batch."""
+    changes at every batch; ``each``: every batch high, then low (whichever batch is judged
+    first, the alarm comes and goes in it)."""
     rated = 2185.0
     limit = DEFAULT_RULES[RULE].limit * rated
     batches = []
     for b in range(BATCHES):
-        value = limit * 1.1 if b % 2 == 0 else limit * 0.5
+        high = [b % 2 == 0] * READINGS_PER_BATCH if not each else \
+            [i < READINGS_PER_BATCH // 2 for i in range(READINGS_PER_BATCH)]
         batches.append([{"feeder_id": feeder_id, "channel": "screw_torque_nm",
                          "time": iso(start_us + (b * READINGS_PER_BATCH + i) * STEP_US),
-                         "value": value + i * 0.01, "source": "http"}
+                         "value": (limit * 1.1 if high[i] else limit * 0.5) + i * 0.01,
+                         "source": "http"}
                         for i in range(READINGS_PER_BATCH)])
     return batches
 
@@ -124,7 +127,7 @@ def started_us() -> int:
 
 def test_clients_posting_one_feeder_at_once_lose_and_double_nothing(cluster: Served) -> None:
     feeder_id = new_feeder(cluster, "shared feeder")
-    batches = stream(feeder_id, started_us())
+    batches = stream(feeder_id, started_us(), each=True)
     clients = 4
     shares = [[*batches[c::clients], batches[c]] for c in range(clients)]  # each re-sends one
     with ThreadPoolExecutor(clients) as pool:
@@ -146,7 +149,7 @@ def test_clients_posting_one_feeder_at_once_lose_and_double_nothing(cluster: Ser
     (messages,), = sql(cluster, "SELECT count(*) FROM outbox WHERE ordering_key = %s",
                        f"{feeder_id}:{RULE}")
     assert messages == len(entries)  # one webhook message per transition, none lost
-    assert len(entries) <= BATCHES  # a batch that came late is stored, never judged
+    assert len(entries) <= 2 * BATCHES  # a batch that came late is stored, never judged
 
 
 def test_feeders_in_time_order_get_the_journal_of_one_worker(cluster: Served,

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol, overload
 
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.orm import Session
@@ -51,6 +51,40 @@ class RawReading(Protocol):
     def value(self) -> float: ...
     @property
     def source(self) -> str: ...
+
+
+class Record(NamedTuple):
+    """A reading from a JSON record (:class:`Records`), seen as a :class:`RawReading`."""
+
+    feeder_id: int
+    time: datetime
+    channel: str
+    value: float
+    source: str
+
+
+class Records(Sequence[Record]):
+    """A batch of validated JSON records (mappings with ``RawReading``'s keys, ``source``
+    optional: ``http``), taken as they are: the pipeline's fast path reads the mappings
+    themselves, so a batch costs no object per reading."""
+
+    def __init__(self, rows: list[Mapping[str, Any]]) -> None:
+        self.rows = rows
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    @overload
+    def __getitem__(self, index: int) -> Record: ...
+    @overload
+    def __getitem__(self, index: slice) -> Sequence[Record]: ...
+
+    def __getitem__(self, index: int | slice) -> Record | Sequence[Record]:
+        if isinstance(index, slice):
+            return Records(self.rows[index])
+        row = self.rows[index]
+        return Record(row["feeder_id"], row["time"], row["channel"], row["value"],
+                      row.get("source", "http"))
 
 
 class Reading(NamedTuple):
@@ -119,7 +153,7 @@ class IngestPipeline:
             raise InvalidInputError([FieldProblem(field, f"at most {self.max_batch} readings "
                                                   f"per batch, got {len(items)}")])
         with self.engine.begin() as conn:
-            drives = self._drives(conn, {item.feeder_id for item in items})
+            drives = self._drives(conn, _feeder_ids(items))
             readings = self._validate(items, drives, field)
             motor, derived = _derive(readings, drives)
             stored, held = self._store(conn, readings)
@@ -140,6 +174,8 @@ class IngestPipeline:
                   field: str) -> list[Reading]:
         latest = now_us() + self.future_tolerance_us
         try:
+            if isinstance(items, Records):
+                return _all_valid_records(items.rows, drives, latest)
             return _all_valid(items, drives, latest)
         except _Invalid:
             return self._diagnose(items, drives, field, latest)
@@ -275,6 +311,35 @@ def _all_valid(items: Sequence[RawReading], drives: dict[int, Drive], latest: in
             if not (channel.low <= value <= channel.high and EARLIEST_US <= ts <= latest):
                 raise _Invalid
             append(Reading(item.feeder_id, channel.code, ts, value, source))
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise _Invalid from None
+    return out
+
+
+def _feeder_ids(items: Sequence[RawReading]) -> set[int]:
+    if isinstance(items, Records):
+        return {row["feeder_id"] for row in items.rows}
+    return {item.feeder_id for item in items}
+
+
+def _all_valid_records(rows: list[Mapping[str, Any]], drives: dict[int, Drive],
+                       latest: int) -> list[Reading]:
+    """:func:`_all_valid` over JSON records (the same checks, read from mappings)."""
+    out: list[Reading] = []
+    append, channels, sources = out.append, BY_NAME, SOURCE_CODE
+    http = SOURCE_CODE["http"]
+    try:
+        for row in rows:
+            feeder_id, channel, moment = row["feeder_id"], channels[row["channel"]], row["time"]
+            source = sources[row["source"]] if "source" in row else http
+            if source == DRIVE_SOURCE or feeder_id not in drives or moment.tzinfo is None:
+                raise _Invalid
+            delta = moment - EPOCH
+            ts = (delta.days * 86_400 + delta.seconds) * 1_000_000 + delta.microseconds
+            value = float(row["value"])
+            if not (channel.low <= value <= channel.high and EARLIEST_US <= ts <= latest):
+                raise _Invalid
+            append(Reading(feeder_id, channel.code, ts, value, source))
     except (KeyError, TypeError, ValueError, AttributeError):
         raise _Invalid from None
     return out

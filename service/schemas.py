@@ -8,10 +8,19 @@ every field name; descriptions carry the unit in brackets.
 from __future__ import annotations
 
 from datetime import UTC, datetime
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, NotRequired
 from urllib.parse import urlsplit
 
-from pydantic import AfterValidator, AwareDatetime, BaseModel, ConfigDict, Field, field_validator
+from pydantic import (
+    AfterValidator,
+    AwareDatetime,
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    field_validator,
+)
+from typing_extensions import TypedDict
 
 from core.drive import Drive
 from core.limits import MAX_BATCH_READINGS, MAX_ID
@@ -170,6 +179,29 @@ class ReadingIn(_Strict):
 class ReadingsBatch(_Strict):
     readings: list[ReadingIn] = Field(min_length=1, max_length=MAX_BATCH_READINGS,
                                       description=f"Up to {MAX_BATCH_READINGS:,} readings")
+
+
+class ReadingRecord(TypedDict):
+    """:class:`ReadingIn` as a plain record: what the ingest fast path validates the raw JSON
+    bytes into (no model instance per reading). It accepts exactly what :class:`ReadingIn`
+    accepts; whatever it refuses is validated again through :class:`ReadingsBatch`, whose
+    errors the service answers (tests/test_api_readings.py)."""
+
+    __pydantic_config__ = ConfigDict(extra="forbid", allow_inf_nan=False)  # type: ignore[misc]
+    feeder_id: Annotated[int, Field(ge=1, le=MAX_ID, strict=True)]
+    time: AwareDatetime
+    channel: str
+    value: Annotated[float, Field(strict=True)]
+    source: NotRequired[str]
+
+
+class ReadingRecords(TypedDict):
+    __pydantic_config__ = ConfigDict(extra="forbid")  # type: ignore[misc]
+    readings: Annotated[list[ReadingRecord], Field(min_length=1, max_length=MAX_BATCH_READINGS)]
+
+
+READINGS_JSON: TypeAdapter[ReadingRecords] = TypeAdapter(ReadingRecords)
+"""Validates a ``POST /v1/readings`` body straight from its bytes"""
 
 
 class ConflictPublic(BaseModel):

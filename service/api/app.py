@@ -24,6 +24,7 @@ from service.api.history_routes import router as history_router
 from service.api.key_routes import router as key_router
 from service.api.middleware import BodyLimit, KeyGate, NulGuard
 from service.api.params import query_checks
+from service.api.readings_body import add_body_schemas
 from service.api.routes import router
 from service.api.webhook_routes import router as webhook_router
 from service.db import SchemaNotAtHeadError, check_schema
@@ -65,6 +66,7 @@ def create_app(runtime: Runtime) -> FastAPI:
     _document_errors(v1, checks_query=True)
     _document_errors(health, checks_query=False)
     routes = v1 + health
+    _document_bodies(app)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
     app.add_middleware(NulGuard)
     app.add_middleware(KeyGate, runtime=runtime, routes=routes)
@@ -107,6 +109,20 @@ def _add_health(app: FastAPI) -> None:
         return Response(render_metrics(state), media_type=CONTENT_TYPE_LATEST)
 
 
+def _document_bodies(app: FastAPI) -> None:
+    """The bodies the routes validate themselves (``POST /v1/readings``) in the document."""
+    generate = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        cached = app.openapi_schema is not None
+        schema = generate()
+        if not cached:
+            add_body_schemas(schema)
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
 def _document_conflicts(alarm_routes: APIRouter) -> None:
     """Every alarm action (a POST) may find the alarm in a state that forbids it: 409."""
     for route in alarm_routes.routes:
@@ -122,10 +138,11 @@ def _document_errors(routes: list[APIRoute], checks_query: bool) -> None:
     for route in routes:
         has_path = "{" in route.path_format
         errors: Responses = {}
-        if checks_query or route.body_field or has_path:
+        has_body = route.body_field is not None or "requestBody" in (route.openapi_extra or {})
+        if checks_query or has_body or has_path:
             errors |= problems(422, "Bad input (an unknown query parameter too): every "
                                "problem, each naming its field")
-        if route.body_field:
+        if has_body:
             errors |= problems(413, "The body is larger than PLUGWATCH_MAX_BODY_BYTES")
             errors |= message(400, "The body could not be decoded (not UTF-8)")
         if has_path:

@@ -5,14 +5,16 @@ from __future__ import annotations
 from datetime import datetime, timedelta
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Query, Request, Response
 from pydantic import AwareDatetime
+from starlette.concurrency import run_in_threadpool
 
 from core.clock import now_us, to_us
 from model.scene_io import SceneIn
 from service.api.deps import AdminScope, IngestScope, ReadScope, SessionDep, State
 from service.api.docs import message
 from service.api.params import PathId, bucket_us, query_time, time_window
+from service.api.readings_body import BODY_SCHEMA, readings_body
 from service.feeders import (
     assign_feedstock,
     assignment_public,
@@ -47,7 +49,6 @@ from service.schemas import (
     ModelResultPublic,
     PredictionHistoryPublic,
     PredictionPublic,
-    ReadingsBatch,
     ReadingsPublic,
 )
 from service.status import feeder_status
@@ -162,14 +163,17 @@ def feeders_feedstock_history(feeder_id: PathId, session: SessionDep) -> list[As
 # ----------------------------------------------------------------------------- readings
 
 
-@router.post("/readings", dependencies=[IngestScope], tags=["readings"])
-def readings_ingest(body: ReadingsBatch, state: State) -> IngestPublic:
+@router.post("/readings", dependencies=[IngestScope], tags=["readings"],
+             openapi_extra=BODY_SCHEMA)
+async def readings_ingest(request: Request, state: State) -> IngestPublic:
     """Store a batch of up to 10,000 readings atomically (one bad reading: nothing stored, every
     bad one named). Stored readings are never changed: a re-send with the same value is a
     duplicate (a harmless retry); with another value it is a conflict, listed with the value
     that stands. A stored value cannot be corrected through the API (the alarms and their
     journal were judged on it): send a corrected measurement under its own time."""
-    return ingest_public(state.pipeline.ingest(body.readings, field="body.readings"))
+    items = readings_body(await request.body(), request.headers.get("content-type"))
+    result = await run_in_threadpool(state.pipeline.ingest, items, "body.readings")
+    return ingest_public(result)
 
 
 def _window(start: datetime | None, end: datetime | None) -> tuple[int, int]:

@@ -17,17 +17,14 @@ from __future__ import annotations
 
 import logging
 import uuid
-from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-import numpy as np
 from sqlalchemy import Connection, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
-from core.channels import BY_CODE
 from core.clock import iso_z, now_us
 from service.alarms import lifecycle, vector
 from service.alarms.band import Limits
@@ -311,47 +308,6 @@ def band_row(feeder_id: int, evaluator: Evaluator, band: Limits, at_us: int, wal
 # ---------------------------------------------------------------------------- the engine
 
 
-MAX_US = 2**62
-"""Later than any reading [µs]"""
-
-
-class FeederBatch:
-    """One feeder's readings of a batch in the order they are evaluated (by time, stable),
-    as tuples for the reference path and as arrays for the vectorised one."""
-
-    def __init__(self, readings: list[Reading]) -> None:
-        _, codes, ts, values, _ = zip(*readings, strict=True)
-        order = np.argsort(np.asarray(ts, dtype=np.int64), kind="stable")
-        if (np.diff(order) == 1).all():
-            self.readings = readings
-        else:
-            self.readings = [readings[k] for k in order.tolist()]
-            codes, ts, values = (tuple(c[k] for k in order.tolist())
-                                 for c in (codes, ts, values))
-        self.ts: list[int] = list(ts)
-        self._codes, self._values = codes, values
-
-    def __len__(self) -> int:
-        return len(self.readings)
-
-    @property
-    def columns(self) -> vector.Columns:
-        return vector.Columns.of(self.ts, self._values, self._codes)
-
-
-def _by_feeder(readings: Sequence[Reading]) -> dict[int, FeederBatch]:
-    """The batch split by feeder, in the order feeders first appear."""
-    if not readings:
-        return {}
-    first = readings[0].feeder_id
-    if all(r.feeder_id == first for r in readings):
-        return {first: FeederBatch(list(readings))}
-    by_feeder: dict[int, list[Reading]] = defaultdict(list)
-    for r in readings:
-        by_feeder[r.feeder_id].append(r)
-    return {f: FeederBatch(batch) for f, batch in by_feeder.items()}
-
-
 class AlarmEngine:
     """Evaluates the rules on every stored batch (an :class:`IngestPipeline` hook).
 
@@ -368,11 +324,11 @@ class AlarmEngine:
 
     def __call__(self, conn: Connection, readings: Sequence[Reading]) -> None:
         session = Session(bind=conn)
-        for feeder_id, batch in _by_feeder(readings).items():
+        for feeder_id, batch in vector.by_feeder(readings).items():
             self._guarded(session, feeder_id, batch)
         session.close()
 
-    def _guarded(self, session: Session, feeder_id: int, batch: FeederBatch) -> None:
+    def _guarded(self, session: Session, feeder_id: int, batch: vector.FeederBatch) -> None:
         try:
             with session.begin_nested():
                 self._feeder_batch(session, feeder_id, batch)
@@ -403,7 +359,8 @@ class AlarmEngine:
         except Exception:
             log.exception("feeder %s: could not raise %s either", feeder_id, NOT_EVALUATED)
 
-    def _feeder_batch(self, session: Session, feeder_id: int, batch: FeederBatch) -> None:
+    def _feeder_batch(self, session: Session, feeder_id: int,
+                      batch: vector.FeederBatch) -> None:
         feeder = session.get(FeederRow, feeder_id)
         if feeder is None:
             return
@@ -413,32 +370,11 @@ class AlarmEngine:
         timeline = contexts(session, feeder, batch.ts[0], batch.ts[-1], self.ruleset)
         calibrations = new_calibrations(session, feeder_id, evaluator.calibration)
         alarms = FeederAlarms.load(session, feeder, self.clock, self.ruleset)
-        cols = batch.columns if self.vectorised else None
-        segment, ctx, i, n = 0, timeline[0][1], 0, len(batch)
-        while i < n:
-            ts = batch.ts[i]
-            while segment + 1 < len(timeline) and ts >= timeline[segment + 1][0]:
-                segment += 1
-                ctx = timeline[segment][1]
-            while calibrations and ts >= calibrations[0].effective_us:
-                evaluator.calibrate(calibration_of(calibrations.pop(0)), ctx)
-            if cols is not None and vector.quiet(evaluator, ctx):
-                bound = min(timeline[segment + 1][0] if segment + 1 < len(timeline) else MAX_US,
-                            calibrations[0].effective_us if calibrations else MAX_US)
-                end = int(np.searchsorted(cols.ts, bound, side="left"))
-                taken = vector.fast_forward(evaluator, ctx, cols, i, end, wall)
-                if taken > i:
-                    i = taken
-                    continue
-            reading = batch.readings[i]
-            channel = BY_CODE[reading.channel].name
-            for outcome in evaluator.step(ctx, channel, ts, reading.value, wall):
-                apply_outcome(alarms, outcome)
-            if evaluator.learned:
-                for item in evaluator.learned:
-                    store_learned(session, feeder, evaluator, item, wall)
-                evaluator.learned.clear()
-            i += 1
+        vector.evaluate_batch(
+            evaluator, timeline, [calibration_of(row) for row in calibrations], batch, wall,
+            lambda outcome: apply_outcome(alarms, outcome),
+            lambda item: store_learned(session, feeder, evaluator, item, wall),
+            vectorised=self.vectorised)
         self._evaluated(alarms, wall)
         save_evaluator(state_row, evaluator, wall)
 

@@ -19,6 +19,8 @@ exactly as Python converts them), the bucket's running sums by sequential accumu
 
 from __future__ import annotations
 
+from collections import defaultdict
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,7 +29,7 @@ import numpy.typing as npt
 
 from core.channels import BY_CODE
 from service.alarms.band import SMOOTH_US, STARTUP_S, Bucket
-from service.alarms.evaluator import Evaluator
+from service.alarms.evaluator import Calibration, Evaluator, Learned
 from service.alarms.rules import (
     DIVE_WINDOW_S,
     LOOSE_BELOW_BAND,
@@ -39,6 +41,7 @@ from service.alarms.rules import (
     SPEED,
     TORQUE,
     FeederContext,
+    Outcome,
     RuleSet,
     blown_plug,
     plug_loose,
@@ -47,6 +50,7 @@ from service.alarms.rules import (
     torque_below_model,
     torque_high,
 )
+from service.ingest import Reading
 
 Floats = npt.NDArray[np.float64]
 Ints = npt.NDArray[np.int64]
@@ -102,6 +106,86 @@ def fast_forward(ev: Evaluator, ctx: FeederContext, cols: Columns, start: int, e
     if taken:
         state.take(taken, wall_us)
     return start + taken
+
+
+MAX_US = 2**62
+"""Later than any reading [µs]"""
+
+
+class FeederBatch:
+    """One feeder's readings of a batch in the order they are evaluated (by time, stable),
+    as tuples for the reference path and as arrays for the vectorised one."""
+
+    def __init__(self, readings: list[Reading]) -> None:
+        _, codes, ts, values, _ = zip(*readings, strict=True)
+        order = np.argsort(np.asarray(ts, dtype=np.int64), kind="stable")
+        if (np.diff(order) == 1).all():
+            self.readings = readings
+        else:
+            self.readings = [readings[k] for k in order.tolist()]
+            codes, ts, values = (tuple(c[k] for k in order.tolist())
+                                 for c in (codes, ts, values))
+        self.ts: list[int] = list(ts)
+        self._codes, self._values = codes, values
+
+    def __len__(self) -> int:
+        return len(self.readings)
+
+    @property
+    def columns(self) -> Columns:
+        return Columns.of(self.ts, self._values, self._codes)
+
+
+def by_feeder(readings: Sequence[Reading]) -> dict[int, FeederBatch]:
+    """The batch split by feeder, in the order feeders first appear."""
+    if not readings:
+        return {}
+    first = readings[0].feeder_id
+    if all(r.feeder_id == first for r in readings):
+        return {first: FeederBatch(list(readings))}
+    by_feeder: dict[int, list[Reading]] = defaultdict(list)
+    for r in readings:
+        by_feeder[r.feeder_id].append(r)
+    return {f: FeederBatch(batch) for f, batch in by_feeder.items()}
+
+
+def evaluate_batch(ev: Evaluator, timeline: Sequence[tuple[int, FeederContext]],
+                   calibrations: list[Calibration], batch: FeederBatch, wall_us: int,
+                   on_outcome: Callable[[Outcome], None], on_learned: Callable[[Learned], None],
+                   *, vectorised: bool = True) -> None:
+    """Step the evaluator through a feeder's batch: each reading with the context of its
+    time (``timeline``: (from [µs], context)) and the calibrations in force by then; every
+    outcome and everything learned handed on in order. ``vectorised``: take the quiet
+    stretches at once (:func:`fast_forward`); False: every reading through
+    :meth:`Evaluator.step`, the reference. Both give the same outcomes and state."""
+    cols = batch.columns if vectorised else None
+    pending = list(calibrations)
+    segment, ctx, i, n = 0, timeline[0][1], 0, len(batch)
+    while i < n:
+        ts = batch.ts[i]
+        while segment + 1 < len(timeline) and ts >= timeline[segment + 1][0]:
+            segment += 1
+            ctx = timeline[segment][1]
+        while pending and ts >= pending[0].effective_us:
+            ev.calibrate(pending.pop(0), ctx)
+        if cols is not None and quiet(ev, ctx):
+            bound = min(timeline[segment + 1][0] if segment + 1 < len(timeline) else MAX_US,
+                        pending[0].effective_us if pending else MAX_US)
+            end = int(np.searchsorted(cols.ts, bound, side="left"))
+            taken = fast_forward(ev, ctx, cols, i, end, wall_us)
+        else:
+            taken = i
+        if taken == i:
+            reading = batch.readings[i]
+            for outcome in ev.step(ctx, BY_CODE[reading.channel].name, ts, reading.value,
+                                   wall_us):
+                on_outcome(outcome)
+            taken += 1
+        if ev.learned:  # by a step, or by a calibration put in force before a stretch
+            for item in ev.learned:
+                on_learned(item)
+            ev.learned.clear()
+        i = taken
 
 
 def _ffill_index(mask: Bools) -> Ints:
@@ -168,14 +252,14 @@ class _Stretch:
 
     def _changes(self, channel: str, mask: Bools) -> Bools:
         positions = np.flatnonzero(mask)
+        out = np.zeros(self.n, dtype=np.bool_)
+        if not len(positions):
+            return out
         values = self.value[positions]
         previous = self.ev.last.get(channel)
-        prior = np.empty(len(values))
-        prior[1:] = values[:-1]
         changed = np.empty(len(values), dtype=np.bool_)
-        changed[1:] = values[1:] != prior[1:]
+        changed[1:] = values[1:] != values[:-1]
         changed[0] = previous is None or previous[1] != values[0]
-        out = np.zeros(self.n, dtype=np.bool_)
         out[positions] = changed
         return out
 
@@ -266,13 +350,13 @@ class _Stretch:
                 out[name] = np.ones(self.n, dtype=np.bool_)
         return out
 
-    def _blown(self, torque: Floats, pressure: Floats, limit: float) -> Floats:
+    def _blown(self, torque: Floats, pressure: Floats, limit: float) -> Bools:
         torque_peak, has_torque = self.window(TORQUE)
         pressure_peak, has_pressure = self.window(PRESSURE)
         with np.errstate(invalid="ignore"):
             dive = (torque_peak > 0) & (torque < (1 - limit) * torque_peak)
             falling = (pressure_peak > 0) & (pressure < (1 - PRESSURE_FALL) * pressure_peak)
-        result: Floats = has_torque & has_pressure & dive & falling
+        result: Bools = has_torque & has_pressure & dive & falling
         return result
 
     def _flat(self, channel: str, limit: float) -> Bools:

@@ -29,7 +29,7 @@ import numpy.typing as npt
 
 from core.channels import BY_CODE
 from service.alarms.band import SMOOTH_US, STARTUP_S, Bucket
-from service.alarms.evaluator import Calibration, Evaluator, Learned
+from service.alarms.evaluator import CALIBRATION_BUCKET_US, Calibration, Evaluator, Learned
 from service.alarms.rules import (
     DIVE_WINDOW_S,
     LOOSE_BELOW_BAND,
@@ -81,11 +81,9 @@ def supported(ruleset: RuleSet) -> bool:
 
 
 def quiet(ev: Evaluator, ctx: FeederContext) -> bool:
-    """Nothing pending, active or suppressed, and no calibration being learned: what a stretch
-    needs to be taken at once."""
+    """Nothing pending, active or suppressed: what a stretch needs to be taken at once."""
     return (not ev.pending_us and not any(ev.active.values())
-            and not any(ev.suppressed.values())
-            and (ev.calibration is not None or not ctx.auto_calibrate_s))
+            and not any(ev.suppressed.values()))
 
 
 def fast_forward(ev: Evaluator, ctx: FeederContext, cols: Columns, start: int, end: int,
@@ -375,11 +373,17 @@ class _Stretch:
         positions = np.flatnonzero(model)
         if not len(positions):
             return self.n
-        bucket = self.ev.band_bucket
         first = int(self.ts[positions[0]])
-        start = bucket.start_us if bucket is not None else first - first % SMOOTH_US
-        closing = positions[self.ts[positions] >= start + SMOOTH_US]
-        return int(closing[0]) if len(closing) else self.n
+        closes = _closing(positions, self.ts, self.ev.band_bucket, first, SMOOTH_US, self.n)
+        if self.learns_calibration:
+            closes = min(closes, _closing(positions, self.ts, self.ev.cal_bucket, first,
+                                          CALIBRATION_BUCKET_US, self.n))
+        return closes
+
+    @property
+    def learns_calibration(self) -> bool:
+        """Readings go to the calibration from the first healthy seconds too."""
+        return self.ev.calibration is None and bool(self.ctx.auto_calibrate_s)
 
     # ----------------------------------------------------------------------- take
 
@@ -439,15 +443,29 @@ class _Stretch:
         positions = np.flatnonzero(torque | pressure)
         if not len(positions):
             return
-        ev = self.ev
+        ev, first = self.ev, int(self.ts[positions[0]])
         if ev.band_bucket is None:
-            first = int(self.ts[positions[0]])
             ev.band_bucket = Bucket(first - first % SMOOTH_US)
-        bucket = ev.band_bucket
-        bucket.torque_sum = _running_sum(bucket.torque_sum, self.value[:m][torque])
-        bucket.torque_n += int(np.count_nonzero(torque))
-        bucket.pressure_sum = _running_sum(bucket.pressure_sum, self.value[:m][pressure])
-        bucket.pressure_n += int(np.count_nonzero(pressure))
+        buckets = [ev.band_bucket]
+        if self.learns_calibration:
+            if ev.cal_bucket is None:
+                ev.cal_bucket = Bucket(first - first % CALIBRATION_BUCKET_US)
+            buckets.append(ev.cal_bucket)
+        torque_values, pressure_values = self.value[:m][torque], self.value[:m][pressure]
+        for bucket in buckets:
+            bucket.torque_sum = _running_sum(bucket.torque_sum, torque_values)
+            bucket.torque_n += len(torque_values)
+            bucket.pressure_sum = _running_sum(bucket.pressure_sum, pressure_values)
+            bucket.pressure_n += len(pressure_values)
+
+
+def _closing(positions: npt.NDArray[np.intp], ts: Ints, bucket: Bucket | None, first: int,
+             width_us: int, none: int) -> int:
+    """The first of ``positions`` whose reading closes ``bucket`` (of ``width_us``; None: the
+    first reading opens one); ``none`` if none does."""
+    start = bucket.start_us if bucket is not None else first - first % width_us
+    closing = positions[ts[positions] >= start + width_us]
+    return int(closing[0]) if len(closing) else none
 
 
 def _running_sum(start: float, values: Floats) -> float:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import json
 import re
 from typing import Any
 
@@ -47,7 +49,14 @@ def drive_of(row: FeederRow) -> Drive:
 
 
 def model_geometry(row: FeederRow) -> Geometry:
-    return GeometryIn.model_validate(row.geometry).to_model()
+    """The feeder's geometry as the model takes it (built once per distinct geometry: the
+    prediction, the status and every alarm batch ask for it)."""
+    return _geometry(json.dumps(row.geometry, sort_keys=True))
+
+
+@functools.lru_cache(maxsize=256)
+def _geometry(document: str) -> Geometry:
+    return GeometryIn.model_validate(json.loads(document)).to_model()
 
 
 def _check_feedstock(values: dict[str, Any]) -> None:

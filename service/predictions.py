@@ -8,6 +8,7 @@ the model, and the same scene is never computed twice in a row.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -24,7 +25,7 @@ from service.feeders import (
     model_feedstock,
     model_geometry,
 )
-from service.readings import bucketed, latest_at
+from service.readings import StoredPoint, bucketed, latest_at
 from service.schemas import (
     FeedstockRef,
     HistoryPoint,
@@ -105,11 +106,14 @@ def unit_for(session: Session, feeder_id: int, at_us: int) -> tuple[ModelResult,
     return unit, feedstock.id, feedstock.name
 
 
-def predict(session: Session, feeder_id: int, at_us: int) -> Prediction:
+def predict(session: Session, feeder_id: int, at_us: int,
+            latest: Mapping[int, StoredPoint] | None = None) -> Prediction:
     """The model for a feeder at ``at_us``: raises :class:`MissingInputError` naming what is
-    missing (a feedstock, or a reactor_pressure_pa reading at or before that time)."""
+    missing (a feedstock, or a reactor_pressure_pa reading at or before that time).
+    ``latest``: the latest reading per channel code at ``at_us``, when the caller has it."""
     unit, feedstock_id, name = unit_for(session, feeder_id, at_us)
-    pressure = latest_at(session.connection(), feeder_id, REACTOR_PRESSURE.code, at_us)
+    pressure = latest.get(REACTOR_PRESSURE.code) if latest is not None else \
+        latest_at(session.connection(), feeder_id, REACTOR_PRESSURE.code, at_us)
     if pressure is None:
         raise MissingInputError(f"feeder {feeder_id} has no reactor_pressure_pa reading at or "
                                 f"before {from_us(at_us).isoformat()}: post one to /v1/readings")

@@ -82,13 +82,16 @@ def latest_at(conn: Connection, feeder_id: int, channel: int, at_us: int) -> Sto
 
 
 def latest_per_channel(conn: Connection, feeder_id: int, at_us: int) -> dict[int, StoredPoint]:
-    """The last reading of every channel at or before ``at_us`` (one index probe each)."""
-    found = {}
-    for code in BY_CODE:
-        point = latest_at(conn, feeder_id, code, at_us)
-        if point is not None:
-            found[code] = point
-    return found
+    """The last reading of every channel at or before ``at_us`` (one index probe each, in one
+    statement)."""
+    rows = conn.execute(LATEST_PER_CHANNEL, {"f": feeder_id, "t": at_us})
+    return {int(r.channel): StoredPoint(r.ts_us, r.value, r.source) for r in rows}
+
+
+LATEST_PER_CHANNEL = text(" UNION ALL ".join(
+    f"SELECT * FROM (SELECT channel, ts_us, value, source FROM readings WHERE feeder_id = :f "
+    f"AND channel = {code} AND ts_us <= :t ORDER BY ts_us DESC LIMIT 1) AS c{code}"
+    for code in BY_CODE))
 
 
 def channel_code(name: str, field: str = "query.channel") -> int:

@@ -35,7 +35,7 @@ def feeder_status(session: Session, feeder_id: int,
     prediction: PredictionPublic | None = None
     reason = None
     try:
-        prediction = predict(session, feeder_id, now).public()
+        prediction = predict(session, feeder_id, now, latest).public()
     except MissingInputError as error:
         reason = str(error)
     band: BandPublic | None = None

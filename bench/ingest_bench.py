@@ -1,25 +1,28 @@
-"""HTTP batch ingest end to end against the raw driver's bulk path, and prediction latency.
+"""HTTP batch ingest with alarms on and off against the raw driver's bulk path, and the latency
+of the cached prediction and of the feeder status.
 
 For each engine (an SQLite file in a temporary directory; a fresh PostgreSQL database) the
-database is migrated, the demo feeder is seeded and a real server is started in a subprocess
-(``python -m cli serve``, i.e. ``plugwatch serve``, one uvicorn worker on 127.0.0.1 at a
-free port). Batches of 5,000 readings, serialised to JSON before timing, are posted with one
-keep-alive ``httpx.Client``; each is validated, stored and committed by the service before it
-answers. Interleaved with them, batch by batch, the same number of rows goes straight into the
-same database's ``readings`` table through the driver's bulk path (``sqlite3`` executemany with
-``ON CONFLICT DO NOTHING``, one transaction per batch; psycopg ``COPY readings ... FROM STDIN``,
-one transaction per batch) for a second feeder, so nothing conflicts and both paths see the same
-table size. The figure is the ratio of the two rates. Last, the prediction endpoint is timed
-with the model cache warm. The readings are the demo feeder in normal operation, so the server's
-ingest hooks (the alarm engine) run but no alarm fires.
+database is migrated, the demo feeder is seeded (and two more feeders) and two real servers are
+started in subprocesses (``python -m cli serve``, i.e. ``plugwatch serve``, one uvicorn worker
+each on 127.0.0.1 at a free port): one as configured (the alarm engine on), one with
+``PLUGWATCH_ALARMS_ENABLED=false``. Batches of 5,000 readings, serialised to JSON before timing,
+are posted with one keep-alive ``httpx.Client`` per server; each is validated, stored and
+committed by the service before it answers. Batch by batch, in turn: one to the server with
+alarms (the demo feeder), one to the server without (a second feeder), and the same number of
+rows straight into the same ``readings`` table through the driver's bulk path (``sqlite3``
+executemany with ``ON CONFLICT DO NOTHING``; psycopg ``COPY readings ... FROM STDIN``; one
+transaction per batch) for a third feeder, so nothing conflicts and the three paths see the
+same table size and the same load. The figures are the ratios of the rates. Last, the
+prediction and the status endpoints are timed on the server with alarms, the model cache warm.
+The readings are the demo feeder in normal operation, so the alarm engine runs but no rule
+fires.
 
 Writes ``ingest_bench.csv`` and ``ingest_bench.md`` to ``--out`` (default ``docs/benchmarks``)
-and prints the table. ``--quick`` posts 4 batches and 100 prediction requests per engine
-(smoke test, under 30 s). ``--no-alarms`` runs the server with ``PLUGWATCH_ALARMS_ENABLED=false``
-(the pipeline without its alarm hook) and writes ``ingest_bench_no_alarms.csv`` / ``.md``::
+and prints the table. ``--quick`` posts 4 batches and 100 requests per endpoint and engine
+(smoke test, under a minute)::
 
-    python bench/ingest_bench.py [--quick] [--no-alarms] [--out DIR]
-    python -m bench.ingest_bench [--quick] [--no-alarms] [--out DIR]
+    python bench/ingest_bench.py [--quick] [--out DIR]
+    python -m bench.ingest_bench [--quick] [--out DIR]
 
 PostgreSQL must answer at ``host=127.0.0.1 port=5432 user=postgres`` (``scripts/
 ensure-postgres.sh``); the benchmark database is dropped afterwards, even on error.
@@ -54,6 +57,7 @@ if str(REPO_ROOT) not in sys.path:  # run as ``python bench/ingest_bench.py``
 
 import fastapi  # noqa: E402
 import httpx  # noqa: E402
+import numpy  # noqa: E402
 import psycopg  # noqa: E402
 import pydantic  # noqa: E402
 import sqlalchemy  # noqa: E402
@@ -73,24 +77,26 @@ from service.tables import FeederRow, ReadingRow  # noqa: E402
 
 DEFAULT_OUT = REPO_ROOT / "docs" / "benchmarks"
 STEM = "ingest_bench"
-NO_ALARMS_STEM = "ingest_bench_no_alarms"
-"""Output names with ``--no-alarms``, so the default configuration's files stay as they are"""
 
 BATCH = 5_000
 """Readings per HTTP request and rows per raw transaction"""
 WARMUP_BATCHES = 2
-BATCHES = 40
+BATCHES = 30
 QUICK_BATCHES = 4
 PREDICTIONS = 1_000
 QUICK_PREDICTIONS = 100
 PREDICTION_WARMUP = 20
 
-TARGET_READINGS_PER_S = 100_000.0
-"""End-to-end ingest target on each engine [readings/s]"""
+TARGET_READINGS_PER_S = {"sqlite": 200_000.0, "postgresql": 150_000.0}
+"""End-to-end ingest target with alarms on, per engine [readings/s] (issue 11)"""
 TARGET_RATIO = 0.30
-"""End-to-end rate as a fraction of the raw driver's rate beside it [-]"""
-TARGET_PREDICTION_P50_MS = 5.0
-"""Prediction endpoint median latency, model cache warm [ms]"""
+"""End-to-end rate with alarms as a fraction of the raw driver's rate beside it [-]"""
+TARGET_ALARMS_RATIO = 0.85
+"""Rate with alarms on over the rate with alarms off [-]"""
+TARGET_P50_MS = 1.0
+"""Cached prediction and status, median latency through HTTP [ms]"""
+TARGET_P99_MS = 3.0
+"""… and 99th percentile [ms]"""
 
 NOMINAL = {"screw_torque_nm": 340.0, "reactor_pressure_pa": 273e3, "screw_speed_rad_s": 5.0,
            "motor_current_a": 60.0, "plug_pressure_pa": 2.36e6}
@@ -104,6 +110,7 @@ START = dt.datetime(2026, 1, 1, tzinfo=dt.UTC)
 STEP_US = 1_000
 """Time step between consecutive readings of a run [µs]"""
 RAW_FEEDER = "bench raw-driver feeder"
+NO_ALARMS_FEEDER = "bench alarms-off feeder"
 PG_ADMIN_DSN = "host=127.0.0.1 port=5432 user=postgres dbname=test"
 PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/{name}"
 SERVER_START_TIMEOUT_S = 60.0
@@ -122,34 +129,24 @@ class Config:
     quick: bool
     out_dir: Path
     batches: int
-    predictions: int
-    alarms: bool
-    """Leave the server's alarm engine (an ingest hook) as configured; False disables it"""
+    requests: int
+    """Timed requests per latency endpoint"""
 
-    @property
-    def stem(self) -> str:
-        return STEM if self.alarms else NO_ALARMS_STEM
 
-    @property
-    def server_env(self) -> dict[str, str]:
-        return {} if self.alarms else {"PLUGWATCH_ALARMS_ENABLED": "false"}
+NO_ALARMS_ENV = {"PLUGWATCH_ALARMS_ENABLED": "false"}
 
 
 def parse_args(argv: Sequence[str] | None) -> Config:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--quick", action="store_true",
-                        help=f"{QUICK_BATCHES} batches and {QUICK_PREDICTIONS} prediction "
-                        "requests per engine (smoke test)")
+                        help=f"{QUICK_BATCHES} batches and {QUICK_PREDICTIONS} requests per "
+                        "endpoint and engine (smoke test)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
                         help="output directory (default: docs/benchmarks)")
-    parser.add_argument("--no-alarms", action="store_true",
-                        help="run the server with PLUGWATCH_ALARMS_ENABLED=false (writes "
-                        f"{NO_ALARMS_STEM}.csv / .md)")
     args = parser.parse_args(argv)
     return Config(quick=args.quick, out_dir=args.out,
                   batches=QUICK_BATCHES if args.quick else BATCHES,
-                  predictions=QUICK_PREDICTIONS if args.quick else PREDICTIONS,
-                  alarms=not args.no_alarms)
+                  requests=QUICK_PREDICTIONS if args.quick else PREDICTIONS)
 
 
 # ---------------------------------------------------------------------------- results
@@ -181,13 +178,23 @@ class EngineResult:
     engine: str
     version: str
     http: Timed
+    """Alarms on"""
+    no_alarms: Timed
     raw: Timed
     prediction: Timed
+    status: Timed
     prediction_bytes: int
+    status_bytes: int
 
     @property
     def ratio(self) -> float:
+        """With alarms, over the raw driver"""
         return self.http.rate / self.raw.rate
+
+    @property
+    def alarms_ratio(self) -> float:
+        """With alarms over without"""
+        return self.http.rate / self.no_alarms.rate
 
 
 def percentile(values: Sequence[float], q: float) -> float:
@@ -269,19 +276,20 @@ def psycopg_dsn(url: str) -> str:
         hide_password=False)
 
 
-def prepare(settings: Settings) -> tuple[str, int, int]:
-    """Migrate, seed the demo feeder and a second one for the raw path: (key, demo, raw id)."""
+def prepare(settings: Settings) -> tuple[str, int, int, int]:
+    """Migrate, seed the demo feeder and two more (alarms off, raw path): (key, their ids)."""
     url = settings.resolved_database_url
     upgrade(url)
     runtime = build_runtime(settings)
     try:
         key = seed_demo(runtime)
         with runtime.sessions() as session:
-            raw = create_feeder(session, FeederCreate(name=RAW_FEEDER, geometry=demo_geometry_in(),
-                                                      drive=DriveIn.of(DEMO_DRIVE)))
+            others = [create_feeder(session, FeederCreate(
+                name=name, geometry=demo_geometry_in(), drive=DriveIn.of(DEMO_DRIVE))).id
+                for name in (NO_ALARMS_FEEDER, RAW_FEEDER)]
             session.commit()
             demo = session.scalars(select(FeederRow.id).where(FeederRow.name == DEMO_FEEDER)).one()
-            return key, demo, raw.id
+            return key, demo, others[0], others[1]
     finally:
         runtime.close()
 
@@ -414,29 +422,24 @@ def write_raw(writer: RawWriter, rows: list[Row]) -> float:
     return time.perf_counter() - start
 
 
-def time_ingest(client: httpx.Client, writer: RawWriter, bodies: list[bytes],
-                rows: list[list[Row]]) -> tuple[Timed, Timed]:
-    """Warm up, then alternate one HTTP batch and one raw batch; the two timings."""
-    http_s, raw_s = [], []
-    for b, (body, batch) in enumerate(zip(bodies, rows, strict=True)):
-        t_http, t_raw = post_batch(client, body), write_raw(writer, batch)
+def time_ingest(alarms: httpx.Client, no_alarms: httpx.Client, writer: RawWriter,
+                on: list[bytes], off: list[bytes], rows: list[list[Row]]
+                ) -> tuple[Timed, Timed, Timed]:
+    """Warm up, then in turn one batch with alarms, one without, one raw; the three timings."""
+    timings: tuple[list[float], list[float], list[float]] = ([], [], [])
+    for b, batch in enumerate(rows):
+        measured = (post_batch(alarms, on[b]), post_batch(no_alarms, off[b]),
+                    write_raw(writer, batch))
         if b >= WARMUP_BATCHES:
-            http_s.append(t_http)
-            raw_s.append(t_raw)
-    measured = (len(bodies) - WARMUP_BATCHES) * BATCH
-    return Timed(measured, http_s), Timed(measured, raw_s)
+            for seconds, t in zip(timings, measured, strict=True):
+                seconds.append(t)
+    count = (len(rows) - WARMUP_BATCHES) * BATCH
+    http, plain, raw = (Timed(count, seconds) for seconds in timings)
+    return http, plain, raw
 
 
-def time_prediction(client: httpx.Client, feeder_id: int, requests: int) -> tuple[Timed, int]:
-    """Post a reactor pressure reading, warm up, then time GET .../prediction; (timing, bytes)."""
-    moment = dt.datetime.now(dt.UTC) - dt.timedelta(seconds=1)
-    body = {"readings": [{"feeder_id": feeder_id, "time": moment.isoformat(),
-                          "channel": "reactor_pressure_pa", "value": 273_000.0,
-                          "source": "http"}]}
-    response = client.post("/v1/readings", json=body)
-    if response.status_code != 200:
-        raise RuntimeError(f"POST /v1/readings: {response.status_code} {response.text[:500]}")
-    path = f"/v1/feeders/{feeder_id}/prediction"
+def time_get(client: httpx.Client, path: str, requests: int) -> tuple[Timed, int]:
+    """Warm up, then time ``requests`` sequential GETs of ``path``; (timing, response bytes)."""
     size = 0
     for _ in range(PREDICTION_WARMUP):
         response = client.get(path)
@@ -453,16 +456,27 @@ def time_prediction(client: httpx.Client, feeder_id: int, requests: int) -> tupl
     return Timed(requests, seconds), size
 
 
+def post_pressure(client: httpx.Client, feeder_id: int) -> None:
+    """A reactor pressure reading a second ago: what the prediction needs."""
+    moment = dt.datetime.now(dt.UTC) - dt.timedelta(seconds=1)
+    body = {"readings": [{"feeder_id": feeder_id, "time": moment.isoformat(),
+                          "channel": "reactor_pressure_pa", "value": 273_000.0,
+                          "source": "http"}]}
+    response = client.post("/v1/readings", json=body)
+    if response.status_code != 200:
+        raise RuntimeError(f"POST /v1/readings: {response.status_code} {response.text[:500]}")
+
+
 # -------------------------------------------------------------------------------- engines
 
 
 def run_engine(engine: str, url: str, data_dir: Path, cfg: Config) -> EngineResult:
     data_dir.mkdir(parents=True, exist_ok=True)
     settings = Settings(database_url=url, data_dir=data_dir)
-    key, feeder_id, raw_feeder_id = prepare(settings)
+    key, feeder_id, plain_id, raw_id = prepare(settings)
     batches = WARMUP_BATCHES + cfg.batches
-    bodies = http_bodies(feeder_id, batches)
-    rows = raw_batches(raw_feeder_id, batches)
+    on, off = http_bodies(feeder_id, batches), http_bodies(plain_id, batches)
+    rows = raw_batches(raw_id, batches)
     writer: RawWriter
     if engine == "sqlite":
         database = sqlalchemy.make_url(url).database
@@ -474,18 +488,26 @@ def run_engine(engine: str, url: str, data_dir: Path, cfg: Config) -> EngineResu
         version = f"PostgreSQL {info // 10_000}.{info % 10_000}"
     headers = {"Authorization": f"Bearer {key}", "Content-Type": "application/json"}
     try:
-        with server(settings, data_dir / f"server-{engine}.log", cfg.server_env) as base, \
-                httpx.Client(base_url=base, headers=headers, timeout=120.0) as client:
-            http, raw = time_ingest(client, writer, bodies, rows)
-            prediction, size = time_prediction(client, feeder_id, cfg.predictions)
+        with server(settings, data_dir / f"server-{engine}.log", {}) as base, \
+                server(settings, data_dir / f"server-{engine}-no-alarms.log",
+                       NO_ALARMS_ENV) as plain_base, \
+                httpx.Client(base_url=base, headers=headers, timeout=120.0) as client, \
+                httpx.Client(base_url=plain_base, headers=headers, timeout=120.0) as plain:
+            http, no_alarms, raw = time_ingest(client, plain, writer, on, off, rows)
+            post_pressure(client, feeder_id)
+            prediction, size = time_get(client, f"/v1/feeders/{feeder_id}/prediction",
+                                        cfg.requests)
+            status, status_size = time_get(client, f"/v1/feeders/{feeder_id}/status",
+                                           cfg.requests)
     finally:
         writer.close()
     expected = batches * BATCH
-    stored = (count_readings(url, feeder_id), count_readings(url, raw_feeder_id))
-    if stored != (expected + 1, expected):
+    stored = tuple(count_readings(url, f) for f in (feeder_id, plain_id, raw_id))
+    if stored != (expected + 1, expected, expected):
         raise RuntimeError(f"{engine}: stored {stored} readings, expected "
-                           f"({expected + 1}, {expected})")
-    return EngineResult(engine, version, http, raw, prediction, size)
+                           f"({expected + 1}, {expected}, {expected})")
+    return EngineResult(engine, version, http, no_alarms, raw, prediction, status, size,
+                        status_size)
 
 
 def run(cfg: Config) -> list[EngineResult]:
@@ -493,9 +515,9 @@ def run(cfg: Config) -> list[EngineResult]:
     with tempfile.TemporaryDirectory(prefix="plugwatch-ingest-bench-") as tmp:
         data_dir = Path(tmp) / "sqlite"
         url = f"sqlite:///{data_dir / 'plugwatch.db'}"
-        print(f"sqlite: {cfg.batches} × {BATCH} readings ...", flush=True)
+        print(f"sqlite: {cfg.batches} × {BATCH} readings × 3 paths ...", flush=True)
         results.append(run_engine("sqlite", url, data_dir, cfg))
-        print(f"postgresql: {cfg.batches} × {BATCH} readings ...", flush=True)
+        print(f"postgresql: {cfg.batches} × {BATCH} readings × 3 paths ...", flush=True)
         with postgres_database() as pg_url:
             results.append(run_engine("postgresql", pg_url, Path(tmp) / "pg", cfg))
     return results
@@ -510,19 +532,27 @@ def http_stack() -> str:
     return f"uvicorn {uvicorn.__version__} ({loop} event loop, {http} HTTP parser)"
 
 
+def rows_of(r: EngineResult) -> list[tuple[str, str, Timed, str]]:
+    """(measurement, label, timing, ratio) of one engine's results, in table order."""
+    return [
+        ("http_ingest_alarms", "HTTP `POST /v1/readings`, alarms on", r.http,
+         f"{r.ratio:.3f} of raw, {r.alarms_ratio:.3f} of alarms off"),
+        ("http_ingest_no_alarms", "HTTP `POST /v1/readings`, alarms off", r.no_alarms,
+         f"{r.no_alarms.rate / r.raw.rate:.3f} of raw"),
+        ("raw_bulk", raw_label(r.engine), r.raw, ""),
+        ("prediction", "`GET /v1/feeders/{id}/prediction`", r.prediction, ""),
+        ("status", "`GET /v1/feeders/{id}/status`", r.status, ""),
+    ]
+
+
 def print_table(results: list[EngineResult]) -> None:
-    print(f"\n{'engine':<11} {'path':<34} {'readings':>9} {'s':>7} {'per s':>10} "
-          f"{'p50 ms':>8} {'p99 ms':>8} {'ratio':>6}")
+    print(f"\n{'engine':<11} {'path':<40} {'count':>9} {'s':>7} {'per s':>10} "
+          f"{'p50 ms':>8} {'p99 ms':>8}  ratio")
     for r in results:
-        for label, timed, ratio in (("HTTP POST /v1/readings (e2e)", r.http, f"{r.ratio:.2f}"),
-                                    (raw_label(r.engine), r.raw, "")):
-            print(f"{r.engine:<11} {label:<34} {timed.count:>9,} {timed.total_s:>7.2f} "
-                  f"{timed.rate:>10,.0f} {timed.percentile_ms(50):>8.2f} "
-                  f"{timed.percentile_ms(99):>8.2f} {ratio:>6}")
-        p = r.prediction
-        print(f"{r.engine:<11} {'GET /v1/feeders/{id}/prediction':<34} {p.count:>9,} "
-              f"{p.total_s:>7.2f} {p.rate:>10,.0f} {p.percentile_ms(50):>8.2f} "
-              f"{p.percentile_ms(99):>8.2f} {'':>6}")
+        for _, label, timed, ratio in rows_of(r):
+            print(f"{r.engine:<11} {label.replace('`', ''):<40} {timed.count:>9,} "
+                  f"{timed.total_s:>7.2f} {timed.rate:>10,.0f} {timed.percentile_ms(50):>8.2f} "
+                  f"{timed.percentile_ms(99):>8.2f}  {ratio}")
 
 
 def raw_label(engine: str) -> str:
@@ -530,7 +560,7 @@ def raw_label(engine: str) -> str:
 
 
 CSV_FIELDS = ("engine", "measurement", "count", "batches", "batch_size", "seconds",
-              "rate_per_s", "p50_ms", "p99_ms", "ratio_to_raw")
+              "rate_per_s", "p50_ms", "p99_ms", "ratio_to_raw", "ratio_to_no_alarms")
 
 
 def write_csv(results: list[EngineResult], path: Path) -> None:
@@ -538,114 +568,116 @@ def write_csv(results: list[EngineResult], path: Path) -> None:
         out = csv.writer(handle)
         out.writerow(CSV_FIELDS)
         for r in results:
-            for name, timed, batches, size, ratio in (
-                    ("http_ingest", r.http, len(r.http.seconds), BATCH, f"{r.ratio:.4f}"),
-                    ("raw_bulk", r.raw, len(r.raw.seconds), BATCH, ""),
-                    ("prediction", r.prediction, "", "", "")):
-                out.writerow([r.engine, name, timed.count, batches, size, f"{timed.total_s:.4f}",
-                              f"{timed.rate:.1f}", f"{timed.percentile_ms(50):.3f}",
-                              f"{timed.percentile_ms(99):.3f}", ratio])
-
-
-def hooks(cfg: Config) -> str:
-    """The server's ingest hooks as configured for this run."""
-    if not cfg.alarms:
-        return "none (alarm engine disabled with `PLUGWATCH_ALARMS_ENABLED=false`)"
-    enabled = getattr(Settings(), "alarms_enabled", None)
-    if enabled is None:
-        return "none (this service version has no alarm engine)"
-    return ("the alarm engine (`alarms_enabled` on, the default), evaluating every reading in "
-            "the batch's transaction; the readings are normal operation, so no rule fires"
-            if enabled else "none (`alarms_enabled` off in the environment)")
+            for name, _, timed, _ in rows_of(r):
+                ingest = name != "prediction" and name != "status"
+                out.writerow([
+                    r.engine, name, timed.count, len(timed.seconds) if ingest else "",
+                    BATCH if ingest else "", f"{timed.total_s:.4f}", f"{timed.rate:.1f}",
+                    f"{timed.percentile_ms(50):.3f}", f"{timed.percentile_ms(99):.3f}",
+                    f"{timed.rate / r.raw.rate:.4f}" if ingest else "",
+                    f"{r.alarms_ratio:.4f}" if name == "http_ingest_alarms" else ""])
 
 
 def verdict(met: bool) -> str:
     return "**met**" if met else "**NOT met**"
 
 
+def load_line() -> str:
+    """The machine's load when the run ended (it is shared)."""
+    try:
+        one, five, _ = os.getloadavg()
+    except OSError:
+        return "load average unknown"
+    return f"load average {one:.1f} (1 min), {five:.1f} (5 min) at the end of the run"
+
+
 def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetime,
                    path: Path) -> None:
-    command = ("python bench/ingest_bench.py" + (" --quick" if cfg.quick else "")
-               + ("" if cfg.alarms else " --no-alarms"))
+    command = "python bench/ingest_bench.py" + (" --quick" if cfg.quick else "")
     lines = [
-        "# Ingest benchmark: HTTP batch ingest against the raw driver, prediction latency",
+        "# Ingest benchmark: HTTP batch ingest with alarms on and off against the raw driver; "
+        "prediction and status latency",
         "",
         "Generated by `bench/ingest_bench.py`; every figure is from one run on the machine "
         "below, and every ratio compares figures measured in that same run.",
         "",
         f"- Date: {started:%Y-%m-%d %H:%M} UTC; run: `{command}`",
         f"- Machine: {platform.platform()}, {platform.machine()}, os.cpu_count() = "
-        f"{os.cpu_count()} (client, server and database share these CPUs)",
+        f"{os.cpu_count()}, shared: the client, both servers and the database run on these "
+        f"CPUs, beside other work ({load_line()}). Absolute rates move with that load; the "
+        "ratios, measured batch by batch in turn, much less.",
         f"- Python {platform.python_version()}, SQLAlchemy {sqlalchemy.__version__}, psycopg "
         f"{psycopg.__version__}, FastAPI {fastapi.__version__}, pydantic {pydantic.__version__}, "
-        f"httpx {httpx.__version__}, {http_stack()}",
+        f"httpx {httpx.__version__}, numpy {numpy.__version__}, {http_stack()}",
         "- Databases: " + ", ".join(f"{r.engine}: {r.version}" for r in results),
         "",
         "## How it was measured",
         "",
-        "- Server: a subprocess `python -m cli serve --host 127.0.0.1 --port <free>` "
+        "- Servers: two subprocesses `python -m cli serve --host 127.0.0.1 --port <free>` "
         "(what `plugwatch serve` runs: `create_app(settings)` under `uvicorn.run`, one worker, "
         "log level info with the access log to a file), configured through "
-        "`PLUGWATCH_DATABASE_URL` / `PLUGWATCH_DATA_DIR`. SQLite: a file in a temporary "
-        "directory (WAL, synchronous=NORMAL, as `service.db.make_engine` sets); PostgreSQL: a "
-        "fresh database on 127.0.0.1:5432, dropped afterwards. Both migrated with "
-        "`service.db.upgrade`, seeded with `seed_demo` (its admin key authenticates every "
-        f"request). Ingest hooks: {hooks(cfg)}.",
-        f"- End to end: {cfg.batches} batches of {BATCH:,} readings "
+        "`PLUGWATCH_DATABASE_URL` / `PLUGWATCH_DATA_DIR`: one as configured (the alarm engine "
+        "on, the default: every reading evaluated in the batch's transaction, quiet stretches "
+        "over arrays), one with `PLUGWATCH_ALARMS_ENABLED=false`. Both keep the rollups hook. "
+        "SQLite: a file in a temporary directory (WAL, synchronous=NORMAL, as "
+        "`service.db.make_engine` sets); PostgreSQL: a fresh database on 127.0.0.1:5432, "
+        "dropped afterwards. Migrated with `service.db.upgrade`, seeded with `seed_demo` (its "
+        "admin key authenticates every request).",
+        f"- Ingest: {cfg.batches} batches of {BATCH:,} readings per path "
         f"({cfg.batches * BATCH:,} readings) after {WARMUP_BATCHES} warm-up batches, each a "
-        "`POST /v1/readings` through one keep-alive `httpx.Client`; bodies are JSON "
+        "`POST /v1/readings` through one keep-alive `httpx.Client` per server; bodies are JSON "
         "serialised before timing; a batch's time runs from sending the request to reading "
-        "the response, which the service sends after validating, storing and committing the "
-        f"batch (every response checked: {BATCH:,} stored, 0 duplicates). Readings cycle "
-        f"through {', '.join(CHANNELS)}, 1 ms apart from {START:%Y-%m-%d} (each channel every "
-        f"{len(CHANNELS)} ms), none repeated; values are the demo feeder in normal operation "
-        f"(nominal ± {JITTER:.1%}: {', '.join(f'{k} {v:g}' for k, v in NOMINAL.items())}).",
-        "- Raw driver, beside it in the same run: the same rows for a second feeder (so "
-        "nothing conflicts) written into the same `readings` table — SQLite: `sqlite3` "
-        "`executemany(INSERT ... ON CONFLICT DO NOTHING)` in one transaction per batch, with the "
-        "service's pragmas; PostgreSQL: psycopg `COPY readings (...) FROM STDIN` (text format, "
-        "`write_row`) in one transaction per batch. Raw batches alternate with HTTP batches, so "
-        "both paths see the same table size; rows are built before timing.",
-        f"- Prediction: one `reactor_pressure_pa` reading posted, {PREDICTION_WARMUP} warm-up "
-        f"requests (fills the model cache), then {cfg.predictions:,} sequential "
-        "`GET /v1/feeders/{id}/prediction` timed on the same client.",
+        "the response, which the service sends after validating, storing, evaluating and "
+        f"committing the batch (every response checked: {BATCH:,} stored, 0 duplicates). "
+        f"Readings cycle through {', '.join(CHANNELS)}, 1 ms apart from {START:%Y-%m-%d} (each "
+        f"channel every {len(CHANNELS)} ms), none repeated; values are the demo feeder in "
+        f"normal operation (nominal ± {JITTER:.1%}: "
+        f"{', '.join(f'{k} {v:g}' for k, v in NOMINAL.items())}), so no rule fires; the demo "
+        "feeder calibrates itself from its first healthy seconds meanwhile.",
+        "- Raw driver, beside it in the same run: the same rows for a third feeder written "
+        "into the same `readings` table — SQLite: `sqlite3` `executemany(INSERT ... ON "
+        "CONFLICT DO NOTHING)` in one transaction per batch, with the service's pragmas; "
+        "PostgreSQL: psycopg `COPY readings (...) FROM STDIN` (text format, `write_row`) in "
+        "one transaction per batch; rows are built before timing. The three paths take turns "
+        "batch by batch (alarms on, alarms off, raw), so they see the same table size and load.",
+        f"- Latency: one `reactor_pressure_pa` reading posted, then per endpoint "
+        f"{PREDICTION_WARMUP} warm-up requests (fills the model cache) and {cfg.requests:,} "
+        "sequential `GET`s timed on the same keep-alive client, server with alarms.",
         "- Rates are readings (or requests) over the sum of the timed batches (or requests); "
-        "p50 / p99 interpolate between order statistics (with "
-        f"{cfg.batches} batches p99 is close to the slowest batch).",
+        "p50 / p99 interpolate between order statistics.",
         "",
         "## Results",
         "",
         "| engine | path | readings / requests | time [s] | per second | p50 [ms] | p99 [ms] | "
-        "end-to-end / raw |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "ratio |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for r in results:
-        for label, timed, ratio in (("HTTP `POST /v1/readings`, end to end", r.http,
-                                     f"{r.ratio:.3f}"),
-                                    (raw_label(r.engine), r.raw, ""),
-                                    ("`GET /v1/feeders/{id}/prediction`", r.prediction, "")):
+        for _, label, timed, ratio in rows_of(r):
             lines.append(f"| {r.engine} | {label} | {timed.count:,} | {timed.total_s:.2f} | "
                          f"{timed.rate:,.0f} | {timed.percentile_ms(50):.2f} | "
                          f"{timed.percentile_ms(99):.2f} | {ratio} |")
-    lines += ["", "Prediction response size: " + ", ".join(
-        f"{r.engine} {r.prediction_bytes:,} B" for r in results) + ".", "", "## Targets", ""]
+    lines += ["", "Response sizes: " + ", ".join(
+        f"{r.engine} prediction {r.prediction_bytes:,} B, status {r.status_bytes:,} B"
+        for r in results) + ".", "", "## Targets (issue 11)", ""]
     for r in results:
-        rate, p50 = r.http.rate, r.prediction.percentile_ms(50)
+        target = TARGET_READINGS_PER_S[r.engine]
+        rate = r.http.rate
         lines += [
-            f"- {r.engine}, ≥ {TARGET_READINGS_PER_S:,.0f} readings/s end to end in batches of "
-            f"{BATCH:,}: {verdict(rate >= TARGET_READINGS_PER_S)} — {rate:,.0f} readings/s, "
-            f"{rate / TARGET_READINGS_PER_S:.2f}× the target.",
-            f"- {r.engine}, end to end ≥ {TARGET_RATIO:.0%} of the raw driver beside it: "
-            f"{verdict(r.ratio >= TARGET_RATIO)} — {r.ratio:.1%} of {r.raw.rate:,.0f} rows/s "
-            f"({r.ratio / TARGET_RATIO:.2f}× the target ratio).",
-            f"- {r.engine}, prediction p50 < {TARGET_PREDICTION_P50_MS:g} ms with the cache "
-            f"warm: {verdict(p50 < TARGET_PREDICTION_P50_MS)} — p50 {p50:.2f} ms "
-            f"({p50 / TARGET_PREDICTION_P50_MS:.2f}× the budget), p99 "
-            f"{r.prediction.percentile_ms(99):.2f} ms.",
+            f"- {r.engine}, alarms on, ≥ {target:,.0f} readings/s end to end in batches of "
+            f"{BATCH:,}: {verdict(rate >= target)} — {rate:,.0f} readings/s "
+            f"({rate / target:.2f}× the target) on this loaded machine.",
+            f"- {r.engine}, alarms on, ≥ {TARGET_RATIO:.0%} of the raw driver beside it: "
+            f"{verdict(r.ratio >= TARGET_RATIO)} — {r.ratio:.1%} of {r.raw.rate:,.0f} rows/s.",
+            f"- {r.engine}, alarms on / alarms off ≥ {TARGET_ALARMS_RATIO:g}: "
+            f"{verdict(r.alarms_ratio >= TARGET_ALARMS_RATIO)} — {r.alarms_ratio:.3f}.",
         ]
-    if cfg.alarms:
-        lines += ["", f"`--no-alarms` measures the same with the alarm hook disabled "
-                  f"(`{NO_ALARMS_STEM}.md`), which separates its cost from the pipeline's."]
+        for name, timed in (("prediction", r.prediction), ("status", r.status)):
+            p50, p99 = timed.percentile_ms(50), timed.percentile_ms(99)
+            lines.append(
+                f"- {r.engine}, {name} p50 ≤ {TARGET_P50_MS:g} ms and p99 ≤ {TARGET_P99_MS:g} "
+                f"ms: {verdict(p50 <= TARGET_P50_MS and p99 <= TARGET_P99_MS)} — p50 "
+                f"{p50:.2f} ms, p99 {p99:.2f} ms.")
     if cfg.quick:
         lines += ["", "*Quick run (smoke test): too few batches for stable figures.*"]
     path.write_text("\n".join(lines) + "\n")
@@ -658,9 +690,9 @@ def main(argv: list[str] | None = None) -> int:
     results = run(cfg)
     cfg.out_dir.mkdir(parents=True, exist_ok=True)
     print_table(results)
-    write_csv(results, cfg.out_dir / f"{cfg.stem}.csv")
-    write_markdown(results, cfg, started, cfg.out_dir / f"{cfg.stem}.md")
-    print(f"\nwrote {cfg.stem}.csv, {cfg.stem}.md to {cfg.out_dir} in "
+    write_csv(results, cfg.out_dir / f"{STEM}.csv")
+    write_markdown(results, cfg, started, cfg.out_dir / f"{STEM}.md")
+    print(f"\nwrote {STEM}.csv, {STEM}.md to {cfg.out_dir} in "
           f"{time.perf_counter() - clock:.0f} s")
     return 0
 

@@ -22,6 +22,8 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cache
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -138,9 +140,9 @@ def by_feeder(readings: Sequence[Reading]) -> dict[int, FeederBatch]:
     """The batch split by feeder, in the order feeders first appear."""
     if not readings:
         return {}
-    first = readings[0].feeder_id
-    if all(r.feeder_id == first for r in readings):
-        return {first: FeederBatch(list(readings))}
+    feeders = set(map(itemgetter(0), readings))
+    if len(feeders) == 1:
+        return {feeders.pop(): FeederBatch(list(readings))}
     by_feeder: dict[int, list[Reading]] = defaultdict(list)
     for r in readings:
         by_feeder[r.feeder_id].append(r)
@@ -186,6 +188,16 @@ def evaluate_batch(ev: Evaluator, timeline: Sequence[tuple[int, FeederContext]],
         i = taken
 
 
+@cache
+def _judged_codes(rule: str) -> Bools:
+    """Indexed by channel code: whether a reading of that channel judges ``rule``."""
+    out = np.zeros(max(BY_CODE) + 1, dtype=np.bool_)
+    for code, channel in BY_CODE.items():
+        plan = RULESET.plans.get(channel.name, RULESET.plan_clock)
+        out[code] = any(step.rule == rule for step in plan)
+    return out
+
+
 def _ffill_index(mask: Bools) -> Ints:
     """For each position, the last position at or before it where ``mask`` holds (−1: none)."""
     index = np.where(mask, np.arange(len(mask), dtype=np.int64), -1)
@@ -222,6 +234,7 @@ class _Stretch:
         """channel → its live readings"""
         running = np.maximum.accumulate(np.where(live, ts, ev.clock_us))
         self.clock: Ints = np.maximum(running, ev.clock_us)
+        self._flat_since: dict[str, tuple[Ints, Bools]] = {}
 
     # ---------------------------------------------------------------- latest values
 
@@ -238,6 +251,12 @@ class _Stretch:
     def flat_since(self, channel: str) -> tuple[Ints, Bools]:
         """Since when the channel's value has not changed, after each reading, and where that
         is known."""
+        found = self._flat_since.get(channel)
+        if found is None:
+            found = self._flat_since[channel] = self._compute_flat_since(channel)
+        return found
+
+    def _compute_flat_since(self, channel: str) -> tuple[Ints, Bools]:
         before = self.ev.flat_since.get(channel)
         mask = self.of.get(channel)
         if mask is None:
@@ -294,10 +313,8 @@ class _Stretch:
         return int(hits[0]) if len(hits) else self.n
 
     def _judged(self, rule: str) -> Bools:
-        channels = [c for c, name in self.names.items()
-                    if any(step.rule == rule
-                           for step in RULESET.plans.get(name, RULESET.plan_clock))]
-        return np.isin(self.code, channels)
+        judged: Bools = _judged_codes(rule)[self.code]
+        return judged
 
     def _verdicts(self) -> dict[str, Bools]:
         ctx, ev, rules = self.ctx, self.ev, self.ctx.rules
@@ -349,6 +366,8 @@ class _Stretch:
         return out
 
     def _blown(self, torque: Floats, pressure: Floats, limit: float) -> Bools:
+        if self._no_dive(torque, limit):
+            return np.zeros(self.n, dtype=np.bool_)
         torque_peak, has_torque = self.window(TORQUE)
         pressure_peak, has_pressure = self.window(PRESSURE)
         with np.errstate(invalid="ignore"):
@@ -356,6 +375,20 @@ class _Stretch:
             falling = (pressure_peak > 0) & (pressure < (1 - PRESSURE_FALL) * pressure_peak)
         result: Bools = has_torque & has_pressure & dive & falling
         return result
+
+    def _no_dive(self, torque: Floats, limit: float) -> bool:
+        """No reading can see a torque dive: none lies below (1 − limit) × the largest torque
+        any window could hold (a bound on every window's peak; multiplying by the same
+        non-negative factor keeps the order), so the windows need not be computed."""
+        if not 1 - limit >= 0.0:
+            return False
+        prior = self.ev.windows.get(TORQUE) or []
+        mask = self.of.get(TORQUE)
+        largest = max([v for _, v in prior[:1]]
+                      + ([float(self.value[mask].max())] if mask is not None and mask.any()
+                         else []), default=np.nan)
+        with np.errstate(invalid="ignore"):
+            return not bool(np.any(torque < (1 - limit) * largest))
 
     def _flat(self, channel: str, limit: float) -> Bools:
         since, known = self.flat_since(channel)

@@ -117,23 +117,20 @@ class FeederBatch:
     as tuples for the reference path and as arrays for the vectorised one."""
 
     def __init__(self, readings: list[Reading]) -> None:
-        _, codes, ts, values, _ = zip(*readings, strict=True)
-        order = np.argsort(np.asarray(ts, dtype=np.int64), kind="stable")
-        if (np.diff(order) == 1).all():
-            self.readings = readings
-        else:
-            self.readings = [readings[k] for k in order.tolist()]
-            codes, ts, values = (tuple(c[k] for k in order.tolist())
-                                 for c in (codes, ts, values))
-        self.ts: list[int] = list(ts)
-        self._codes, self._values = codes, values
+        n = len(readings)
+        ts = np.fromiter(map(itemgetter(2), readings), dtype=np.int64, count=n)
+        values = np.fromiter(map(itemgetter(3), readings), dtype=np.float64, count=n)
+        codes = np.fromiter(map(itemgetter(1), readings), dtype=np.int16, count=n)
+        if n > 1 and bool((ts[1:] < ts[:-1]).any()):
+            order = np.argsort(ts, kind="stable")
+            readings = [readings[k] for k in order.tolist()]
+            ts, values, codes = ts[order], values[order], codes[order]
+        self.readings = readings
+        self.ts: list[int] = ts.tolist()
+        self.columns = Columns(ts, values, codes)
 
     def __len__(self) -> int:
         return len(self.readings)
-
-    @property
-    def columns(self) -> Columns:
-        return Columns.of(self.ts, self._values, self._codes)
 
 
 def by_feeder(readings: Sequence[Reading]) -> dict[int, FeederBatch]:

@@ -14,13 +14,17 @@ import json
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import datetime, timedelta
+from itertools import repeat
+from operator import floordiv, itemgetter, methodcaller, sub
 from typing import Any, NamedTuple, Protocol, overload
 
+import numpy as np
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.orm import Session
 
 from core.channels import (
+    BY_CODE,
     BY_NAME,
     CLIENT_SOURCES,
     DRIVE_SOURCE,
@@ -324,25 +328,37 @@ def _feeder_ids(items: Sequence[RawReading]) -> set[int]:
 
 def _all_valid_records(rows: list[Mapping[str, Any]], drives: dict[int, Drive],
                        latest: int) -> list[Reading]:
-    """:func:`_all_valid` over JSON records (the same checks, read from mappings)."""
-    out: list[Reading] = []
-    append, channels, sources = out.append, BY_NAME, SOURCE_CODE
-    http = SOURCE_CODE["http"]
+    """:func:`_all_valid` over JSON records, column by column (the same checks; every step a
+    builtin mapped over the batch, no Python code per reading)."""
     try:
-        for row in rows:
-            feeder_id, channel, moment = row["feeder_id"], channels[row["channel"]], row["time"]
-            source = sources[row["source"]] if "source" in row else http
-            if source == DRIVE_SOURCE or feeder_id not in drives or moment.tzinfo is None:
-                raise _Invalid
-            delta = moment - EPOCH
-            ts = (delta.days * 86_400 + delta.seconds) * 1_000_000 + delta.microseconds
-            value = float(row["value"])
-            if not (channel.low <= value <= channel.high and EARLIEST_US <= ts <= latest):
-                raise _Invalid
-            append(Reading(feeder_id, channel.code, ts, value, source))
+        feeder_ids = list(map(_FEEDER_ID, rows))
+        codes = list(map(_CODE.__getitem__, map(_CHANNEL, rows)))
+        sources = list(map(SOURCE_CODE.__getitem__, map(_SOURCE, rows)))
+        times = list(map(floordiv, map(sub, map(_TIME, rows), repeat(EPOCH)), repeat(_ONE_US)))
+        values = list(map(float, map(_VALUE, rows)))
     except (KeyError, TypeError, ValueError, AttributeError):
         raise _Invalid from None
-    return out
+    if not rows:
+        return []
+    if DRIVE_SOURCE in sources or not drives.keys() >= set(feeder_ids) \
+            or min(times) < EARLIEST_US or max(times) > latest:
+        raise _Invalid
+    code, value = np.array(codes, dtype=np.intp), np.array(values, dtype=np.float64)
+    if not bool(((_LOW[code] <= value) & (value <= _HIGH[code])).all()):
+        raise _Invalid
+    return list(map(tuple.__new__, repeat(Reading),
+                    zip(feeder_ids, codes, times, values, sources, strict=True)))
+
+
+_FEEDER_ID, _CHANNEL, _TIME, _VALUE = (itemgetter(k) for k in ("feeder_id", "channel", "time",
+                                                               "value"))
+_SOURCE = methodcaller("get", "source", "http")
+_CODE = {name: channel.code for name, channel in BY_NAME.items()}
+_ONE_US = timedelta(microseconds=1)
+_LOW = np.full(max(BY_CODE) + 1, np.nan)
+_HIGH = np.full(max(BY_CODE) + 1, np.nan)
+for _channel in BY_NAME.values():
+    _LOW[_channel.code], _HIGH[_channel.code] = _channel.low, _channel.high
 
 
 def _store_postgres(raw: Any, rows: list[Reading]) -> tuple[int, Held]:

@@ -8,8 +8,8 @@ bearer scheme's role), check it again and hand the route the key that acted.
 # no `from __future__ import annotations`: each scope's dependency is a closure whose
 # annotation FastAPI must see as an object, not as a string to look up in the module
 
-from collections.abc import Callable, Iterator
-from typing import Annotated
+from collections.abc import AsyncIterator, Callable, Coroutine
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Request, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -22,12 +22,18 @@ BEARER = HTTPBearer(auto_error=False, scheme_name="apiKey",
                     description="An API key: `Authorization: Bearer pw_...` (docs/security.md)")
 
 
-def app_runtime(request: Request) -> Runtime:
+# The dependencies are coroutines: FastAPI runs a plain function dependency in the thread
+# pool, a hop per dependency per request (most of a cached prediction's latency); these do no
+# I/O but the session's close, a rollback that returns its connection to the pool.
+
+
+async def app_runtime(request: Request) -> Runtime:
     runtime: Runtime = request.app.state.plugwatch
     return runtime
 
 
-def db_session(runtime: Annotated[Runtime, Depends(app_runtime)]) -> Iterator[Session]:
+async def db_session(runtime: Annotated[Runtime, Depends(app_runtime)]
+                     ) -> AsyncIterator[Session]:
     with runtime.sessions() as session:
         yield session
 
@@ -36,13 +42,13 @@ State = Annotated[Runtime, Depends(app_runtime)]
 SessionDep = Annotated[Session, Depends(db_session)]
 
 
-def require(scope: str) -> Callable[..., str]:
+def require(scope: str) -> Callable[..., Coroutine[Any, Any, str]]:
     """A dependency admitting only keys granting ``scope`` (the gate answered 401 already for
     no key; 403 if it lacks the scope); its value names the key, for the journal."""
 
     bearer = Annotated[HTTPAuthorizationCredentials | None, Security(BEARER, scopes=[scope])]
 
-    def check(request: Request, _credentials: bearer) -> str:
+    async def check(request: Request, _credentials: bearer) -> str:
         key: ApiKey | None = getattr(request.state, "api_key", None)
         if key is None:
             raise HTTPException(401, NO_KEY, headers={"WWW-Authenticate": "Bearer"})

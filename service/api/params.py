@@ -33,7 +33,7 @@ class _QueryShape:
 _SHAPES: dict[int, _QueryShape] = {}
 
 
-def query_checks(request: Request) -> None:
+async def query_checks(request: Request) -> None:
     """Refuse query parameters the route does not take (a misspelt ``strat=`` would otherwise
     be ignored and the answer silently be for another window), and times given as bare
     numbers (which would otherwise be taken for seconds since 1970)."""

@@ -277,6 +277,26 @@ def assign_feedstock(session: Session, feeder_id: int, feedstock_id: int, start_
     return row
 
 
+def feeder_at(session: Session, feeder_id: int, ts_us: int) -> tuple[
+        FeederRow, FeedstockAssignmentRow | None, FeedstockRow | None]:
+    """The feeder, the feedstock assignment holding at ``ts_us`` and its feedstock, in one
+    query (:func:`get_feeder` and :func:`assignment_at` in one round trip)."""
+    holding = (select(FeedstockAssignmentRow.id)
+               .where(FeedstockAssignmentRow.feeder_id == FeederRow.id,
+                      FeedstockAssignmentRow.start_us <= ts_us)
+               .order_by(FeedstockAssignmentRow.start_us.desc(),
+                         FeedstockAssignmentRow.id.desc())
+               .limit(1).correlate(FeederRow).scalar_subquery())
+    found = session.execute(
+        select(FeederRow, FeedstockAssignmentRow, FeedstockRow)
+        .outerjoin(FeedstockAssignmentRow, FeedstockAssignmentRow.id == holding)
+        .outerjoin(FeedstockRow, FeedstockRow.id == FeedstockAssignmentRow.feedstock_id)
+        .where(FeederRow.id == feeder_id)).first()
+    if found is None:
+        raise NotFoundError("feeder", feeder_id)
+    return found[0], found[1], found[2]
+
+
 def assignment_at(session: Session, feeder_id: int, ts_us: int) -> FeedstockAssignmentRow | None:
     """The feedstock assignment holding at ``ts_us`` (the latest that started at or before)."""
     return session.scalars(

@@ -19,7 +19,7 @@ from core.clock import from_us
 from model import Feedstock, Geometry, ModelResult, Scene, evaluate
 from service.errors import MissingInputError
 from service.feeders import (
-    assignment_at,
+    feeder_at,
     get_feeder,
     get_feedstock,
     model_feedstock,
@@ -95,13 +95,13 @@ class Prediction:
 
 def unit_for(session: Session, feeder_id: int, at_us: int) -> tuple[ModelResult, int, str]:
     """The per-pascal model result for the feeder's feedstock at ``at_us``."""
-    feeder = get_feeder(session, feeder_id)
-    assignment = assignment_at(session, feeder_id, at_us)
+    feeder, assignment, feedstock = feeder_at(session, feeder_id, at_us)
     if assignment is None:
         raise MissingInputError(f"feeder {feeder_id} has no feedstock at "
                                 f"{from_us(at_us).isoformat()}: assign one with POST "
                                 f"/v1/feeders/{feeder_id}/feedstock")
-    feedstock = get_feedstock(session, assignment.feedstock_id)
+    if feedstock is None:
+        feedstock = get_feedstock(session, assignment.feedstock_id)
     unit = unit_result(model_geometry(feeder), model_feedstock(feedstock), feeder.trailing_flight)
     return unit, feedstock.id, feedstock.name
 

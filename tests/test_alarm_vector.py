@@ -46,8 +46,9 @@ CHANNEL_WEIGHTS = ("screw_torque_nm",) * 4 + ("reactor_pressure_pa",) * 4 + (
 
 
 def context(rules: dict[str, Any], feedstock_since_us: int | None = None,
-            torque_per_pa: float = TORQUE_PER_PA, auto: float | None = None) -> FeederContext:
-    return FeederContext(2185.0, 6.0, 5.0e6, torque_per_pa, 9.0, RULESET.configs(
+            torque_per_pa: float | None = TORQUE_PER_PA, auto: float | None = None,
+            max_plug_pa: float | None = 5.0e6, peak_ratio: float | None = 9.0) -> FeederContext:
+    return FeederContext(2185.0, 6.0, max_plug_pa, torque_per_pa, peak_ratio, RULESET.configs(
         {"rules": rules}), feedstock_since_us=feedstock_since_us, auto_calibrate_s=auto,
         ruleset=RULESET)
 
@@ -95,7 +96,9 @@ def streams(draw: st.DrawFn) -> dict[str, Any]:
         batches.append(rows)
     return {"rules": rules, "batches": batches, "seed": rng.random(),
             "calibrated": draw(st.booleans()), "auto": draw(st.sampled_from([None, 20.0])),
-            "split": draw(st.booleans()), "stale_s": draw(st.sampled_from([None, 1.0, 40.0]))}
+            "split": draw(st.booleans()), "stale_s": draw(st.sampled_from([None, 1.0, 40.0])),
+            "model": draw(st.sampled_from([{}, {"max_plug_pa": None}, {"peak_ratio": None},
+                                           {"torque_per_pa": None}]))}
 
 
 def run(case: dict[str, Any], vectorised: bool) -> tuple[list[Any], dict[str, Any],
@@ -105,7 +108,7 @@ def run(case: dict[str, Any], vectorised: bool) -> tuple[list[Any], dict[str, An
     ev = Evaluator()
     if case["calibrated"]:
         ev.calibration = Calibration(K, 0.02, 10, 0)
-    ctx = context(case["rules"], auto=case["auto"])
+    ctx = context(case["rules"], auto=case["auto"], **case.get("model", {}))
     out: list[Any] = []
     wall = 100 * S
     for rows in case["batches"]:
@@ -114,7 +117,8 @@ def run(case: dict[str, Any], vectorised: bool) -> tuple[list[Any], dict[str, An
         calibrations: list[Calibration] = []
         if case["split"] and len(ordered) > 2:
             middle = ordered[len(ordered) // 2].ts_us
-            timeline.append((middle, replace(ctx, torque_per_pa=TORQUE_PER_PA * 1.2,
+            timeline.append((middle, replace(ctx, torque_per_pa=None if ctx.torque_per_pa is None
+                                             else TORQUE_PER_PA * 1.2,
                                              feedstock_since_us=middle)))
             calibrations.append(Calibration(K * 1.2, 0.03, 8, middle + 1))
         batch = by_feeder(rows)[1]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import json
 import re
 from typing import Any
 
@@ -47,7 +49,14 @@ def drive_of(row: FeederRow) -> Drive:
 
 
 def model_geometry(row: FeederRow) -> Geometry:
-    return GeometryIn.model_validate(row.geometry).to_model()
+    """The feeder's geometry as the model takes it (built once per distinct geometry: the
+    prediction, the status and every alarm batch ask for it)."""
+    return _geometry(json.dumps(row.geometry, sort_keys=True))
+
+
+@functools.lru_cache(maxsize=256)
+def _geometry(document: str) -> Geometry:
+    return GeometryIn.model_validate(json.loads(document)).to_model()
 
 
 def _check_feedstock(values: dict[str, Any]) -> None:
@@ -266,6 +275,26 @@ def assign_feedstock(session: Session, feeder_id: int, feedstock_id: int, start_
     session.add(row)
     session.flush()
     return row
+
+
+def feeder_at(session: Session, feeder_id: int, ts_us: int) -> tuple[
+        FeederRow, FeedstockAssignmentRow | None, FeedstockRow | None]:
+    """The feeder, the feedstock assignment holding at ``ts_us`` and its feedstock, in one
+    query (:func:`get_feeder` and :func:`assignment_at` in one round trip)."""
+    holding = (select(FeedstockAssignmentRow.id)
+               .where(FeedstockAssignmentRow.feeder_id == FeederRow.id,
+                      FeedstockAssignmentRow.start_us <= ts_us)
+               .order_by(FeedstockAssignmentRow.start_us.desc(),
+                         FeedstockAssignmentRow.id.desc())
+               .limit(1).correlate(FeederRow).scalar_subquery())
+    found = session.execute(
+        select(FeederRow, FeedstockAssignmentRow, FeedstockRow)
+        .outerjoin(FeedstockAssignmentRow, FeedstockAssignmentRow.id == holding)
+        .outerjoin(FeedstockRow, FeedstockRow.id == FeedstockAssignmentRow.feedstock_id)
+        .where(FeederRow.id == feeder_id)).first()
+    if found is None:
+        raise NotFoundError("feeder", feeder_id)
+    return found[0], found[1], found[2]
 
 
 def assignment_at(session: Session, feeder_id: int, ts_us: int) -> FeedstockAssignmentRow | None:

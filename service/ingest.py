@@ -13,15 +13,19 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from datetime import datetime
-from typing import Any, NamedTuple, Protocol
+from datetime import datetime, timedelta
+from itertools import repeat
+from operator import floordiv, itemgetter, methodcaller, sub
+from typing import Any, NamedTuple, Protocol, overload
 
+import numpy as np
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.orm import Session
 
 from core.channels import (
+    BY_CODE,
     BY_NAME,
     CLIENT_SOURCES,
     DRIVE_SOURCE,
@@ -54,6 +58,40 @@ class RawReading(Protocol):
     def value(self) -> float: ...
     @property
     def source(self) -> str: ...
+
+
+class Record(NamedTuple):
+    """A reading from a JSON record (:class:`Records`), seen as a :class:`RawReading`."""
+
+    feeder_id: int
+    time: datetime
+    channel: str
+    value: float
+    source: str
+
+
+class Records(Sequence[Record]):
+    """A batch of validated JSON records (mappings with ``RawReading``'s keys, ``source``
+    optional: ``http``), taken as they are: the pipeline's fast path reads the mappings
+    themselves, so a batch costs no object per reading."""
+
+    def __init__(self, rows: list[Mapping[str, Any]]) -> None:
+        self.rows = rows
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    @overload
+    def __getitem__(self, index: int) -> Record: ...
+    @overload
+    def __getitem__(self, index: slice) -> Sequence[Record]: ...
+
+    def __getitem__(self, index: int | slice) -> Record | Sequence[Record]:
+        if isinstance(index, slice):
+            return Records(self.rows[index])
+        row = self.rows[index]
+        return Record(row["feeder_id"], row["time"], row["channel"], row["value"],
+                      row.get("source", "http"))
 
 
 class Reading(NamedTuple):
@@ -125,7 +163,7 @@ class IngestPipeline:
             raise InvalidInputError([FieldProblem(field, f"at most {self.max_batch} readings "
                                                   f"per batch, got {len(items)}")])
         with self.engine.begin() as conn:
-            drives = self._drives(conn, {item.feeder_id for item in items})
+            drives = self._drives(conn, _feeder_ids(items))
             readings = self._validate(items, drives, field)
             motor, derived = _derive(readings, drives)
             stored, held = self._store(conn, readings)
@@ -152,6 +190,8 @@ class IngestPipeline:
                   field: str) -> list[Reading]:
         latest = now_us() + self.future_tolerance_us
         try:
+            if isinstance(items, Records):
+                return _all_valid_records(items.rows, drives, latest)
             return _all_valid(items, drives, latest)
         except _Invalid:
             return self._diagnose(items, drives, field, latest)
@@ -290,6 +330,47 @@ def _all_valid(items: Sequence[RawReading], drives: dict[int, Drive], latest: in
     except (KeyError, TypeError, ValueError, AttributeError):
         raise _Invalid from None
     return out
+
+
+def _feeder_ids(items: Sequence[RawReading]) -> set[int]:
+    if isinstance(items, Records):
+        return {row["feeder_id"] for row in items.rows}
+    return {item.feeder_id for item in items}
+
+
+def _all_valid_records(rows: list[Mapping[str, Any]], drives: dict[int, Drive],
+                       latest: int) -> list[Reading]:
+    """:func:`_all_valid` over JSON records, column by column (the same checks; every step a
+    builtin mapped over the batch, no Python code per reading)."""
+    try:
+        feeder_ids = list(map(_FEEDER_ID, rows))
+        codes = list(map(_CODE.__getitem__, map(_CHANNEL, rows)))
+        sources = list(map(SOURCE_CODE.__getitem__, map(_SOURCE, rows)))
+        times = list(map(floordiv, map(sub, map(_TIME, rows), repeat(EPOCH)), repeat(_ONE_US)))
+        values = list(map(float, map(_VALUE, rows)))
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise _Invalid from None
+    if not rows:
+        return []
+    if DRIVE_SOURCE in sources or not drives.keys() >= set(feeder_ids) \
+            or min(times) < EARLIEST_US or max(times) > latest:
+        raise _Invalid
+    code, value = np.array(codes, dtype=np.intp), np.array(values, dtype=np.float64)
+    if not bool(((_LOW[code] <= value) & (value <= _HIGH[code])).all()):
+        raise _Invalid
+    return list(map(tuple.__new__, repeat(Reading),
+                    zip(feeder_ids, codes, times, values, sources, strict=True)))
+
+
+_FEEDER_ID, _CHANNEL, _TIME, _VALUE = (itemgetter(k) for k in ("feeder_id", "channel", "time",
+                                                               "value"))
+_SOURCE = methodcaller("get", "source", "http")
+_CODE = {name: channel.code for name, channel in BY_NAME.items()}
+_ONE_US = timedelta(microseconds=1)
+_LOW = np.full(max(BY_CODE) + 1, np.nan)
+_HIGH = np.full(max(BY_CODE) + 1, np.nan)
+for _channel in BY_NAME.values():
+    _LOW[_channel.code], _HIGH[_channel.code] = _channel.low, _channel.high
 
 
 def _store_postgres(raw: Any, rows: list[Reading]) -> tuple[int, Held]:

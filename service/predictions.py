@@ -8,6 +8,7 @@ the model, and the same scene is never computed twice in a row.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -18,13 +19,13 @@ from core.clock import from_us
 from model import Feedstock, Geometry, ModelResult, Scene, evaluate
 from service.errors import MissingInputError
 from service.feeders import (
-    assignment_at,
+    feeder_at,
     get_feeder,
     get_feedstock,
     model_feedstock,
     model_geometry,
 )
-from service.readings import bucketed, latest_at
+from service.readings import StoredPoint, bucketed, latest_at
 from service.schemas import (
     FeedstockRef,
     HistoryPoint,
@@ -94,22 +95,25 @@ class Prediction:
 
 def unit_for(session: Session, feeder_id: int, at_us: int) -> tuple[ModelResult, int, str]:
     """The per-pascal model result for the feeder's feedstock at ``at_us``."""
-    feeder = get_feeder(session, feeder_id)
-    assignment = assignment_at(session, feeder_id, at_us)
+    feeder, assignment, feedstock = feeder_at(session, feeder_id, at_us)
     if assignment is None:
         raise MissingInputError(f"feeder {feeder_id} has no feedstock at "
                                 f"{from_us(at_us).isoformat()}: assign one with POST "
                                 f"/v1/feeders/{feeder_id}/feedstock")
-    feedstock = get_feedstock(session, assignment.feedstock_id)
+    if feedstock is None:
+        feedstock = get_feedstock(session, assignment.feedstock_id)
     unit = unit_result(model_geometry(feeder), model_feedstock(feedstock), feeder.trailing_flight)
     return unit, feedstock.id, feedstock.name
 
 
-def predict(session: Session, feeder_id: int, at_us: int) -> Prediction:
+def predict(session: Session, feeder_id: int, at_us: int,
+            latest: Mapping[int, StoredPoint] | None = None) -> Prediction:
     """The model for a feeder at ``at_us``: raises :class:`MissingInputError` naming what is
-    missing (a feedstock, or a reactor_pressure_pa reading at or before that time)."""
+    missing (a feedstock, or a reactor_pressure_pa reading at or before that time).
+    ``latest``: the latest reading per channel code at ``at_us``, when the caller has it."""
     unit, feedstock_id, name = unit_for(session, feeder_id, at_us)
-    pressure = latest_at(session.connection(), feeder_id, REACTOR_PRESSURE.code, at_us)
+    pressure = latest.get(REACTOR_PRESSURE.code) if latest is not None else \
+        latest_at(session.connection(), feeder_id, REACTOR_PRESSURE.code, at_us)
     if pressure is None:
         raise MissingInputError(f"feeder {feeder_id} has no reactor_pressure_pa reading at or "
                                 f"before {from_us(at_us).isoformat()}: post one to /v1/readings")

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import uuid
-from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -26,9 +25,8 @@ from sqlalchemy import Connection, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
-from core.channels import BY_CODE
 from core.clock import iso_z, now_us
-from service.alarms import lifecycle
+from service.alarms import lifecycle, vector
 from service.alarms.band import Limits
 from service.alarms.evaluator import Calibration, Evaluator, Learned, RuleError
 from service.alarms.rules import (
@@ -320,23 +318,23 @@ class AlarmEngine:
     ``clock`` is the wall clock (µs), ``ruleset`` the rules (default :data:`RULESET`); a test
     or a replay harness may pass its own."""
 
-    def __init__(self, clock: Clock = now_us, ruleset: RuleSet = RULESET) -> None:
+    def __init__(self, clock: Clock = now_us, ruleset: RuleSet = RULESET, *,
+                 vectorised: bool = True) -> None:
         self.clock = clock
         self.ruleset = ruleset
+        self.vectorised = vectorised and vector.supported(ruleset)
+        """Take a batch's quiet stretches over arrays (:mod:`service.alarms.vector`); False:
+        every reading through :meth:`Evaluator.step` (the reference)"""
 
     def __call__(self, conn: Connection, readings: Sequence[Reading]) -> None:
-        by_feeder: dict[int, list[Reading]] = defaultdict(list)
-        for r in readings:
-            by_feeder[r.feeder_id].append(r)
         session = Session(bind=conn)
         # feeders in id order, as the tick and the rollup hook take them: two batches naming
         # the same feeders in other orders must not deadlock on their rule-state locks
-        for feeder_id, batch in sorted(by_feeder.items()):
-            batch.sort(key=lambda r: r.ts_us)
+        for feeder_id, batch in sorted(vector.by_feeder(readings).items(), key=lambda fb: fb[0]):
             self._guarded(session, feeder_id, batch)
         session.close()
 
-    def _guarded(self, session: Session, feeder_id: int, batch: list[Reading]) -> None:
+    def _guarded(self, session: Session, feeder_id: int, batch: vector.FeederBatch) -> None:
         try:
             with session.begin_nested():
                 self._feeder_batch(session, feeder_id, batch)
@@ -367,31 +365,22 @@ class AlarmEngine:
         except Exception:
             log.exception("feeder %s: could not raise %s either", feeder_id, NOT_EVALUATED)
 
-    def _feeder_batch(self, session: Session, feeder_id: int, batch: list[Reading]) -> None:
+    def _feeder_batch(self, session: Session, feeder_id: int,
+                      batch: vector.FeederBatch) -> None:
         feeder = session.get(FeederRow, feeder_id)
         if feeder is None:
             return
         wall = self.clock()
         state_row = locked_state(session, feeder_id, wall)
         evaluator = load_evaluator(state_row)
-        timeline = contexts(session, feeder, batch[0].ts_us, batch[-1].ts_us, self.ruleset)
+        timeline = contexts(session, feeder, batch.ts[0], batch.ts[-1], self.ruleset)
         calibrations = new_calibrations(session, feeder_id, evaluator.calibration)
         alarms = FeederAlarms.load(session, feeder, self.clock, self.ruleset)
-        segment, ctx = 0, timeline[0][1]
-        for reading in batch:
-            ts = reading.ts_us
-            while segment + 1 < len(timeline) and ts >= timeline[segment + 1][0]:
-                segment += 1
-                ctx = timeline[segment][1]
-            while calibrations and ts >= calibrations[0].effective_us:
-                evaluator.calibrate(calibration_of(calibrations.pop(0)), ctx)
-            channel = BY_CODE[reading.channel].name
-            for outcome in evaluator.step(ctx, channel, ts, reading.value, wall):
-                apply_outcome(alarms, outcome)
-            if evaluator.learned:
-                for item in evaluator.learned:
-                    store_learned(session, feeder, evaluator, item, wall)
-                evaluator.learned.clear()
+        vector.evaluate_batch(
+            evaluator, timeline, [calibration_of(row) for row in calibrations], batch, wall,
+            lambda outcome: apply_outcome(alarms, outcome),
+            lambda item: store_learned(session, feeder, evaluator, item, wall),
+            vectorised=self.vectorised)
         self._evaluated(alarms, wall)
         save_evaluator(state_row, evaluator, wall)
 

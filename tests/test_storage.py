@@ -25,7 +25,7 @@ from service.settings import Settings
 TABLES = {"feedstocks", "feeders", "feedstock_assignments", "readings", "api_keys",
           "calibrations", "alarms", "alarm_journal", "rule_state", "webhook_subscriptions",
           "outbox", "delivery_attempts", "readings_1s", "readings_10s", "readings_1m",
-          "readings_10m", "readings_1h", "history_horizons"}
+          "readings_10m", "readings_1h", "history_horizons", "web_sessions"}
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])

@@ -260,10 +260,10 @@ def write(results: dict[str, dict[str, Measured]], out: Path, started: dt.dateti
         f"Load average (1 min) of the machine: {load_average[0]:.1f} at the start, "
         f"{load_average[1]:.1f} at the end, on {os.cpu_count()} cores.", "",
         *table, "", *lines(results), "",
-        "A second worker adds throughput only where a core is idle: here the cores were "
-        "already saturated by the client, PostgreSQL, the other server and other work (the "
-        "load average above), so two worker processes shared the same CPU time as one and "
-        "paid for the switching between them. "
+        "A second worker adds throughput only where a core is idle: on these two cores the "
+        "client, PostgreSQL and the other server take most of the CPU time (the load "
+        "average above), so what two workers gain here is a floor, not what a plant's "
+        "server with the clients elsewhere would see. "
         "uvicorn's workers share one listening socket, so the kernel spreads connections, "
         "not requests: a client's keep-alive connection stays with the worker that accepted "
         "it (6 client connections in a check on this machine split their CPU time 3:1 "

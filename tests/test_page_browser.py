@@ -178,7 +178,7 @@ def test_a_committed_reading_reaches_the_feeder_page_live(page: Page, plant: Pla
         }).observe(document.getElementById("facts"), {childList: true, subtree: true}); }""")
     post(plant.site, [{"feeder_id": plant.feeder_ids[5], "time": iso(time.time()),
                        "channel": "screw_torque_nm", "value": 123.4}])
-    page.wait_for_function("window.__seen.some((t) => t.startsWith('123.4'))")
+    page.wait_for_function("() => window.__seen.some((t) => t.startsWith('123.4'))")
 
 
 def accent_pixels(page: Page, selector: str) -> int:

@@ -49,7 +49,6 @@ import sys
 import tempfile
 import threading
 import time
-import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +61,7 @@ import psycopg  # noqa: E402
 import sqlalchemy  # noqa: E402
 from sqlalchemy import Engine, select, text  # noqa: E402
 
+from bench.ingest_bench import PG_ADMIN_DSN, postgres_database  # noqa: E402
 from core.clock import from_us, now_us  # noqa: E402
 from core.reading import Reading  # noqa: E402
 from service.alarms.engine import AlarmEngine  # noqa: E402
@@ -81,8 +81,6 @@ from service.tables import FeederRow  # noqa: E402
 
 DEFAULT_OUT = REPO_ROOT / "docs" / "benchmarks"
 STEM = "history_bench"
-PG_ADMIN_DSN = "host=127.0.0.1 port=5432 user=postgres dbname=test"
-PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/{name}"
 S = 1_000_000
 STEP_US = 100_000
 """10 Hz [µs]"""
@@ -128,17 +126,12 @@ def parse_args(argv: list[str] | None) -> Config:
 
 @contextlib.contextmanager
 def database(engine_name: str, tmp: Path) -> Iterator[str]:
+    """A SQLite file in ``tmp``, or a fresh PostgreSQL database dropped afterwards."""
     if engine_name == "sqlite":
         yield f"sqlite:///{tmp / 'history.db'}"
         return
-    name = f"plugwatch_hbench_{uuid.uuid4().hex[:10]}"
-    with psycopg.connect(PG_ADMIN_DSN, autocommit=True) as admin:
-        admin.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield PG_URL.format(name=name)
-    finally:
-        with psycopg.connect(PG_ADMIN_DSN, autocommit=True) as admin:
-            admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    with postgres_database() as url:
+        yield url
 
 
 def prepare(url: str, data_dir: Path) -> tuple[int, int, int]:

@@ -43,7 +43,6 @@ import sys
 import tempfile
 import threading
 import time
-import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +55,7 @@ import psycopg  # noqa: E402
 import sqlalchemy  # noqa: E402
 from sqlalchemy import select  # noqa: E402
 
+from bench.ingest_bench import postgres_database  # noqa: E402
 from core.channels import BY_NAME  # noqa: E402
 from core.clock import from_us, now_us  # noqa: E402
 from core.reading import Reading  # noqa: E402
@@ -74,8 +74,6 @@ from service.status import feeder_status  # noqa: E402
 from service.tables import FeederRow  # noqa: E402
 from service.trend import trend  # noqa: E402
 
-PG_ADMIN_DSN = "host=127.0.0.1 port=5432 user=postgres dbname=test"
-PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/{name}"
 STEM = "page_bench"
 S = 1_000_000
 CHANNELS = {"screw_torque_nm": 340.0, "reactor_pressure_pa": 2.73e5,
@@ -117,17 +115,12 @@ def parse(argv: list[str] | None) -> Config:
 
 @contextlib.contextmanager
 def database(engine_name: str, tmp: Path) -> Iterator[str]:
+    """A SQLite file in ``tmp``, or a fresh PostgreSQL database dropped afterwards."""
     if engine_name == "sqlite":
         yield f"sqlite:///{tmp / 'page.db'}"
         return
-    name = f"plugwatch_pbench_{uuid.uuid4().hex[:10]}"
-    with psycopg.connect(PG_ADMIN_DSN, autocommit=True) as admin:
-        admin.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield PG_URL.format(name=name)
-    finally:
-        with psycopg.connect(PG_ADMIN_DSN, autocommit=True) as admin:
-            admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    with postgres_database() as url:
+        yield url
 
 
 def value(channel: str, i: int) -> float:

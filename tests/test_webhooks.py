@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import os
 import random
@@ -700,22 +701,29 @@ def settle(engine: Engine, count: int) -> None:
     time.sleep(1.0)
 
 
-def test_a_commit_wakes_the_dispatcher_long_before_its_poll(engine: Engine) -> None:
+@contextlib.contextmanager
+def woken_dispatcher(engine: Engine) -> Iterator[tuple[Receiver, threading.Thread]]:
+    """A receiver subscribed to everything and a dispatcher on its 30 s poll running in a
+    thread until the block ends (then stopped and joined)."""
     stop = threading.Event()
     with Receiver() as receiver, Dispatcher(engine, SLOW_POLL) as dispatcher:
         subscribe(engine, receiver.url)
         thread = running(dispatcher, stop)
         try:
-            for n in range(1, 4):
-                settle(engine, n - 1)
-                started_s = time.monotonic()
-                publish(engine, event(transition=["activated", "acknowledged", "cleared"][n - 1]))
-                assert receiver.wait_for(at_least(n), ARRIVAL_S), \
-                    f"message {n} waited for the poll"
-                assert receiver.requests[-1].at_s - started_s < SLOW_POLL.poll_interval_s
+            yield receiver, thread
         finally:
             stop.set()
             thread.join(10)
+
+
+def test_a_commit_wakes_the_dispatcher_long_before_its_poll(engine: Engine) -> None:
+    with woken_dispatcher(engine) as (receiver, thread):
+        for n in range(1, 4):
+            settle(engine, n - 1)
+            started_s = time.monotonic()
+            publish(engine, event(transition=["activated", "acknowledged", "cleared"][n - 1]))
+            assert receiver.wait_for(at_least(n), ARRIVAL_S), f"message {n} waited for the poll"
+            assert receiver.requests[-1].at_s - started_s < SLOW_POLL.poll_interval_s
     assert [r.json()["transition"] for r in receiver.requests] == \
         ["activated", "acknowledged", "cleared"]
     assert not thread.is_alive()
@@ -723,36 +731,22 @@ def test_a_commit_wakes_the_dispatcher_long_before_its_poll(engine: Engine) -> N
 
 def test_an_alarm_acknowledged_through_the_session_wakes_it_too(engine: Engine) -> None:
     """Messages queued by an ORM session's commit (operator actions) wake it the same way."""
-    stop = threading.Event()
-    with Receiver() as receiver, Dispatcher(engine, SLOW_POLL) as dispatcher:
-        subscribe(engine, receiver.url)
-        thread = running(dispatcher, stop)
-        try:
-            settle(engine, 0)
-            with session_factory(engine)() as session:
-                enqueue(session.connection(), event(transition="acknowledged"))
-                session.commit()
-            assert receiver.wait_for(lambda rs: len(rs) == 1, ARRIVAL_S)
-        finally:
-            stop.set()
-            thread.join(10)
+    with woken_dispatcher(engine) as (receiver, _):
+        settle(engine, 0)
+        with session_factory(engine)() as session:
+            enqueue(session.connection(), event(transition="acknowledged"))
+            session.commit()
+        assert receiver.wait_for(lambda rs: len(rs) == 1, ARRIVAL_S)
 
 
 def test_a_rolled_back_transaction_wakes_nobody_and_loses_nothing(engine: Engine) -> None:
-    stop = threading.Event()
-    with Receiver() as receiver, Dispatcher(engine, SLOW_POLL) as dispatcher:
-        subscribe(engine, receiver.url)
-        thread = running(dispatcher, stop)
-        try:
-            settle(engine, 0)
-            with pytest.raises(RuntimeError), engine.begin() as conn:
-                enqueue(conn, event())
-                raise RuntimeError("the transition failed")
-            publish(engine, event(transition="cleared"))
-            assert receiver.wait_for(lambda rs: len(rs) == 1, ARRIVAL_S)
-        finally:
-            stop.set()
-            thread.join(10)
+    with woken_dispatcher(engine) as (receiver, _):
+        settle(engine, 0)
+        with pytest.raises(RuntimeError), engine.begin() as conn:
+            enqueue(conn, event())
+            raise RuntimeError("the transition failed")
+        publish(engine, event(transition="cleared"))
+        assert receiver.wait_for(lambda rs: len(rs) == 1, ARRIVAL_S)
     assert [r.json()["transition"] for r in receiver.requests] == ["cleared"]
     assert statuses(engine) == ["delivered"]
 

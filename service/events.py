@@ -152,9 +152,7 @@ class EventHub:
                 held = pending.channels.get(name)
                 if held is None or r.ts_us >= held[0]:
                     pending.channels[name] = (r.ts_us, r.value)
-            for feeder_id, pending in self.pending.items():
-                if pending.channels and now - pending.last_emit_s >= 1 / MAX_READING_RATE_HZ:
-                    self._emit_reading(feeder_id, pending, now)
+            self._emit_due(now)
         self._poked.set()  # the batch may have raised alarms; and a due flush may be nearer
 
     def poke(self) -> None:
@@ -252,11 +250,14 @@ class EventHub:
         return max(0.0, min(wait, JOURNAL_POLL_S))
 
     def _flush_due(self) -> None:
-        now = self.clock()
         with self.lock:
-            for feeder_id, pending in self.pending.items():
-                if pending.channels and now - pending.last_emit_s >= 1 / MAX_READING_RATE_HZ:
-                    self._emit_reading(feeder_id, pending, now)
+            self._emit_due(self.clock())
+
+    def _emit_due(self, now: float) -> None:
+        """Send each feeder's held values whose rate allows it now (the lock is held)."""
+        for feeder_id, pending in self.pending.items():
+            if pending.channels and now - pending.last_emit_s >= 1 / MAX_READING_RATE_HZ:
+                self._emit_reading(feeder_id, pending, now)
 
     def _newest_journal_id(self) -> int:
         with self.sessions() as session:

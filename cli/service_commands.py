@@ -145,11 +145,7 @@ def serve(runtime: Runtime, args: argparse.Namespace) -> int:
                     timeout_graceful_shutdown=SHUTDOWN_GRACE_S)
         return 0
     app = create_app(runtime)
-    background = Background(runtime)
-    background.start(cluster=lambda: cluster_jobs(runtime, simulate),
-                     per_process=per_process_workers(runtime))
-    gc.collect()
-    gc.freeze()  # long-lived start-up objects out of the collector: shorter ingest pauses
+    background = start_background(runtime, simulate)
     try:
         _Server(uvicorn.Config(app, host=host, port=port, log_level="info", log_config=LOG_CONFIG,
                                timeout_graceful_shutdown=SHUTDOWN_GRACE_S), runtime).run()
@@ -184,11 +180,7 @@ def worker_app() -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
-        background = Background(runtime)
-        background.start(cluster=lambda: cluster_jobs(runtime, simulate),
-                         per_process=per_process_workers(runtime))
-        gc.collect()
-        gc.freeze()
+        background = start_background(runtime, simulate)
         try:
             yield
         finally:
@@ -197,6 +189,16 @@ def worker_app() -> FastAPI:
 
     app.router.lifespan_context = lifespan
     return app
+
+
+def start_background(runtime: Runtime, simulate: str) -> Background:
+    """The process's background work (the cluster's jobs while it leads, its own always)."""
+    background = Background(runtime)
+    background.start(cluster=lambda: cluster_jobs(runtime, simulate),
+                     per_process=per_process_workers(runtime))
+    gc.collect()
+    gc.freeze()  # long-lived start-up objects out of the collector: shorter ingest pauses
+    return background
 
 
 def cluster_jobs(runtime: Runtime, simulate: str) -> list[Callable[[threading.Event], object]]:

@@ -814,8 +814,9 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
         "the benchmark's). Every `PLUGWATCH_*` variable is removed from the environment but "
         "`PLUGWATCH_DATABASE_URL`, `PLUGWATCH_DATA_DIR`, `PLUGWATCH_ALARMS_ENABLED` and "
         "`PLUGWATCH_WEBHOOK_ALLOW_PRIVATE=127.0.0.1` (the receiver is on loopback), so the "
-        "webhook dispatcher is the default one, in-process (`dispatch_in_serve`), polling every "
-        f"{POLL_S:g} s when idle. SQLite: a file per server in a temporary directory; "
+        "webhook dispatcher is the default one, in-process (`dispatch_in_serve`), woken by each "
+        f"outbox commit and polling every {POLL_S:g} s as the fallback. SQLite: a file per "
+        "server in a temporary directory; "
         "PostgreSQL: a fresh database per server on 127.0.0.1:5432, dropped afterwards. Each "
         "is migrated with `service.db.upgrade` first.",
         f"- Latency: a webhook receiver (`http.server.ThreadingHTTPServer`, HTTP/1.1 keep-alive, "

@@ -273,14 +273,16 @@ class IngestFigures:
         return 1.0 - self.with_rollups_per_s / self.without_per_s
 
 
-def ingest_batches(feeder: int, first_us: int, batch: int, count: int) -> list[list[Reading]]:
+def ingest_batches(feeder: int, first_us: int, batch: int, count: int,
+                   step_us: int = STEP_US) -> list[list[Reading]]:
+    """``count`` batches of five channels, each channel every ``step_us`` [µs]."""
     out = []
     for b in range(count):
         rows = []
         for i in range(batch):
             g = b * batch + i
             c = g % len(INGEST_CHANNELS)
-            rows.append(Reading(feeder, from_us(first_us + (g // len(INGEST_CHANNELS)) * STEP_US),
+            rows.append(Reading(feeder, from_us(first_us + (g // len(INGEST_CHANNELS)) * step_us),
                                 INGEST_CHANNELS[c], NOMINAL[c] * (1 + ((g * 7919) % 1000 - 500)
                                                                  / 1e5), "can"))
         out.append(rows)
@@ -375,50 +377,96 @@ class RetentionFigures:
     seconds: float
     steps: int
     longest_step_ms: float
+    largest_step_rows: int
     ingest_p99_before_ms: float
     ingest_max_before_ms: float
     ingest_p99_during_ms: float
     ingest_max_during_ms: float
+    batches_during: int
+    longest_gate_wait_ms: float
+    """Longest an ingest batch waited on the write gate for a retention step (SQLite) [ms]"""
+
+
+@dataclass
+class Timeline:
+    """Each ingest batch's (start, end) [perf_counter s] and how long it waited on the gate."""
+
+    batches: list[tuple[float, float]] = field(default_factory=list)
+    gate_waits_s: list[tuple[float, float]] = field(default_factory=list)
+
+    def latencies_ms(self, lo: float = -math.inf, hi: float = math.inf) -> list[float]:
+        return [(b - a) * 1e3 for a, b in self.batches if b > lo and a < hi]
+
+
+@contextlib.contextmanager
+def timed_gate(timeline: Timeline) -> Iterator[None]:
+    """Record how long each ingest batch waits on the write gate (the bench's instrument)."""
+    import service.ingest as ingest_module
+
+    real = ingest_module.__dict__["write_gate"]
+
+    @contextlib.contextmanager
+    def gate(engine: Engine) -> Iterator[None]:
+        t0 = time.perf_counter()
+        with real(engine):
+            timeline.gate_waits_s.append((t0, time.perf_counter() - t0))
+            yield
+
+    ingest_module.__dict__["write_gate"] = gate
+    try:
+        yield
+    finally:
+        ingest_module.__dict__["write_gate"] = real
 
 
 def ingest_latencies(url: str, data_dir: Path, feeder: int, first_us: int,
-                     keep_going: Callable[[], bool], limit: int) -> list[float]:
+                     keep_going: Callable[[], bool], limit: int, timeline: Timeline) -> None:
+    """500-reading batches (a batch, then 20 ms idle every other one) until told to stop;
+    each channel at 100 Hz, so an hour of headroom holds 3,600 batches."""
     runtime = build_runtime(Settings(database_url=url, data_dir=data_dir))
-    latencies = []
     try:
-        for i, batch in enumerate(ingest_batches(feeder, first_us, 500, limit)):
+        for i in range(limit):
             if not keep_going():
                 break
+            batch = ingest_batches(feeder, first_us + i * S, 500, 1, 10_000)[0]
             t0 = time.perf_counter()
             runtime.pipeline.ingest(batch)
-            latencies.append((time.perf_counter() - t0) * 1e3)
+            timeline.batches.append((t0, time.perf_counter()))
             time.sleep(0.02 if i % 2 else 0.0)
     finally:
         runtime.close()
-    return latencies
 
 
 def time_retention(url: str, data_dir: Path, engine: Engine, feeder: int, writer: int,
                    history_end_us: int) -> RetentionFigures:
-    """Cut ``feeder``'s raw history to 7 days while ``writer`` ingests (into the headroom)."""
+    """Cut ``feeder``'s raw history to 7 days while ``writer`` ingests (into the headroom):
+    latencies of the batches that overlapped the pruning against 60 batches before it."""
     base = history_end_us + 2 * 3600 * S
-    before = ingest_latencies(url, data_dir, writer, base, lambda: True, 60)
+    before, during = Timeline(), Timeline()
+    ingest_latencies(url, data_dir, writer, base, lambda: True, 60, before)
     done = threading.Event()
-    during: list[float] = []
-    worker = threading.Thread(target=lambda: during.extend(ingest_latencies(
-        url, data_dir, writer, base + 600 * S, lambda: not done.is_set(), 3_000)))
-    worker.start()
-    t0 = time.perf_counter()
-    days = {level: 0.0 for level in ("raw", *(lv.name for lv in LEVELS))}
-    days["raw"] = 7.0
-    reports = prune(engine, days, history_end_us)
-    seconds = time.perf_counter() - t0
-    done.set()
-    worker.join()
+    with timed_gate(during):
+        worker = threading.Thread(target=ingest_latencies, args=(
+            url, data_dir, writer, base + 600 * S, lambda: not done.is_set(), 30_000, during))
+        worker.start()
+        while len(during.batches) < 10 and worker.is_alive():
+            time.sleep(0.01)
+        t0 = time.perf_counter()
+        days = {level: 0.0 for level in ("raw", *(lv.name for lv in LEVELS))}
+        days["raw"] = 7.0
+        reports = prune(engine, days, history_end_us)
+        t1 = time.perf_counter()
+        done.set()
+        worker.join()
     raw = reports[0]
-    return RetentionFigures(raw.rows, len(raw.partitions), seconds, raw.steps,
-                            raw.longest_step_ms, percentile(before, 0.99), max(before),
-                            percentile(during, 0.99), max(during, default=float("nan")))
+    overlapping = during.latencies_ms(t0, t1)
+    waits = [w * 1e3 for at, w in during.gate_waits_s if t0 <= at < t1]
+    return RetentionFigures(raw.rows, len(raw.partitions), t1 - t0, raw.steps,
+                            raw.longest_step_ms, raw.largest_step_rows,
+                            percentile(before.latencies_ms(), 0.99),
+                            max(before.latencies_ms()), percentile(overlapping, 0.99),
+                            max(overlapping, default=float("nan")), len(overlapping),
+                            max(waits, default=0.0))
 
 
 # ----------------------------------------------------------------------------- migration
@@ -610,11 +658,14 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
                          f"RSS {e.peak_rss_mb:.0f} MB, {e.rows / e.seconds:,.0f} rows/s |")
         t = r.retention
         lines += [f"| {r.engine} | retention: raw cut to 7 days | {t.rows:,} rows "
-                  f"({t.partitions} partitions dropped) in {t.seconds:.1f} s, {t.steps:,} steps, "
-                  f"longest step {t.longest_step_ms:.1f} ms |",
-                  f"| {r.engine} | ingest of 500 while retention runs (before) | p99 "
-                  f"{t.ingest_p99_during_ms:.1f} ms, max {t.ingest_max_during_ms:.1f} ms "
-                  f"(p99 {t.ingest_p99_before_ms:.1f}, max {t.ingest_max_before_ms:.1f} ms) |",
+                  f"({t.partitions} partitions dropped) in {t.seconds:.1f} s "
+                  f"({t.rows / t.seconds:,.0f} rows/s), {t.steps:,} steps of at most "
+                  f"{t.largest_step_rows:,} rows, longest step {t.longest_step_ms:.1f} ms |",
+                  f"| {r.engine} | ingest of 500 while retention runs ({t.batches_during:,} "
+                  f"batches; before it: 60) | p99 {t.ingest_p99_during_ms:.1f} ms, max "
+                  f"{t.ingest_max_during_ms:.1f} ms (before: p99 {t.ingest_p99_before_ms:.1f}, "
+                  f"max {t.ingest_max_before_ms:.1f} ms); longest wait of a batch for a "
+                  f"retention step on the write gate {t.longest_gate_wait_ms:.1f} ms |",
                   f"| {r.engine} | bulk load through the driver | "
                   f"{r.load_rows_per_s:,.0f} rows/s |",
                   f"| {r.engine} | rollup rebuild (the migration's backfill) | "

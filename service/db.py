@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +45,25 @@ def make_engine(url: str, busy_timeout_s: float = 10.0, synchronous: str = "FULL
         event.listen(engine, "connect", _sqlite_pragmas(busy_timeout_s, synchronous))
         return engine
     return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=10)
+
+
+_WRITE_GATES: dict[str, threading.RLock] = {}
+_GATES_GUARD = threading.Lock()
+
+
+def write_gate(engine: Engine) -> AbstractContextManager[Any]:
+    """The process-wide lock that bulk writers of one SQLite file take around a transaction
+    (ingest batches, retention steps); on PostgreSQL a no-op.
+
+    SQLite lets one writer at a time in and makes the others poll in its busy handler, whose
+    sleeps grow to 100 ms: two writers taking turns can keep a waiting one asleep for hundreds
+    of milliseconds. Waiting on a lock instead wakes the waiter the moment the holder is done.
+    """
+    if engine.dialect.name != "sqlite":
+        return nullcontext()
+    key = str(Path(engine.url.database or ":memory:").resolve())
+    with _GATES_GUARD:
+        return _WRITE_GATES.setdefault(key, threading.RLock())
 
 
 def _sqlite_pragmas(busy_timeout_s: float, synchronous: str) -> Any:

@@ -37,6 +37,7 @@ from core.channels import (
 from core.clock import EARLIEST_US, EPOCH, now_us, to_us
 from core.drive import Drive
 from core.limits import FUTURE_TOLERANCE_S, MAX_BATCH_READINGS
+from service.db import write_gate
 from service.errors import FieldProblem, InvalidInputError
 from service.feeders import drive_of
 from service.tables import FeederRow
@@ -162,7 +163,7 @@ class IngestPipeline:
         if len(items) > self.max_batch:
             raise InvalidInputError([FieldProblem(field, f"at most {self.max_batch} readings "
                                                   f"per batch, got {len(items)}")])
-        with self.engine.begin() as conn:
+        with write_gate(self.engine), self.engine.begin() as conn:
             drives = self._drives(conn, _feeder_ids(items))
             readings = self._validate(items, drives, field)
             motor, derived = _derive(readings, drives)

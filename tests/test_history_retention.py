@@ -3,6 +3,7 @@ the alarm journal and calibrations untouched; PostgreSQL's partitions and defaul
 
 from __future__ import annotations
 
+import threading
 import time
 
 import pytest
@@ -18,6 +19,7 @@ from history_fixtures import (
     ingest,
 )
 from service.background import Background
+from service.db import make_engine, write_gate
 from service.history import retention
 from service.history.levels import DAY_US, LEVEL_NAMES
 from service.history.partitions import ensure_partitions, is_partitioned, partitions
@@ -79,7 +81,8 @@ def test_steps_are_bounded_and_the_answer_comes_from_rollups_afterwards(
     monkeypatch.setattr(retention, "CHUNK_ROWS", 500)
     report = retention.prune(runtime.engine, KEEP_RAW_2_DAYS, NOW_US)[0]
     if not report.partitions:  # SQLite, or PostgreSQL's default partition: chunked deletes
-        assert report.steps == -(-3 * 1440 // 500)
+        assert report.rows == 3 * 1440 and 0 < report.largest_step_rows <= 500
+        assert report.steps >= -(-3 * 1440 // 500)
     after, raw = answers(runtime, fid, TORQUE, BASE_US, BASE_US + 3 * DAY_US, HOUR_US)
     assert raw == [] and after == before
 
@@ -163,3 +166,59 @@ def test_postgresql_drops_whole_partitions_and_the_default_takes_any_date(
         moved = conn.execute(text("SELECT COUNT(*) FROM partitions.readings_p20260105")).scalar()
     assert moved == 1440
     assert count(runtime, "readings", fid) == 2 * 1440
+
+
+def test_steps_take_the_write_gate_that_ingest_takes(history: tuple[Runtime, int]) -> None:  # noqa: F811
+    """An ingest batch waits on the gate while a deletion step holds it (not in SQLite's busy
+    handler), and every engine on one SQLite file shares the one gate."""
+    runtime, fid = history
+    five_days(runtime, fid)
+    if runtime.engine.dialect.name != "sqlite":
+        with write_gate(runtime.engine):  # PostgreSQL: a no-op, an ingest goes straight in
+            ingest(runtime, fid, [(NOW_US - HOUR_US, "screw_torque_nm", 1.0)])
+        return
+    other = make_engine(runtime.engine.url.render_as_string(hide_password=False))
+    try:
+        assert write_gate(other) is write_gate(runtime.engine)
+    finally:
+        other.dispose()
+    stored = threading.Event()
+
+    def write() -> None:
+        ingest(runtime, fid, [(NOW_US - HOUR_US, "screw_torque_nm", 1.0)])
+        stored.set()
+
+    writer = threading.Thread(target=write)
+    with write_gate(runtime.engine):
+        writer.start()
+        assert not stored.wait(0.3)  # held back by the gate
+    writer.join(10)
+    assert stored.is_set()
+
+
+def test_a_step_leaves_the_connection_at_the_engines_synchronous_level(
+        history: tuple[Runtime, int]) -> None:  # noqa: F811
+    """Steps commit with synchronous=NORMAL on SQLite; the pooled connection goes back FULL
+    (PostgreSQL's commit settings are left alone)."""
+    runtime, fid = history
+    five_days(runtime, fid)
+    assert retention.prune(runtime.engine, KEEP_RAW_2_DAYS, NOW_US)[0].rows == 3 * 1440
+    with runtime.engine.connect() as conn:
+        if conn.dialect.name == "sqlite":
+            assert conn.exec_driver_sql("PRAGMA synchronous").scalar_one() == 2  # FULL
+        else:
+            assert conn.exec_driver_sql("SHOW synchronous_commit").scalar_one() == "on"
+
+
+@pytest.mark.parametrize(("seconds", "grows"), [(0.0005, True), (0.05, False)])
+def test_the_step_size_follows_the_time_a_step_took(seconds: float, grows: bool) -> None:
+    """Fast steps double the next one's rows up to CHUNK_ROWS; slow ones halve it down to
+    MIN_STEP_ROWS; a channel's short last step changes nothing."""
+    size = retention._StepSize()
+    start = size.rows
+    size.observe(10, seconds)
+    assert size.rows == start
+    for _ in range(20):
+        size.observe(size.rows, seconds)
+    assert size.rows == (retention.CHUNK_ROWS if grows else retention.MIN_STEP_ROWS)
+    assert (size.rows > start) is grows

@@ -9,9 +9,14 @@ Deletion takes bounded steps, each its own short transaction, with a pause betwe
 - PostgreSQL raw readings: a daily partition wholly before the cut-off is dropped
   (``DROP TABLE``, waiting at most ``partitions.LOCK_TIMEOUT_MS`` for its lock); what is left
   before the cut-off (the legacy and default partitions) is deleted like the rest:
-- every other table, and SQLite throughout: per (feeder, channel), the oldest
-  :data:`CHUNK_ROWS` rows before the cut-off at a time, found and deleted along the primary
-  key, so one step holds SQLite's write lock for a few milliseconds.
+- every other table, and SQLite throughout: per (feeder, channel), the oldest rows before the
+  cut-off a step at a time, found and deleted along the primary key. A step's end is found
+  before it starts (a read: it blocks no writer); the delete itself is one short transaction
+  under the database's write gate (:func:`service.db.write_gate`, which ingest batches take
+  too), sized from the last steps to hold it about :data:`STEP_TARGET_S`. On SQLite the step
+  commits without syncing (``synchronous=NORMAL`` on its connection: a deletion lost to a
+  power cut is redone by the next round) and the WAL it wrote is checkpointed after the gate
+  is released, so neither a sync nor a checkpoint of retention's pages falls on an ingest.
 
 The alarm journal, calibrations and every other table are never touched.
 """
@@ -26,6 +31,7 @@ from dataclasses import dataclass, field
 from sqlalchemy import Connection, Engine, text
 
 from core.channels import BY_CODE
+from service.db import write_gate
 from service.history.levels import DAY_US, LEVELS, RAW, floor_to
 from service.history.partitions import (
     drop_partition,
@@ -38,11 +44,17 @@ from service.history.rollups import ADVISORY_LOCK_CLASS
 
 log = logging.getLogger("plugwatch.retention")
 
-CHUNK_ROWS = 2_000
-"""Rows one deletion step removes at most (a few ms of SQLite's write lock)"""
+CHUNK_ROWS = 5_000
+"""Rows one deletion step removes at most"""
+FIRST_STEP_ROWS = 1_000
+"""Rows the first step of a round removes"""
+MIN_STEP_ROWS = 200
+"""Rows a step removes at least (below this the step's fixed cost is all there is)"""
+STEP_TARGET_S = 0.003
+"""How long a deletion step aims to hold the write gate [s]"""
 PAUSE_S = 0.02
-"""Pause between deletion steps [s]: longer than SQLite's first few busy-handler sleeps
-(1, 2, 5, 10 ms), so an ingest that found a step holding the lock gets it at its next try"""
+"""Pause between deletion steps [s]: lets waiting ingest batches in, and is longer than SQLite's
+first few busy-handler sleeps (1, 2, 5, 10 ms) for a writer in another process"""
 TABLES = {RAW: ("readings", "ts_us"), **{lv.name: (lv.table, "bucket_us") for lv in LEVELS}}
 """Level → (table, time column)"""
 
@@ -62,6 +74,8 @@ class LevelReport:
     """Deletion transactions"""
     longest_step_ms: float = 0.0
     """Longest deletion transaction [ms]"""
+    largest_step_rows: int = 0
+    """Most rows one deletion transaction removed"""
 
 
 def cutoffs(days: dict[str, float], now_us: int) -> dict[str, int | None]:
@@ -147,34 +161,84 @@ def _delete_chunks(engine: Engine, report: LevelReport, cutoff_us: int,
                    stop: threading.Event | None) -> None:
     table, column = TABLES[report.level]
     pause = stop or threading.Event()
+    size = _StepSize()
     with engine.connect() as conn:
         feeders = _feeders(conn)
     for feeder in feeders:
         for channel in BY_CODE:
             done = False
             while not done and not pause.is_set():
-                started = time.perf_counter()
-                with engine.begin() as conn:
-                    deleted, done = _delete_step(conn, table, column, feeder, channel,
-                                                 cutoff_us)
+                with engine.connect() as conn:
+                    end, done = _step_end(conn, table, column, feeder, channel, cutoff_us,
+                                          size.rows)
+                deleted, seconds = _delete_before(engine, table, column, feeder, channel, end)
+                size.observe(deleted, seconds)
                 if deleted:
                     report.rows += deleted
-                    _count_step(report, started)
+                    report.largest_step_rows = max(report.largest_step_rows, deleted)
+                    report.steps += 1
+                    report.longest_step_ms = max(report.longest_step_ms, seconds * 1e3)
+                    _checkpoint(engine)
                     pause.wait(PAUSE_S)
 
 
-def _delete_step(conn: Connection, table: str, column: str, feeder: int, channel: int,
-                 cutoff_us: int) -> tuple[int, bool]:
-    """Delete the oldest ≤ CHUNK_ROWS rows of one channel before the cut-off: (rows, done)."""
-    key = {"f": feeder, "c": channel, "cut": cutoff_us, "n": CHUNK_ROWS}
+@dataclass
+class _StepSize:
+    """Rows for the next step, so that a step takes about :data:`STEP_TARGET_S`."""
+
+    rows: int = field(default_factory=lambda: min(FIRST_STEP_ROWS, CHUNK_ROWS))
+
+    def observe(self, deleted: int, seconds: float) -> None:
+        if deleted >= self.rows // 2:  # a channel's short last step says nothing of the rate
+            scale = min(2.0, max(0.5, STEP_TARGET_S / max(seconds, 1e-4)))
+            self.rows = min(CHUNK_ROWS, max(MIN_STEP_ROWS, int(self.rows * scale)))
+
+
+def _step_end(conn: Connection, table: str, column: str, feeder: int, channel: int,
+              cutoff_us: int, rows: int) -> tuple[int, bool]:
+    """Where the step deleting the oldest ≤ ``rows`` rows of a channel before the cut-off
+    ends [µs], and whether it is the channel's last."""
     bound = conn.execute(text(
         f"SELECT {column} FROM {table} WHERE feeder_id = :f AND channel = :c AND {column} < :cut "
-        f"ORDER BY {column} LIMIT 1 OFFSET :n"), key).scalar()
-    end = cutoff_us if bound is None else int(bound)
-    deleted = conn.execute(text(
-        f"DELETE FROM {table} WHERE feeder_id = :f AND channel = :c AND {column} < :end"),
-        {**key, "end": end}).rowcount
-    return int(deleted), bound is None
+        f"ORDER BY {column} LIMIT 1 OFFSET :n"),
+        {"f": feeder, "c": channel, "cut": cutoff_us, "n": rows}).scalar()
+    return (cutoff_us, True) if bound is None else (int(bound), False)
+
+
+def _delete_before(engine: Engine, table: str, column: str, feeder: int, channel: int,
+                   end_us: int) -> tuple[int, float]:
+    """Delete one channel's rows before ``end_us`` in one transaction under the write gate:
+    (rows, seconds the gate was held)."""
+    delete = text(f"DELETE FROM {table} WHERE feeder_id = :f AND channel = :c AND "
+                  f"{column} < :end")
+    key = {"f": feeder, "c": channel, "end": end_us}
+    with engine.connect() as conn:
+        sqlite = conn.dialect.name == "sqlite"
+        if sqlite:
+            level = int(conn.exec_driver_sql("PRAGMA synchronous").scalar_one())
+            _set_synchronous(conn, 1)  # NORMAL; it can only change outside a transaction
+        try:
+            with write_gate(engine):
+                started = time.perf_counter()
+                with conn.begin():
+                    deleted = int(conn.execute(delete, key).rowcount)
+                return deleted, time.perf_counter() - started
+        finally:
+            if sqlite:  # the pooled connection goes back at the engine's own level
+                _set_synchronous(conn, level)
+
+
+def _set_synchronous(conn: Connection, level: int) -> None:
+    conn.exec_driver_sql(f"PRAGMA synchronous={level}")
+    conn.commit()
+
+
+def _checkpoint(engine: Engine) -> None:
+    """Copy the WAL retention just wrote into the database file, outside the write gate (a
+    passive checkpoint waits for no one), so an ingest's commit never has it to do."""
+    if engine.dialect.name == "sqlite":
+        with engine.connect() as conn:
+            conn.exec_driver_sql("PRAGMA wal_checkpoint(PASSIVE)")
 
 
 def _preview(engine: Engine, report: LevelReport, cutoff_us: int) -> None:

@@ -43,6 +43,7 @@ from adapters.base import (
     Sink,
     TransportError,
 )
+from adapters.can_fast import FastDecode, FastField, FastTarget, compile_frame
 from core.channels import BY_NAME
 from core.channels import NAMES as CHANNELS
 from core.clock import EARLIEST
@@ -254,6 +255,11 @@ class _Field:
         raw = (word >> self.shift) & self.mask
         return raw - ((raw & self.sign_bit) << 1)
 
+    @property
+    def fast(self) -> FastField:
+        return FastField(self.name, self.shift, self.mask.bit_length(), bool(self.sign_bit),
+                         self.scale, self.offset)
+
 
 @dataclass(frozen=True, slots=True)
 class _Layout:
@@ -273,41 +279,6 @@ class _Layout:
 
 
 @dataclass(frozen=True, slots=True)
-class _Plan:
-    """One target's whole way from a frame read as an integer to its value, for frames with
-    nothing to count: the arithmetic of ``_Field.raw`` then ``Decoder._value``, flattened."""
-
-    channel: str
-    field: _Field
-    dbc_low: float
-    dbc_high: float
-    scale: float
-    offset: float
-    channel_low: float
-    channel_high: float
-    checks: tuple[tuple[_Field, int], ...]
-    """``valid_when``: raw values other signals of the frame must hold"""
-
-    @classmethod
-    def of(cls, t: _Target, field: _Field, checks: tuple[tuple[_Field, int], ...]) -> _Plan:
-        return cls(t.channel, field, t.dbc_low, t.dbc_high, t.scale, t.offset, t.channel_low,
-                   t.channel_high, checks)
-
-    def value(self, word: int) -> float | None:
-        """The channel value, or None if anything would be counted (the slow path does)."""
-        for check, wanted in self.checks:
-            if check.raw(word) != wanted:
-                return None
-        f = self.field
-        raw = (word >> f.shift) & f.mask
-        physical = float((raw - ((raw & f.sign_bit) << 1)) * f.scale + f.offset)
-        if not (math.isfinite(physical) and self.dbc_low <= physical <= self.dbc_high):
-            return None
-        value = physical * self.scale + self.offset
-        return value if self.channel_low <= value <= self.channel_high else None
-
-
-@dataclass(frozen=True, slots=True)
 class _Frame:
     message: DbcMessage
     targets: tuple[_Target, ...]
@@ -315,8 +286,8 @@ class _Frame:
     """Signals a ``valid_when`` reads (decoded a second time, unscaled)"""
     layout: _Layout | None
     """The fast decoding of the mapped signals; None: cantools decodes"""
-    plans: tuple[_Plan, ...] | None
-    """The fast path of every target (with a layout only)"""
+    fast: FastDecode | None
+    """The fast path of the whole frame, compiled (with a layout only)"""
 
     def decode(self, data: bytes) -> tuple[Mapping[str, Any], Mapping[str, Any]]:
         if self.layout is not None:
@@ -338,7 +309,7 @@ class Decoder:
         self.source = source
         self.counters: Counter[str] = Counter() if counters is None else counters
         self.db = load_dbc(config.resolved_dbc)
-        self._frames = _frames(self.db, config.signals, layouts)
+        self._frames = _frames(self.db, config.signals, layouts, self.feeder_id, source)
         self._known = {(m.frame_id, m.is_extended_frame) for m in self.db.messages}
 
     def filters(self) -> list[dict[str, Any]]:
@@ -377,9 +348,7 @@ class Decoder:
         is the replay's innermost.
         """
         out: list[Reading] = []
-        append, new = out.append, tuple.__new__  # Reading's own __new__ is a Python call
-        frames, decode, counters, feeder_id, source = (self._frames, self.decode, self.counters,
-                                                       self.feeder_id, self.source)
+        frames, decode, counters = self._frames, self.decode, self.counters
         quiet = not log.isEnabledFor(logging.DEBUG)  # else every dropped frame is logged
         latest = time.time() + FUTURE_TOLERANCE_S
         fast = readings = unmapped = 0
@@ -398,23 +367,15 @@ class Decoder:
                 fast += 1
                 continue
             timestamp = msg.timestamp
-            if (frame.plans is None or msg.is_error_frame or msg.is_remote_frame
-                    or len(msg.data) != frame.message.length
-                    or not EARLIEST_S <= timestamp <= latest):
+            compiled = frame.fast
+            if (compiled is None or msg.is_error_frame or msg.is_remote_frame
+                    or not EARLIEST_S <= timestamp <= latest
+                    or (got := compiled(msg.data, timestamp)) is None):
                 out += decode(msg)
                 continue
-            word, start = int.from_bytes(msg.data, "little"), len(out)
-            moment = datetime.fromtimestamp(timestamp, UTC)
-            for plan in frame.plans:
-                value = plan.value(word)
-                if value is None:
-                    del out[start:]
-                    out += decode(msg)
-                    break
-                append(new(Reading, (feeder_id, moment, plan.channel, value, source)))
-            else:
-                fast += 1
-                readings += len(frame.plans)
+            out += got
+            fast += 1
+            readings += len(got)
         counters["frames"] += fast
         counters["readings_decoded"] += readings
         if unmapped:
@@ -522,8 +483,8 @@ def load_dbc(path: Path) -> Database:
     return db
 
 
-def _frames(db: Database, signals: Mapping[str, SignalMap],
-            layouts: bool) -> dict[tuple[int, bool], _Frame]:
+def _frames(db: Database, signals: Mapping[str, SignalMap], layouts: bool, feeder_id: int,
+            source: str) -> dict[tuple[int, bool], _Frame]:
     targets: dict[str, list[_Target]] = {}
     for key, mapping in signals.items():
         message, target = _target(db, key, mapping)
@@ -533,17 +494,19 @@ def _frames(db: Database, signals: Mapping[str, SignalMap],
         message = db.get_message_by_name(name)
         raw = tuple(sorted({s for t in found for s, _ in t.valid_when}))
         layout = _layout(message, [t.signal for t in found], raw) if layouts else None
+        fast = (None if layout is None else
+                compile_frame(message.length, _fast_targets(found, layout), feeder_id, source))
         frames[(message.frame_id, message.is_extended_frame)] = _Frame(
-            message, tuple(found), raw, layout, _plans(found, layout))
+            message, tuple(found), raw, layout, fast)
     return frames
 
 
-def _plans(targets: Sequence[_Target], layout: _Layout | None) -> tuple[_Plan, ...] | None:
-    if layout is None:
-        return None
-    raw = {f.name: f for f in layout.raw_fields}
-    return tuple(_Plan.of(t, f, tuple((raw[name], wanted) for name, wanted in t.valid_when))
-                 for t, f in zip(targets, layout.fields, strict=True))
+def _fast_targets(targets: Sequence[_Target], layout: _Layout) -> list[FastTarget]:
+    raw = {f.name: f.fast for f in layout.raw_fields}
+    return [FastTarget(t.channel, f.fast, t.dbc_low, t.dbc_high, t.scale, t.offset,
+                       t.channel_low, t.channel_high,
+                       tuple((raw[name], wanted) for name, wanted in t.valid_when))
+            for t, f in zip(targets, layout.fields, strict=True)]
 
 
 def _layout(message: DbcMessage, scaled: Sequence[str], raw: Sequence[str]) -> _Layout | None:

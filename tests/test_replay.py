@@ -376,7 +376,8 @@ def test_a_full_bus_blf_replays_to_the_readings_cantools_gives(full_bus: Path,
     options = AdapterOptions(batch_size=batch_size) if batch_size else None
     adapter = ReplayAdapter(got, options, path=full_bus, can_config=config(), speed=0)
     counters = adapter.run()
-    assert got == want  # values to the bit, times, channels, order, source
+    assert got == want  # times, channels, order, source
+    assert [r.value.hex() for r in got] == [r.value.hex() for r in want]  # to the bit, -0.0 too
     assert len(want) > BUS_FRAMES // 3
     assert [counters[k] for k in BAD_KINDS] == [reference[k] for k in BAD_KINDS]
     assert counters["frames"] == BUS_FRAMES and counters["error_frames"] == 3

@@ -343,7 +343,8 @@ class Decoder:
 
         Two fast paths: a frame whose ID nothing maps is counted and dropped before any
         decoding, and a frame whose every mapped signal has a precomputed layout and a good
-        value is decoded without cantools or dicts. Any other frame, and any doubt, goes
+        value is decoded, readings made, by one call of its message's compiled function
+        (:mod:`adapters.can_fast`), without cantools or dicts. Any other frame, and any doubt, goes
         through :meth:`decode`, which counts why. One loop with its names bound up front: it
         is the replay's innermost.
         """

@@ -19,10 +19,12 @@ fires.
 
 Writes ``ingest_bench.csv`` and ``ingest_bench.md`` to ``--out`` (default ``docs/benchmarks``)
 and prints the table. ``--quick`` posts 4 batches and 100 requests per endpoint and engine
-(smoke test, under a minute)::
+(smoke test, under a minute); ``--latency-only`` times only the GETs (``/healthz``, the
+prediction, the status) on one server per engine, without ingest batches, and prints them
+(writes no page)::
 
-    python bench/ingest_bench.py [--quick] [--out DIR]
-    python -m bench.ingest_bench [--quick] [--out DIR]
+    python bench/ingest_bench.py [--quick] [--latency-only] [--out DIR]
+    python -m bench.ingest_bench [--quick] [--latency-only] [--out DIR]
 
 PostgreSQL must answer at ``host=127.0.0.1 port=5432 user=postgres`` (``scripts/
 ensure-postgres.sh``); the benchmark database is dropped afterwards, even on error.
@@ -131,6 +133,8 @@ class Config:
     batches: int
     requests: int
     """Timed requests per latency endpoint"""
+    latency_only: bool = False
+    """Only the latency part (one server, no ingest batches), printed, no page written"""
 
 
 NO_ALARMS_ENV = {"PLUGWATCH_ALARMS_ENABLED": "false"}
@@ -143,10 +147,14 @@ def parse_args(argv: Sequence[str] | None) -> Config:
                         "endpoint and engine (smoke test)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
                         help="output directory (default: docs/benchmarks)")
+    parser.add_argument("--latency-only", action="store_true",
+                        help="only the latency part (healthz, prediction, status) on one "
+                        "server per engine, printed; writes no page")
     args = parser.parse_args(argv)
     return Config(quick=args.quick, out_dir=args.out,
                   batches=QUICK_BATCHES if args.quick else BATCHES,
-                  requests=QUICK_PREDICTIONS if args.quick else PREDICTIONS)
+                  requests=QUICK_PREDICTIONS if args.quick else PREDICTIONS,
+                  latency_only=args.latency_only)
 
 
 # ---------------------------------------------------------------------------- results
@@ -181,10 +189,7 @@ class EngineResult:
     """Alarms on"""
     no_alarms: Timed
     raw: Timed
-    prediction: Timed
-    status: Timed
-    prediction_bytes: int
-    status_bytes: int
+    latency: Latency
 
     @property
     def ratio(self) -> float:
@@ -494,11 +499,7 @@ def run_engine(engine: str, url: str, data_dir: Path, cfg: Config) -> EngineResu
                 httpx.Client(base_url=base, headers=headers, timeout=120.0) as client, \
                 httpx.Client(base_url=plain_base, headers=headers, timeout=120.0) as plain:
             http, no_alarms, raw = time_ingest(client, plain, writer, on, off, rows)
-            post_pressure(client, feeder_id)
-            prediction, size = time_get(client, f"/v1/feeders/{feeder_id}/prediction",
-                                        cfg.requests)
-            status, status_size = time_get(client, f"/v1/feeders/{feeder_id}/status",
-                                           cfg.requests)
+            latency = time_latency(client, feeder_id, cfg.requests)
     finally:
         writer.close()
     expected = batches * BATCH
@@ -506,8 +507,60 @@ def run_engine(engine: str, url: str, data_dir: Path, cfg: Config) -> EngineResu
     if stored != (expected + 1, expected, expected):
         raise RuntimeError(f"{engine}: stored {stored} readings, expected "
                            f"({expected + 1}, {expected}, {expected})")
-    return EngineResult(engine, version, http, no_alarms, raw, prediction, status, size,
-                        status_size)
+    return EngineResult(engine, version, http, no_alarms, raw, latency)
+
+
+@dataclass(frozen=True)
+class Latency:
+    """The GETs timed on one server: the floor (``/healthz``), the prediction, the status."""
+
+    healthz: Timed
+    prediction: Timed
+    status: Timed
+    prediction_bytes: int
+    status_bytes: int
+
+
+def time_latency(client: httpx.Client, feeder_id: int, requests: int) -> Latency:
+    """Post the reading the prediction needs, then time each endpoint in turn."""
+    post_pressure(client, feeder_id)
+    healthz, _ = time_get(client, "/healthz", requests)
+    prediction, size = time_get(client, f"/v1/feeders/{feeder_id}/prediction", requests)
+    status, status_size = time_get(client, f"/v1/feeders/{feeder_id}/status", requests)
+    return Latency(healthz, prediction, status, size, status_size)
+
+
+def run_latency_engine(url: str, data_dir: Path, cfg: Config) -> Latency:
+    """``--latency-only``: one server (alarms on), no ingest batches."""
+    data_dir.mkdir(parents=True, exist_ok=True)
+    settings = Settings(database_url=url, data_dir=data_dir)
+    key, feeder_id, _, _ = prepare(settings)
+    headers = {"Authorization": f"Bearer {key}"}
+    with server(settings, data_dir / "server.log", {}) as base, \
+            httpx.Client(base_url=base, headers=headers, timeout=120.0) as client:
+        return time_latency(client, feeder_id, cfg.requests)
+
+
+def run_latency(cfg: Config) -> None:
+    """Time the latency part on each engine and print it."""
+    with tempfile.TemporaryDirectory(prefix="plugwatch-latency-bench-") as tmp:
+        data_dir = Path(tmp) / "sqlite"
+        results = [("sqlite", run_latency_engine(f"sqlite:///{data_dir / 'plugwatch.db'}",
+                                                 data_dir, cfg))]
+        with postgres_database() as pg_url:
+            results.append(("postgresql", run_latency_engine(pg_url, Path(tmp) / "pg", cfg)))
+    print(f"\n{'engine':<11} {'path':<40} {'requests':>9} {'p50 ms':>8} {'p99 ms':>8}")
+    for engine, latency in results:
+        for label, timed in latency_rows(latency):
+            print(f"{engine:<11} {label.replace('`', ''):<40} {timed.count:>9,} "
+                  f"{timed.percentile_ms(50):>8.3f} {timed.percentile_ms(99):>8.3f}")
+    print(f"({load_line()})")
+
+
+def latency_rows(latency: Latency) -> list[tuple[str, Timed]]:
+    return [("`GET /healthz` (floor)", latency.healthz),
+            ("`GET /v1/feeders/{id}/prediction`", latency.prediction),
+            ("`GET /v1/feeders/{id}/status`", latency.status)]
 
 
 def run(cfg: Config) -> list[EngineResult]:
@@ -540,9 +593,11 @@ def rows_of(r: EngineResult) -> list[tuple[str, str, Timed, str]]:
         ("http_ingest_no_alarms", "HTTP `POST /v1/readings`, alarms off", r.no_alarms,
          f"{r.no_alarms.rate / r.raw.rate:.3f} of raw"),
         ("raw_bulk", raw_label(r.engine), r.raw, ""),
-        ("prediction", "`GET /v1/feeders/{id}/prediction`", r.prediction, ""),
-        ("status", "`GET /v1/feeders/{id}/status`", r.status, ""),
-    ]
+    ] + [(name, label, timed, "") for name, (label, timed)
+         in zip(LATENCY_NAMES, latency_rows(r.latency), strict=True)]
+
+
+LATENCY_NAMES = ("healthz", "prediction", "status")
 
 
 def print_table(results: list[EngineResult]) -> None:
@@ -569,7 +624,7 @@ def write_csv(results: list[EngineResult], path: Path) -> None:
         out.writerow(CSV_FIELDS)
         for r in results:
             for name, _, timed, _ in rows_of(r):
-                ingest = name != "prediction" and name != "status"
+                ingest = name not in LATENCY_NAMES
                 out.writerow([
                     r.engine, name, timed.count, len(timed.seconds) if ingest else "",
                     BATCH if ingest else "", f"{timed.total_s:.4f}", f"{timed.rate:.1f}",
@@ -642,7 +697,9 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
         "batch by batch (alarms on, alarms off, raw), so they see the same table size and load.",
         f"- Latency: one `reactor_pressure_pa` reading posted, then per endpoint "
         f"{PREDICTION_WARMUP} warm-up requests (fills the model cache) and {cfg.requests:,} "
-        "sequential `GET`s timed on the same keep-alive client, server with alarms.",
+        "sequential `GET`s timed on the same keep-alive client, server with alarms; "
+        "`GET /healthz` first, through the same client: the floor of uvicorn, httpx and "
+        "the loopback on this machine.",
         "- Rates are readings (or requests) over the sum of the timed batches (or requests); "
         "p50 / p99 interpolate between order statistics.",
         "",
@@ -658,7 +715,8 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
                          f"{timed.rate:,.0f} | {timed.percentile_ms(50):.2f} | "
                          f"{timed.percentile_ms(99):.2f} | {ratio} |")
     lines += ["", "Response sizes: " + ", ".join(
-        f"{r.engine} prediction {r.prediction_bytes:,} B, status {r.status_bytes:,} B"
+        f"{r.engine} prediction {r.latency.prediction_bytes:,} B, status "
+        f"{r.latency.status_bytes:,} B"
         for r in results) + ".", "", "## Targets (issue 11)", ""]
     for r in results:
         target = TARGET_READINGS_PER_S[r.engine]
@@ -672,7 +730,8 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
             f"- {r.engine}, alarms on / alarms off ≥ {TARGET_ALARMS_RATIO:g}: "
             f"{verdict(r.alarms_ratio >= TARGET_ALARMS_RATIO)} — {r.alarms_ratio:.3f}.",
         ]
-        for name, timed in (("prediction", r.prediction), ("status", r.status)):
+        for name, timed in (("prediction", r.latency.prediction),
+                            ("status", r.latency.status)):
             p50, p99 = timed.percentile_ms(50), timed.percentile_ms(99)
             lines.append(
                 f"- {r.engine}, {name} p50 ≤ {TARGET_P50_MS:g} ms and p99 ≤ {TARGET_P99_MS:g} "
@@ -687,6 +746,9 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
 
 def main(argv: list[str] | None = None) -> int:
     cfg = parse_args(argv)
+    if cfg.latency_only:
+        run_latency(cfg)
+        return 0
     started = dt.datetime.now(dt.UTC)
     clock = time.perf_counter()
     results = run(cfg)

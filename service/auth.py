@@ -2,8 +2,10 @@
 lifecycle (expiry, last use, revocation that takes effect on the next request).
 
 A key looks like ``pw_<prefix>_<secret>``; the prefix finds the row, HMAC-SHA256 of the whole key
-with the server secret is what is stored. Every request looks its key up (no cache), so a
-revoked or expired key stops working at once, in every process sharing the database.
+with the server secret is what is stored. The key gate keeps the keys it verified in a
+:class:`service.read_cache.ReadCache`: a key revoked by this process stops working on the next
+request, one revoked by another process sharing the database within ``PLUGWATCH_CACHE_TTL_S``
+(1 s), and an expired one at its expiry, cached or not.
 
 Scopes (docs/security.md): ``read`` (dashboards, reports), ``operate`` (the control room: read,
 and acknowledge, comment, shelve and unshelve alarms), ``ingest`` (adapters), ``admin``
@@ -57,6 +59,8 @@ class ApiKey:
     prefix: str
     name: str
     scopes: frozenset[str]
+    expires_us: int | None = None
+    """When it expires [µs]; None: never"""
 
     @property
     def actor(self) -> str:
@@ -119,7 +123,8 @@ def authenticate(session: Session, presented: str, secret_key: str) -> ApiKey:
         session.execute(update(ApiKeyRow).where(ApiKeyRow.id == row.id)
                         .values(last_used_us=now))
         session.commit()
-    return ApiKey(row.id, row.prefix, row.name, frozenset(row.scopes.split(",")))
+    return ApiKey(row.id, row.prefix, row.name, frozenset(row.scopes.split(",")),
+                  row.expires_us)
 
 
 # ------------------------------------------------------------------------ the lifecycle

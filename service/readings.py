@@ -94,6 +94,19 @@ LATEST_PER_CHANNEL = text(" UNION ALL ".join(
     for code in BY_CODE))
 
 
+def next_after(conn: Connection, feeder_id: int, at_us: int) -> int | None:
+    """The time of the first reading of any channel after ``at_us`` [µs] (one index probe
+    per channel), or None."""
+    times = [r.ts_us for r in conn.execute(NEXT_PER_CHANNEL, {"f": feeder_id, "t": at_us})]
+    return min(times, default=None)
+
+
+NEXT_PER_CHANNEL = text(" UNION ALL ".join(
+    f"SELECT * FROM (SELECT ts_us FROM readings WHERE feeder_id = :f "
+    f"AND channel = {code} AND ts_us > :t ORDER BY ts_us LIMIT 1) AS c{code}"
+    for code in BY_CODE))
+
+
 def channel_code(name: str, field: str = "query.channel") -> int:
     """The stored code of channel ``name``; a 422 naming ``field`` for an unknown one."""
     channel = BY_NAME.get(name)

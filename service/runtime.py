@@ -17,9 +17,11 @@ from adapters import Adapter, AdapterError, AdapterPolicy, adapter_class
 from service.alarms.engine import AlarmEngine
 from service.db import check_schema, make_engine, session_factory
 from service.events import EventHub
+from service.feeder_reads import FeederReads
 from service.history.rollups import RollupHook
 from service.ingest import IngestPipeline
 from service.integrations.metrics import MeteredPipeline
+from service.read_cache import GENERATION
 from service.settings import Settings, load_settings
 from service.sinks import PipelineSink
 from service.tables import FeederRow
@@ -40,6 +42,15 @@ class Runtime:
     """Adapters this process runs, by feeder id (their counters show in the feeder status)"""
     events: EventHub | None = None
     """The live event hub (``GET /v1/events``), fed by the pipeline after each commit"""
+    feeder_reads: FeederReads | None = None
+
+    @property
+    def reads(self) -> FeederReads:
+        """The cached prediction and status reads, made on first use"""
+        if self.feeder_reads is None:
+            self.feeder_reads = FeederReads(self.sessions, self.adapters,
+                                            self.settings.cache_ttl_s)
+        return self.feeder_reads
 
     @property
     def hub(self) -> EventHub:
@@ -88,6 +99,7 @@ def build_runtime(settings: Settings | None = None, *, require_schema: bool = Tr
     if settings.alarms_enabled if alarms is None else alarms:
         pipeline.hooks.append(AlarmEngine())
     pipeline.hooks.append(RollupHook())
+    pipeline.after_commit.append(GENERATION.bump)  # the batch is visible now: cached reads go
     runtime = Runtime(settings, engine, session_factory(engine), pipeline)
     runtime.hub  # noqa: B018 - made here, so every batch of this process reaches it
     return runtime

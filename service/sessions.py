@@ -4,9 +4,10 @@ state-changing requests.
 
 The cookie is ``<token>.<signature>``: the token is 256 random bits, the signature its
 HMAC-SHA256 with the server secret (a forged or altered cookie is refused before any query),
-and the row stores only the token's HMAC, like a key's. Every request looks the session and its
-key up (no cache), so signing out, revoking the key or the key's expiry ends the session on
-the next request, in every process sharing the database.
+and the row stores only the token's HMAC, like a key's. The key gate keeps the sessions it
+resumed like the keys it verified (:mod:`service.read_cache`): signing out or revoking the key
+in this process ends the session on the next request, in another process sharing the database
+within ``PLUGWATCH_CACHE_TTL_S`` (1 s); the session's or its key's expiry at that time.
 """
 
 from __future__ import annotations
@@ -133,8 +134,8 @@ def resume_session(session: Session, cookie: str, secret_key: str) -> WebSession
         raise Unauthenticated(f"this session expired at {from_us(row.expires_us).isoformat()}: "
                               "sign in again")
     scopes = frozenset(s for s in key.scopes.split(",") if s in SCOPES)
-    return WebSession(row.id, ApiKey(key.id, key.prefix, key.name, scopes), row.csrf_token,
-                      row.expires_us)
+    return WebSession(row.id, ApiKey(key.id, key.prefix, key.name, scopes, key.expires_us),
+                      row.csrf_token, row.expires_us)
 
 
 def close_session(session: Session, session_id: int) -> None:

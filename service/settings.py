@@ -39,6 +39,10 @@ class Settings(BaseSettings):
                                  "key's expiry [s]")
     events_ping_s: float = Field(15.0, gt=0, le=300, description="How often an event stream "
                                  "(GET /v1/events) sends `: ping` and checks its key again [s]")
+    cache_ttl_s: float = Field(1.0, ge=0, le=60, description="How long a process trusts a "
+                               "verified key or session, and a feeder's prediction and status, "
+                               "against changes made by other processes; its own commits "
+                               "refresh them at once (0: no cache) [s]")
     host: str = Field("127.0.0.1", description="Address plugwatch serve binds")
     port: int = Field(8000, ge=1, le=65535, description="Port plugwatch serve binds")
     max_body_bytes: int = Field(16 * 1024 * 1024, gt=0, description="Largest request body [B]")

@@ -82,7 +82,7 @@ def create_app(runtime: Runtime) -> FastAPI:
 
 def _add_health(app: FastAPI) -> None:
     @app.get("/healthz", tags=["health"])
-    def healthz() -> HealthPublic:
+    async def healthz() -> HealthPublic:  # no thread-pool hop: the floor of the stack
         """The process is alive."""
         return HealthPublic(status="alive")
 

@@ -1,8 +1,10 @@
 """What runs before FastAPI reads a request (pure ASGI, outermost first):
 
 1. :class:`KeyGate`: the API key (a bearer key, or the session cookie standing for one, with
-   its CSRF token and ``Origin`` check), looked up on every request (401), and the route's
-   scope (403), before a byte of the body is read or parsed;
+   its CSRF token and ``Origin`` check; 401), and the route's scope (403), before a byte of
+   the body is read or parsed. A key or session it verified is kept in a
+   :class:`service.read_cache.ReadCache` (by its HMAC, never in clear), so a known key costs
+   no query and no thread-pool hop; a miss looks it up in the thread pool;
 2. :class:`NulGuard`: a NUL character in the path or the query string (422; PostgreSQL cannot
    hold one in a text value);
 3. :class:`BodyLimit`: a body larger than the limit (413), declared or sent chunked.
@@ -20,8 +22,9 @@ from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.api.deps import NO_KEY, dependant_scope, scope_refusal
-from service.auth import ApiKey, Unauthenticated, authenticate
+from service.auth import ApiKey, Unauthenticated, authenticate, hash_key
 from service.errors import FieldProblem
+from service.read_cache import FOREVER_US, ReadCache
 from service.runtime import Runtime
 from service.sessions import (
     CSRF_HEADER,
@@ -47,6 +50,9 @@ class KeyGate:
         self.scopes = [(route, needed) for route in routes
                        if (needed := dependant_scope(route.dependant)) is not None]
         """Each route with the scope it needs"""
+        self.verified: ReadCache[str, ApiKey | WebSession] = ReadCache(
+            runtime.settings.cache_ttl_s)
+        """Keys and sessions verified lately, by the HMAC of the bearer key or cookie"""
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or not scope["path"].startswith(PROTECTED):
@@ -59,9 +65,9 @@ class KeyGate:
         cookie = _session_cookie(headers)
         try:
             if "authorization" in headers or cookie is None:  # a bearer key wins
-                key = await run_in_threadpool(self._authenticate, _bearer(headers))
+                key = await self._key(_bearer(headers))
             else:
-                web = await run_in_threadpool(self._resume, cookie)
+                web = await self._session(cookie)
                 key = web.key
         except Unauthenticated as error:
             await _unauthorized(str(error))(scope, receive, send)
@@ -81,9 +87,30 @@ class KeyGate:
         scope.setdefault("state", {})["api_key"] = key
         await self.app(scope, receive, send)
 
-    def _authenticate(self, presented: str | None) -> ApiKey:
+    async def _key(self, presented: str | None) -> ApiKey:
         if presented is None:
             raise Unauthenticated(NO_KEY)
+        digest = "key:" + hash_key(presented, self.runtime.settings.secret_key)
+        key = self.verified.get(digest)
+        if isinstance(key, ApiKey):
+            return key
+        generation = self.verified.mark()
+        key = await run_in_threadpool(self._authenticate, presented)
+        self.verified.put(digest, key, generation, _until(key.expires_us))
+        return key
+
+    async def _session(self, cookie: str) -> WebSession:
+        digest = "session:" + hash_key(cookie, self.runtime.settings.secret_key)
+        web = self.verified.get(digest)
+        if isinstance(web, WebSession):
+            return web
+        generation = self.verified.mark()
+        web = await run_in_threadpool(self._resume, cookie)
+        self.verified.put(digest, web, generation,
+                          min(web.expires_us, _until(web.key.expires_us)))
+        return web
+
+    def _authenticate(self, presented: str) -> ApiKey:
         with self.runtime.sessions() as session:
             return authenticate(session, presented, self.runtime.settings.secret_key)
 
@@ -105,6 +132,10 @@ class KeyGate:
             if route.matches(scope)[0] == Match.FULL:
                 return needed
         return None
+
+
+def _until(expires_us: int | None) -> int:
+    return FOREVER_US if expires_us is None else expires_us
 
 
 def _headers(scope: Scope) -> dict[str, str]:

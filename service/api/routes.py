@@ -35,6 +35,7 @@ from service.feeders import (
 from service.modelling import evaluate_scene
 from service.predictions import predict, prediction_history
 from service.readings import ingest_public, query_readings
+from service.runtime import Runtime
 from service.schemas import (
     AssignmentCreate,
     AssignmentPublic,
@@ -51,7 +52,6 @@ from service.schemas import (
     PredictionPublic,
     ReadingsPublic,
 )
-from service.status import feeder_status
 
 router = APIRouter(prefix="/v1")
 
@@ -198,11 +198,20 @@ def readings_query(
 
 
 @router.get("/feeders/{feeder_id}/prediction", dependencies=[ReadScope], tags=["model"],
-            responses=MISSING)
-def prediction_now(feeder_id: PathId, session: SessionDep, at: At = None) -> PredictionPublic:
+            responses=MISSING, response_model=PredictionPublic)
+async def prediction_now(feeder_id: PathId, state: State, at: At = None) -> Response:
     """The model for the feeder's feedstock and latest reactor pressure at ``at``."""
     moment = query_time(at, "at")
-    return predict(session, feeder_id, to_us(moment) if moment else now_us()).public()
+    if moment is None:
+        answer = await state.reads.prediction(feeder_id)
+    else:
+        answer = await run_in_threadpool(_predict_at, state, feeder_id, to_us(moment))
+    return JSONBytes(answer.model_dump_json())
+
+
+def _predict_at(state: Runtime, feeder_id: int, at_us: int) -> PredictionPublic:
+    with state.sessions() as session:
+        return predict(session, feeder_id, at_us).public()
 
 
 @router.get("/feeders/{feeder_id}/prediction/history", dependencies=[ReadScope],
@@ -223,7 +232,14 @@ def model_evaluate(body: SceneIn) -> ModelResultPublic:
     return evaluate_scene(body)
 
 
-@router.get("/feeders/{feeder_id}/status", dependencies=[ReadScope], tags=["feeders"])
-def feeders_status(feeder_id: PathId, session: SessionDep, state: State) -> FeederStatusPublic:
+@router.get("/feeders/{feeder_id}/status", dependencies=[ReadScope], tags=["feeders"],
+            response_model=FeederStatusPublic)
+async def feeders_status(feeder_id: PathId, state: State) -> Response:
     """Latest value and age of every channel, and the current prediction, in one call."""
-    return feeder_status(session, feeder_id, state.adapters.get(feeder_id, []))
+    return JSONBytes((await state.reads.status(feeder_id)).model_dump_json())
+
+
+class JSONBytes(Response):
+    """A JSON answer already serialised (by pydantic, straight from the model)."""
+
+    media_type = "application/json"

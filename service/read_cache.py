@@ -3,12 +3,15 @@ key gate) and the database half of a feeder's prediction and status (their route
 
 An entry holds until the first of:
 
-- a commit in this process: every commit of any engine (the ``commit`` event, fired just before
-  the transaction commits) and of any ORM session (``after_commit``) bumps one process-wide
-  :data:`GENERATION`, and an entry is only good for the generation it was read under. So a key
-  revoked, a session signed out, a reading stored or a feedstock assigned by this process (the
-  API, the CLI, an adapter) is seen by the very next request. A reader notes the generation
-  *before* it queries: a commit landing while it reads makes its entry stale at once;
+- a commit in this process that wrote: a transaction of any engine of the process that ran a
+  statement other than a ``SELECT`` bumps one process-wide :data:`GENERATION` when it commits
+  (the ``commit`` event, just before) and again when its connection goes back to the pool
+  (just after); the ingest pipeline bumps it after each batch commits (its ``COPY`` is not a
+  statement SQLAlchemy sees). An entry is only good for the generation it was read under. So
+  a key revoked, a session signed out, a reading stored or a feedstock assigned by this
+  process (the API, the CLI, an adapter) is seen by the very next request. A reader notes the
+  generation *before* it queries: a commit landing while it reads makes its entry stale.
+  Transactions that only read (the webhook dispatcher's idle poll) leave the cache alone;
 - ``ttl_s`` (``PLUGWATCH_CACHE_TTL_S``, 1 s) after it was read: the bound on a change made by
   another process sharing the database (another worker, a CLI in another shell, a replay);
 - the wall-clock time its rows stop holding (``until_us``): a key's or a session's expiry, the
@@ -24,8 +27,7 @@ from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
-from sqlalchemy import Engine, event
-from sqlalchemy.orm import Session
+from sqlalchemy import Connection, Engine, Pool, event
 
 from core.clock import now_us
 
@@ -35,6 +37,8 @@ V = TypeVar("V")
 FOREVER_US = 2**63 - 1
 MAX_ENTRIES = 4_096
 """Entries per cache; past that it starts again empty (keys and feeders are few)"""
+clock_s = time.monotonic
+"""The clock ``ttl_s`` runs on [s]"""
 
 
 class Generation:
@@ -48,8 +52,35 @@ class Generation:
 
 
 GENERATION = Generation
-event.listen(Engine, "commit", GENERATION.bump)
-event.listen(Session, "after_commit", GENERATION.bump)
+WROTE = "plugwatch_wrote"
+"""The connection's ``info`` flag: its transaction ran a statement that may write"""
+READS = ("SELECT", "BEGIN ", "PRAGMA", "SAVEPO", "RELEAS")
+"""How statements that write nothing start"""
+
+
+def _note_write(conn: Connection, _cursor: Any, statement: str, *_args: Any) -> None:
+    if statement.lstrip()[:6].upper() not in READS:
+        conn.info[WROTE] = True
+
+
+def _on_commit(conn: Connection) -> None:
+    if conn.info.get(WROTE):
+        GENERATION.bump()
+
+
+def _on_rollback(conn: Connection) -> None:
+    conn.info.pop(WROTE, None)
+
+
+def _on_checkin(_dbapi_connection: Any, record: Any) -> None:
+    if record is not None and record.info.pop(WROTE, False):
+        GENERATION.bump()
+
+
+event.listen(Engine, "after_cursor_execute", _note_write)
+event.listen(Engine, "commit", _on_commit)
+event.listen(Engine, "rollback", _on_rollback)
+event.listen(Pool, "checkin", _on_checkin)
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,7 +88,7 @@ class _Entry(Generic[V]):
     value: V
     generation: int
     stale_at_s: float
-    """``time.monotonic()`` past which another process may have changed it [s]"""
+    """:data:`clock_s` past which another process may have changed it [s]"""
     until_us: int
     """Wall-clock time past which its rows no longer hold [µs]"""
 
@@ -73,7 +104,7 @@ class ReadCache(Generic[K, V]):
     def get(self, key: K) -> V | None:
         entry = self._entries.get(key)
         if (entry is None or entry.generation != GENERATION.value
-                or time.monotonic() >= entry.stale_at_s or now_us() >= entry.until_us):
+                or clock_s() >= entry.stale_at_s or now_us() >= entry.until_us):
             return None
         return entry.value
 
@@ -88,7 +119,7 @@ class ReadCache(Generic[K, V]):
             return
         if len(self._entries) >= MAX_ENTRIES:
             self._entries.clear()
-        self._entries[key] = _Entry(value, generation, time.monotonic() + self.ttl_s, until_us)
+        self._entries[key] = _Entry(value, generation, clock_s() + self.ttl_s, until_us)
 
     def clear(self) -> None:
         self._entries.clear()

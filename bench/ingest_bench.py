@@ -21,10 +21,11 @@ Writes ``ingest_bench.csv`` and ``ingest_bench.md`` to ``--out`` (default ``docs
 and prints the table. ``--quick`` posts 4 batches and 100 requests per endpoint and engine
 (smoke test, under a minute); ``--latency-only`` times only the GETs (``/healthz``, the
 prediction, the status) on one server per engine, without ingest batches, and prints them
-(writes no page)::
+(writes no page); with ``--baseline-root DIR`` also on a server of the code checked out in DIR,
+on the same database, request by request in turn (before and after under the same load)::
 
-    python bench/ingest_bench.py [--quick] [--latency-only] [--out DIR]
-    python -m bench.ingest_bench [--quick] [--latency-only] [--out DIR]
+    python bench/ingest_bench.py [--quick] [--latency-only [--baseline-root DIR]] [--out DIR]
+    python -m bench.ingest_bench [--quick] [--latency-only [--baseline-root DIR]] [--out DIR]
 
 PostgreSQL must answer at ``host=127.0.0.1 port=5432 user=postgres`` (``scripts/
 ensure-postgres.sh``); the benchmark database is dropped afterwards, even on error.
@@ -135,6 +136,8 @@ class Config:
     """Timed requests per latency endpoint"""
     latency_only: bool = False
     """Only the latency part (one server, no ingest batches), printed, no page written"""
+    baseline_root: Path | None = None
+    """With ``latency_only``: a checkout of other code whose server is timed beside"""
 
 
 NO_ALARMS_ENV = {"PLUGWATCH_ALARMS_ENABLED": "false"}
@@ -150,11 +153,14 @@ def parse_args(argv: Sequence[str] | None) -> Config:
     parser.add_argument("--latency-only", action="store_true",
                         help="only the latency part (healthz, prediction, status) on one "
                         "server per engine, printed; writes no page")
+    parser.add_argument("--baseline-root", type=Path, default=None,
+                        help="with --latency-only: also serve the code of this checkout on "
+                        "the same database and time it beside, request by request")
     args = parser.parse_args(argv)
     return Config(quick=args.quick, out_dir=args.out,
                   batches=QUICK_BATCHES if args.quick else BATCHES,
                   requests=QUICK_PREDICTIONS if args.quick else PREDICTIONS,
-                  latency_only=args.latency_only)
+                  latency_only=args.latency_only, baseline_root=args.baseline_root)
 
 
 # ---------------------------------------------------------------------------- results
@@ -360,19 +366,21 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def server(settings: Settings, log_path: Path, extra_env: dict[str, str]) -> Iterator[str]:
-    """``plugwatch serve`` in a subprocess on a free port; its base URL. Stopped afterwards."""
+def server(settings: Settings, log_path: Path, extra_env: dict[str, str],
+           root: Path = REPO_ROOT) -> Iterator[str]:
+    """``plugwatch serve`` of the code in ``root`` in a subprocess on a free port; its base
+    URL. Stopped afterwards."""
     port = free_port()
     env = dict(os.environ)
     env.update(PLUGWATCH_DATABASE_URL=settings.resolved_database_url,
                PLUGWATCH_DATA_DIR=str(settings.data_dir),
-               PYTHONPATH=os.pathsep.join(p for p in (str(REPO_ROOT), env.get("PYTHONPATH"))
+               PYTHONPATH=os.pathsep.join(p for p in (str(root), env.get("PYTHONPATH"))
                                           if p), **extra_env)
     command = [sys.executable, "-m", "cli", "serve", "--host", "127.0.0.1",
                "--port", str(port)]
     base = f"http://127.0.0.1:{port}"
     with log_path.open("wb") as log:
-        process = subprocess.Popen(command, cwd=REPO_ROOT, env=env, stdout=log,
+        process = subprocess.Popen(command, cwd=root, env=env, stdout=log,
                                    stderr=subprocess.STDOUT)
         try:
             wait_ready(process, base, log_path)
@@ -443,22 +451,30 @@ def time_ingest(alarms: httpx.Client, no_alarms: httpx.Client, writer: RawWriter
     return http, plain, raw
 
 
-def time_get(client: httpx.Client, path: str, requests: int) -> tuple[Timed, int]:
-    """Warm up, then time ``requests`` sequential GETs of ``path``; (timing, response bytes)."""
-    size = 0
+def time_gets(targets: Sequence[tuple[httpx.Client, str]], requests: int
+              ) -> list[tuple[Timed, int]]:
+    """Warm up, then ``requests`` rounds of one GET of each (client, path) in turn, so every
+    target sees the same load; per target (timing, response bytes)."""
+    sizes = [0] * len(targets)
     for _ in range(PREDICTION_WARMUP):
-        response = client.get(path)
-        if response.status_code != 200:
-            raise RuntimeError(f"GET {path}: {response.status_code} {response.text[:500]}")
-        size = len(response.content)
-    seconds = []
+        for t, (client, path) in enumerate(targets):
+            sizes[t] = len(checked_get(client, path).content)
+    seconds: list[list[float]] = [[] for _ in targets]
     for _ in range(requests):
-        start = time.perf_counter()
-        response = client.get(path)
-        seconds.append(time.perf_counter() - start)
-        if response.status_code != 200:
-            raise RuntimeError(f"GET {path}: {response.status_code} {response.text[:500]}")
-    return Timed(requests, seconds), size
+        for t, (client, path) in enumerate(targets):
+            start = time.perf_counter()
+            response = client.get(path)
+            seconds[t].append(time.perf_counter() - start)
+            if response.status_code != 200:
+                raise RuntimeError(f"GET {path}: {response.status_code} {response.text[:500]}")
+    return [(Timed(requests, s), size) for s, size in zip(seconds, sizes, strict=True)]
+
+
+def checked_get(client: httpx.Client, path: str) -> httpx.Response:
+    response = client.get(path)
+    if response.status_code != 200:
+        raise RuntimeError(f"GET {path}: {response.status_code} {response.text[:500]}")
+    return response
 
 
 def post_pressure(client: httpx.Client, feeder_id: int) -> None:
@@ -499,7 +515,7 @@ def run_engine(engine: str, url: str, data_dir: Path, cfg: Config) -> EngineResu
                 httpx.Client(base_url=base, headers=headers, timeout=120.0) as client, \
                 httpx.Client(base_url=plain_base, headers=headers, timeout=120.0) as plain:
             http, no_alarms, raw = time_ingest(client, plain, writer, on, off, rows)
-            latency = time_latency(client, feeder_id, cfg.requests)
+            (latency,) = time_latency([client], feeder_id, cfg.requests)
     finally:
         writer.close()
     expected = batches * BATCH
@@ -521,24 +537,33 @@ class Latency:
     status_bytes: int
 
 
-def time_latency(client: httpx.Client, feeder_id: int, requests: int) -> Latency:
-    """Post the reading the prediction needs, then time each endpoint in turn."""
-    post_pressure(client, feeder_id)
-    healthz, _ = time_get(client, "/healthz", requests)
-    prediction, size = time_get(client, f"/v1/feeders/{feeder_id}/prediction", requests)
-    status, status_size = time_get(client, f"/v1/feeders/{feeder_id}/status", requests)
-    return Latency(healthz, prediction, status, size, status_size)
+def time_latency(clients: Sequence[httpx.Client], feeder_id: int,
+                 requests: int) -> list[Latency]:
+    """Post the reading the prediction needs, then time the endpoints of every client's
+    server, interleaved request by request; one :class:`Latency` per client."""
+    post_pressure(clients[0], feeder_id)
+    paths = ("/healthz", f"/v1/feeders/{feeder_id}/prediction",
+             f"/v1/feeders/{feeder_id}/status")
+    timed = time_gets([(c, p) for c in clients for p in paths], requests)
+    return [Latency(healthz[0], prediction[0], status[0], prediction[1], status[1])
+            for healthz, prediction, status in zip(timed[0::3], timed[1::3], timed[2::3],
+                                                   strict=True)]
 
 
-def run_latency_engine(url: str, data_dir: Path, cfg: Config) -> Latency:
-    """``--latency-only``: one server (alarms on), no ingest batches."""
+def run_latency_engine(url: str, data_dir: Path, cfg: Config) -> list[Latency]:
+    """``--latency-only``: one server (alarms on) of this code, and one of
+    ``--baseline-root``'s if given, on the same database; no ingest batches."""
     data_dir.mkdir(parents=True, exist_ok=True)
     settings = Settings(database_url=url, data_dir=data_dir)
     key, feeder_id, _, _ = prepare(settings)
     headers = {"Authorization": f"Bearer {key}"}
-    with server(settings, data_dir / "server.log", {}) as base, \
-            httpx.Client(base_url=base, headers=headers, timeout=120.0) as client:
-        return time_latency(client, feeder_id, cfg.requests)
+    roots = [REPO_ROOT] + ([cfg.baseline_root] if cfg.baseline_root else [])
+    with contextlib.ExitStack() as stack:
+        clients = [stack.enter_context(httpx.Client(
+            base_url=stack.enter_context(server(settings, data_dir / f"server-{i}.log", {},
+                                                root)),
+            headers=headers, timeout=120.0)) for i, root in enumerate(roots)]
+        return time_latency(clients, feeder_id, cfg.requests)
 
 
 def run_latency(cfg: Config) -> None:
@@ -549,11 +574,16 @@ def run_latency(cfg: Config) -> None:
                                                  data_dir, cfg))]
         with postgres_database() as pg_url:
             results.append(("postgresql", run_latency_engine(pg_url, Path(tmp) / "pg", cfg)))
-    print(f"\n{'engine':<11} {'path':<40} {'requests':>9} {'p50 ms':>8} {'p99 ms':>8}")
-    for engine, latency in results:
-        for label, timed in latency_rows(latency):
-            print(f"{engine:<11} {label.replace('`', ''):<40} {timed.count:>9,} "
-                  f"{timed.percentile_ms(50):>8.3f} {timed.percentile_ms(99):>8.3f}")
+    names = ["this code"] + ([f"baseline {cfg.baseline_root}"] if cfg.baseline_root else [])
+    print(f"\n{'engine':<11} {'server':<12} {'path':<36} {'requests':>9} {'p50 ms':>8} "
+          f"{'p99 ms':>8} {'p50 - floor':>12}")
+    for engine, latencies in results:
+        for name, latency in zip(names, latencies, strict=True):
+            floor = latency.healthz.percentile_ms(50)
+            for label, timed in latency_rows(latency):
+                print(f"{engine:<11} {name[:12]:<12} {label.replace('`', ''):<36} "
+                      f"{timed.count:>9,} {timed.percentile_ms(50):>8.3f} "
+                      f"{timed.percentile_ms(99):>8.3f} {timed.percentile_ms(50) - floor:>12.3f}")
     print(f"({load_line()})")
 
 
@@ -695,11 +725,11 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
         "PostgreSQL: psycopg `COPY readings (...) FROM STDIN` (text format, `write_row`) in "
         "one transaction per batch; rows are built before timing. The three paths take turns "
         "batch by batch (alarms on, alarms off, raw), so they see the same table size and load.",
-        f"- Latency: one `reactor_pressure_pa` reading posted, then per endpoint "
-        f"{PREDICTION_WARMUP} warm-up requests (fills the model cache) and {cfg.requests:,} "
-        "sequential `GET`s timed on the same keep-alive client, server with alarms; "
-        "`GET /healthz` first, through the same client: the floor of uvicorn, httpx and "
-        "the loopback on this machine.",
+        f"- Latency: one `reactor_pressure_pa` reading posted, then {PREDICTION_WARMUP} "
+        f"warm-up rounds (fill the caches) and {cfg.requests:,} timed rounds of one `GET` "
+        "each of `/healthz`, the prediction and the status, in turn on the same keep-alive "
+        "client, server with alarms: the three see the same load; `/healthz` (a coroutine "
+        "answering a constant) is the floor of uvicorn, httpx and the loopback here.",
         "- Rates are readings (or requests) over the sum of the timed batches (or requests); "
         "p50 / p99 interpolate between order statistics.",
         "",

@@ -40,6 +40,8 @@ PROTECTED = ("/v1/", "/metrics")
 SIGN_IN_PATH = "/v1/session"
 """POST here exchanges a key in the body for a session cookie: no key in the headers"""
 NUL_REASON = "must not contain NUL (U+0000) characters"
+MAX_REMEMBERED_PATHS = 4_096
+"""(method, path) pairs whose scope the key gate remembers; past that it starts again"""
 
 
 class KeyGate:
@@ -50,6 +52,8 @@ class KeyGate:
         self.scopes = [(route, needed) for route in routes
                        if (needed := dependant_scope(route.dependant)) is not None]
         """Each route with the scope it needs"""
+        self.needed: dict[tuple[str, str], str | None] = {}
+        """The scope each (method, path) asked lately needs"""
         self.verified: ReadCache[str, ApiKey | WebSession] = ReadCache(
             runtime.settings.cache_ttl_s)
         """Keys and sessions verified lately, by the HMAC of the bearer key or cookie"""
@@ -128,10 +132,20 @@ class KeyGate:
         await self.app(scope, receive, send)
 
     def _route_scope(self, scope: Scope) -> str | None:
-        for route, needed in self.scopes:
-            if route.matches(scope)[0] == Match.FULL:
-                return needed
-        return None
+        """The scope the request's route needs (remembered per method and path: matching
+        every route in turn costs more than the rest of a cached read)."""
+        asked = (scope["method"], scope["path"])
+        if asked in self.needed:
+            return self.needed[asked]
+        needed = None
+        for route, wanted in self.scopes:
+            if route.path_regex.match(scope["path"]) and route.matches(scope)[0] == Match.FULL:
+                needed = wanted
+                break
+        if len(self.needed) >= MAX_REMEMBERED_PATHS:
+            self.needed.clear()
+        self.needed[asked] = needed
+        return needed
 
 
 def _until(expires_us: int | None) -> int:

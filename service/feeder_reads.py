@@ -30,18 +30,32 @@ class FeederReads:
 
     async def prediction(self, feeder_id: int) -> PredictionPublic:
         """The prediction for ``feeder_id`` now."""
-        now = now_us()
-        cached = self.predictions.get(feeder_id)
+        cached = self.cached_prediction(feeder_id)
         if cached is None:
-            return await run_in_threadpool(self._read_prediction, feeder_id, now)
-        return cached.model_copy(update={"at": from_us(now)})
+            return await run_in_threadpool(self._read_prediction, feeder_id, now_us())
+        return cached
 
     async def status(self, feeder_id: int) -> FeederStatusPublic:
         """The status of ``feeder_id`` now."""
+        cached = self.cached_status(feeder_id)
+        if cached is None:
+            now = now_us()
+            inputs = await run_in_threadpool(self._read_status, feeder_id, now)
+            return render_status(inputs, self.adapters.get(feeder_id, []), now)
+        return cached
+
+    def cached_prediction(self, feeder_id: int) -> PredictionPublic | None:
+        """The prediction for ``feeder_id`` now if it needs no query, else None."""
+        now = now_us()
+        cached = self.predictions.get(feeder_id)
+        return None if cached is None else cached.model_copy(update={"at": from_us(now)})
+
+    def cached_status(self, feeder_id: int) -> FeederStatusPublic | None:
+        """The status of ``feeder_id`` now if it needs no query, else None."""
         now = now_us()
         inputs = self.statuses.get(feeder_id)
         if inputs is None:
-            inputs = await run_in_threadpool(self._read_status, feeder_id, now)
+            return None
         return render_status(inputs, self.adapters.get(feeder_id, []), now)
 
     def _read_prediction(self, feeder_id: int, now: int) -> PredictionPublic:

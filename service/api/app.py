@@ -22,7 +22,7 @@ from service.api.deps import ReadScope, State, dependant_scope
 from service.api.docs import Responses, message, message_or_problems, problems
 from service.api.history_routes import router as history_router
 from service.api.key_routes import router as key_router
-from service.api.middleware import BodyLimit, KeyGate, NulGuard
+from service.api.middleware import BodyLimit, CachedReads, KeyGate, NulGuard
 from service.api.page_routes import router as page_router
 from service.api.params import query_checks
 from service.api.readings_body import add_body_schemas
@@ -74,6 +74,7 @@ def create_app(runtime: Runtime) -> FastAPI:
     _document_errors(health, checks_query=False)
     routes = v1 + health
     _document_bodies(app)
+    app.add_middleware(CachedReads, runtime=runtime)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
     app.add_middleware(NulGuard)
     app.add_middleware(KeyGate, runtime=runtime, routes=routes)

@@ -11,7 +11,7 @@ bearer scheme's role), check it again and hand the route the key that acted.
 from collections.abc import AsyncIterator, Callable, Coroutine
 from typing import Annotated, Any
 
-from fastapi import Depends, HTTPException, Request, Security
+from fastapi import Depends, HTTPException, Request, Response, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
@@ -84,3 +84,9 @@ AdminActor = Annotated[str, Depends(require("admin"))]
 ReadScope = Depends(require("read"))
 IngestScope = Depends(require("ingest"))
 AdminScope = Depends(require("admin"))
+
+
+class JSONBytes(Response):
+    """A JSON answer already serialised (by pydantic, straight from the model)."""
+
+    media_type = "application/json"

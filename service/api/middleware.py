@@ -7,11 +7,16 @@
    no query and no thread-pool hop; a miss looks it up in the thread pool;
 2. :class:`NulGuard`: a NUL character in the path or the query string (422; PostgreSQL cannot
    hold one in a text value);
-3. :class:`BodyLimit`: a body larger than the limit (413), declared or sent chunked.
+3. :class:`BodyLimit`: a body larger than the limit (413), declared or sent chunked;
+4. :class:`CachedReads`: a feeder's prediction or status (``GET``, no query) this process
+   holds in its read cache (:mod:`service.feeder_reads`), answered before FastAPI routes the
+   request and solves its dependencies (most of what a cached read cost); anything else, and
+   a miss, goes on to the route, which reads the database and keeps what it read.
 """
 
 from __future__ import annotations
 
+import re
 from urllib.parse import parse_qsl
 
 from fastapi.routing import APIRoute
@@ -21,7 +26,8 @@ from starlette.responses import JSONResponse
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.api.deps import NO_KEY, dependant_scope, scope_refusal
+from core.limits import MAX_ID
+from service.api.deps import NO_KEY, JSONBytes, dependant_scope, scope_refusal
 from service.auth import ApiKey, Unauthenticated, authenticate, hash_key
 from service.errors import FieldProblem
 from service.read_cache import FOREVER_US, ReadCache
@@ -261,3 +267,33 @@ def _replay(body: bytes, receive: Receive) -> Receive:
         return {"type": "http.request", "body": body, "more_body": False}
 
     return replayed
+
+
+CACHED_READ = re.compile(r"/v1/feeders/([1-9][0-9]{0,9})/(prediction|status)")
+"""The reads :class:`CachedReads` may answer (an id as FastAPI reads it: no sign, no leading
+zero; anything else goes to the route, which answers or refuses it)"""
+
+
+class CachedReads:
+    """Answer a cached prediction or status without routing, a dependency or a thread hop."""
+
+    def __init__(self, app: ASGIApp, runtime: Runtime) -> None:
+        self.app, self.runtime = app, runtime
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        answer = self._cached(scope) if scope["type"] == "http" else None
+        if answer is None:
+            await self.app(scope, receive, send)
+            return
+        await JSONBytes(answer)(scope, receive, send)
+
+    def _cached(self, scope: Scope) -> bytes | None:
+        if scope["method"] != "GET" or scope.get("query_string"):
+            return None
+        match = CACHED_READ.fullmatch(scope["path"])
+        if match is None or int(match[1]) > MAX_ID:
+            return None
+        reads, feeder_id = self.runtime.reads, int(match[1])
+        found = (reads.cached_prediction(feeder_id) if match[2] == "prediction"
+                 else reads.cached_status(feeder_id))
+        return None if found is None else found.model_dump_json().encode()

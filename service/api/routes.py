@@ -11,7 +11,14 @@ from starlette.concurrency import run_in_threadpool
 
 from core.clock import now_us, to_us
 from model.scene_io import SceneIn
-from service.api.deps import AdminScope, IngestScope, ReadScope, SessionDep, State
+from service.api.deps import (
+    AdminScope,
+    IngestScope,
+    JSONBytes,
+    ReadScope,
+    SessionDep,
+    State,
+)
 from service.api.docs import message
 from service.api.params import PathId, bucket_us, query_time, time_window
 from service.api.readings_body import BODY_SCHEMA, readings_body
@@ -237,9 +244,3 @@ def model_evaluate(body: SceneIn) -> ModelResultPublic:
 async def feeders_status(feeder_id: PathId, state: State) -> Response:
     """Latest value and age of every channel, and the current prediction, in one call."""
     return JSONBytes((await state.reads.status(feeder_id)).model_dump_json())
-
-
-class JSONBytes(Response):
-    """A JSON answer already serialised (by pydantic, straight from the model)."""
-
-    media_type = "application/json"

@@ -286,3 +286,30 @@ def test_no_cache_with_a_ttl_of_zero() -> None:
     assert kept.get(1) is None
     kept.put(1, "one", kept.mark())
     assert kept.get(1) == "one"
+
+
+def test_a_cached_read_still_checks_the_scope_and_the_query(
+        client: TestClient, reader: dict[str, str], ingester: dict[str, str],
+        feeder: dict[str, Any], settings: Settings) -> None:
+    fid = feeder["id"]
+    post_now(client, ingester, fid, "reactor_pressure_pa", 2.0e5)
+    served(client, reader, fid, settings)
+    for path in (f"/v1/feeders/{fid}/status", f"/v1/feeders/{fid}/prediction"):
+        assert client.get(path, headers=ingester).status_code == 403
+        assert client.get(path).status_code == 401
+        unknown = client.get(path, headers=reader, params={"colour": "red"})
+        assert unknown.status_code == 422 and unknown.json()["detail"][0]["field"] == \
+            "query.colour"
+
+
+def test_only_a_transaction_that_wrote_makes_cached_reads_stale(settings: Settings) -> None:
+    engine = make_engine(settings.resolved_database_url)
+    before = read_cache.GENERATION.value
+    with engine.connect() as conn:  # the webhook dispatcher's idle poll
+        conn.exec_driver_sql("SELECT count(*) FROM feeders")
+        conn.commit()
+    assert read_cache.GENERATION.value == before
+    with engine.begin() as conn:
+        conn.exec_driver_sql("UPDATE feeders SET name = name")
+    engine.dispose()
+    assert read_cache.GENERATION.value > before

@@ -55,6 +55,10 @@ named by where it is and its JSON path: `body.readings[17].value`, `body.geometr
 field name (SI).
 """
 
+PROBES = ("/healthz", "/readyz")
+"""Routed first: a probe does not wait for every other route to be tried"""
+
+
 def create_app(runtime: Runtime) -> FastAPI:
     """The PlugWatch API over ``runtime`` (see :func:`service.runtime.build_runtime`)."""
     settings = runtime.settings
@@ -66,6 +70,8 @@ def create_app(runtime: Runtime) -> FastAPI:
         app.include_router(included, dependencies=[Depends(query_checks)])
     app.include_router(web_router)
     _add_health(app)
+    probes = [r for r in app.router.routes if getattr(r, "path", None) in PROBES]
+    app.router.routes[:] = probes + [r for r in app.router.routes if r not in probes]
     _add_handlers(app)
     v1 = [r for source in routers for r in source.routes if isinstance(r, APIRoute)]
     health = [r for r in app.router.routes if isinstance(r, APIRoute)]

@@ -766,7 +766,9 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
             lines.append(
                 f"- {r.engine}, {name} p50 ≤ {TARGET_P50_MS:g} ms and p99 ≤ {TARGET_P99_MS:g} "
                 f"ms: {verdict(p50 <= TARGET_P50_MS and p99 <= TARGET_P99_MS)} — p50 "
-                f"{p50:.2f} ms, p99 {p99:.2f} ms.")
+                f"{p50:.2f} ms, p99 {p99:.2f} ms; the floor beside it, `GET /healthz`: p50 "
+                f"{r.latency.healthz.percentile_ms(50):.2f} ms, p99 "
+                f"{r.latency.healthz.percentile_ms(99):.2f} ms.")
     lines += ["", "Where a batch's and a request's time goes, and what is left: "
               "`ingest_profile.md` (profiles, by hand)."]
     if cfg.quick:

@@ -25,8 +25,8 @@ class FeederReads:
     def __init__(self, sessions: sessionmaker[Session], adapters: dict[int, list[Adapter]],
                  ttl_s: float) -> None:
         self.sessions, self.adapters = sessions, adapters
-        self.predictions: ReadCache[int, PredictionPublic] = ReadCache(ttl_s)
-        self.statuses: ReadCache[int, StatusInputs] = ReadCache(ttl_s)
+        self.predictions: ReadCache[int, PredictionPublic] = ReadCache(ttl_s, by_feeder=True)
+        self.statuses: ReadCache[int, StatusInputs] = ReadCache(ttl_s, by_feeder=True)
 
     async def prediction(self, feeder_id: int) -> PredictionPublic:
         """The prediction for ``feeder_id`` now."""
@@ -59,7 +59,7 @@ class FeederReads:
         return render_status(inputs, self.adapters.get(feeder_id, []), now)
 
     def _read_prediction(self, feeder_id: int, now: int) -> PredictionPublic:
-        generation = self.predictions.mark()
+        generation = self.predictions.mark(feeder_id)
         with self.sessions() as session:
             answer = predict(session, feeder_id, now).public()
             until = holds_until(session, feeder_id, now)
@@ -67,7 +67,7 @@ class FeederReads:
         return answer
 
     def _read_status(self, feeder_id: int, now: int) -> StatusInputs:
-        generation = self.statuses.mark()
+        generation = self.statuses.mark(feeder_id)
         with self.sessions() as session:
             inputs = status_inputs(session, feeder_id, now)
             until = holds_until(session, feeder_id, now)

@@ -6,8 +6,10 @@ An entry holds until the first of:
 - a commit in this process that wrote: a transaction of any engine of the process that ran a
   statement other than a ``SELECT`` bumps one process-wide :data:`GENERATION` when it commits
   (the ``commit`` event, just before) and again when its connection goes back to the pool
-  (just after); the ingest pipeline bumps it after each batch commits (its ``COPY`` is not a
-  statement SQLAlchemy sees). An entry is only good for the generation it was read under. So
+  (just after). An ingest batch (:func:`batch_for`, around the metered pipeline) bumps only
+  its feeders' counters instead, before and after it commits (its ``COPY`` is not a statement
+  SQLAlchemy sees): a control room's reads of other feeders stay cached while adapters stream.
+  An entry is only good for the generation it was read under. So
   a key revoked, a session signed out, a reading stored or a feedstock assigned by this
   process (the API, the CLI, an adapter) is seen by the very next request. A reader notes the
   generation *before* it queries: a commit landing while it reads makes its entry stale.
@@ -22,8 +24,10 @@ Nothing is cached when ``ttl_s`` is 0.
 
 from __future__ import annotations
 
+import threading
 import time
-from collections.abc import Hashable
+from collections.abc import Hashable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -42,16 +46,56 @@ clock_s = time.monotonic
 
 
 class Generation:
-    """A counter bumped by every commit of this process."""
+    """A counter bumped by every commit of this process that wrote."""
 
     value = 0
+    _lock = threading.Lock()  # two threads bumping at once must not lose one (or go back)
 
     @classmethod
     def bump(cls, *_args: Any) -> None:
-        cls.value += 1
+        with cls._lock:
+            cls.value += 1
 
 
 GENERATION = Generation
+FEEDER_GENERATIONS: dict[int, int] = {}
+"""Per feeder, a counter bumped by every ingest batch for it (:func:`batch_for`)"""
+_batch = threading.local()
+"""``feeders``: the feeders of the ingest batch this thread commits, if it commits one"""
+
+
+@contextmanager
+def batch_for(feeder_ids: set[int] | None) -> Iterator[None]:
+    """While this thread stores an ingest batch for ``feeder_ids``, its commit makes only
+    those feeders' cached reads stale (a batch writes nothing else a cache holds: not a key,
+    not another feeder's readings, rule state or calibration); once more when it is done.
+    None: feeders not known, every commit counts as usual."""
+    if feeder_ids is None:
+        yield
+        return
+    _batch.feeders = feeder_ids
+    try:
+        yield
+    finally:
+        _batch.feeders = None
+        _bump_feeders(feeder_ids)
+
+
+def _bump_feeders(feeder_ids: set[int]) -> None:
+    with Generation._lock:
+        if len(FEEDER_GENERATIONS) >= MAX_ENTRIES:  # counters start again: every entry goes
+            FEEDER_GENERATIONS.clear()
+            Generation.value += 1
+        for feeder_id in feeder_ids:
+            FEEDER_GENERATIONS[feeder_id] = FEEDER_GENERATIONS.get(feeder_id, 0) + 1
+
+
+def _bump_for_commit() -> None:
+    feeders = getattr(_batch, "feeders", None)
+    if feeders is None:
+        GENERATION.bump()
+    else:
+        _bump_feeders(feeders)
 WROTE = "plugwatch_wrote"
 """The connection's ``info`` flag: its transaction ran a statement that may write"""
 READS = ("SELECT", "BEGIN ", "PRAGMA", "SAVEPO", "RELEAS")
@@ -65,7 +109,7 @@ def _note_write(conn: Connection, _cursor: Any, statement: str, *_args: Any) -> 
 
 def _on_commit(conn: Connection) -> None:
     if conn.info.get(WROTE):
-        GENERATION.bump()
+        _bump_for_commit()
 
 
 def _on_rollback(conn: Connection) -> None:
@@ -74,7 +118,7 @@ def _on_rollback(conn: Connection) -> None:
 
 def _on_checkin(_dbapi_connection: Any, record: Any) -> None:
     if record is not None and record.info.pop(WROTE, False):
-        GENERATION.bump()
+        _bump_for_commit()
 
 
 event.listen(Engine, "after_cursor_execute", _note_write)
@@ -86,7 +130,7 @@ event.listen(Pool, "checkin", _on_checkin)
 @dataclass(frozen=True, slots=True)
 class _Entry(Generic[V]):
     value: V
-    generation: int
+    generation: tuple[int, int]
     stale_at_s: float
     """:data:`clock_s` past which another process may have changed it [s]"""
     until_us: int
@@ -95,27 +139,29 @@ class _Entry(Generic[V]):
 
 class ReadCache(Generic[K, V]):
     """Values read from the database, each good for its generation, ``ttl_s`` and
-    ``until_us``."""
+    ``until_us``; ``by_feeder``: the keys are feeder ids, and an ingest batch for a feeder
+    makes only its entry stale."""
 
-    def __init__(self, ttl_s: float) -> None:
-        self.ttl_s = ttl_s
+    def __init__(self, ttl_s: float, by_feeder: bool = False) -> None:
+        self.ttl_s, self.by_feeder = ttl_s, by_feeder
         self._entries: dict[K, _Entry[V]] = {}
 
     def get(self, key: K) -> V | None:
         entry = self._entries.get(key)
-        if (entry is None or entry.generation != GENERATION.value
+        if (entry is None or entry.generation != self.mark(key)
                 or clock_s() >= entry.stale_at_s or now_us() >= entry.until_us):
             return None
         return entry.value
 
-    @staticmethod
-    def mark() -> int:
+    def mark(self, key: K) -> tuple[int, int]:
         """The generation to pass to :meth:`put`: take it before reading the database."""
-        return GENERATION.value
+        batches = FEEDER_GENERATIONS.get(key, 0) if self.by_feeder else 0  # type: ignore[call-overload]
+        return GENERATION.value, batches
 
-    def put(self, key: K, value: V, generation: int, until_us: int = FOREVER_US) -> None:
+    def put(self, key: K, value: V, generation: tuple[int, int],
+            until_us: int = FOREVER_US) -> None:
         """Keep ``value``, read under ``generation``, unless a commit came since."""
-        if self.ttl_s <= 0 or generation != GENERATION.value:
+        if self.ttl_s <= 0 or generation != self.mark(key):
             return
         if len(self._entries) >= MAX_ENTRIES:
             self._entries.clear()

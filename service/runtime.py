@@ -21,7 +21,6 @@ from service.feeder_reads import FeederReads
 from service.history.rollups import RollupHook
 from service.ingest import IngestPipeline
 from service.integrations.metrics import MeteredPipeline
-from service.read_cache import GENERATION
 from service.settings import Settings, load_settings
 from service.sinks import PipelineSink
 from service.tables import FeederRow
@@ -99,7 +98,6 @@ def build_runtime(settings: Settings | None = None, *, require_schema: bool = Tr
     if settings.alarms_enabled if alarms is None else alarms:
         pipeline.hooks.append(AlarmEngine())
     pipeline.hooks.append(RollupHook())
-    pipeline.after_commit.append(GENERATION.bump)  # the batch is visible now: cached reads go
     runtime = Runtime(settings, engine, session_factory(engine), pipeline)
     runtime.hub  # noqa: B018 - made here, so every batch of this process reaches it
     return runtime

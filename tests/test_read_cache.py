@@ -16,7 +16,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import make_url, select, update
 
 from alarm_fixtures import iso
-from conftest import FEEDSTOCK_JSON, make_key
+from conftest import DEMO_GEOMETRY_JSON, DRIVE_JSON, FEEDSTOCK_JSON, make_key
 from core.clock import now_us, to_us
 from service import read_cache
 from service.db import make_engine, session_factory
@@ -277,14 +277,14 @@ def test_a_cached_session_ends_with_its_key_revoked_elsewhere_within_the_ttl(
 
 def test_no_cache_with_a_ttl_of_zero() -> None:
     cache: read_cache.ReadCache[int, str] = read_cache.ReadCache(0.0)
-    cache.put(1, "one", cache.mark())
+    cache.put(1, "one", cache.mark(1))
     assert cache.get(1) is None
     kept: read_cache.ReadCache[int, str] = read_cache.ReadCache(1.0)
-    generation = kept.mark()
+    generation = kept.mark(1)
     read_cache.GENERATION.bump()  # a commit while it was read
     kept.put(1, "one", generation)
     assert kept.get(1) is None
-    kept.put(1, "one", kept.mark())
+    kept.put(1, "one", kept.mark(1))
     assert kept.get(1) == "one"
 
 
@@ -313,3 +313,24 @@ def test_only_a_transaction_that_wrote_makes_cached_reads_stale(settings: Settin
         conn.exec_driver_sql("UPDATE feeders SET name = name")
     engine.dispose()
     assert read_cache.GENERATION.value > before
+
+
+def test_an_ingest_batch_makes_only_its_own_feeders_reads_stale(
+        client: TestClient, admin: dict[str, str], reader: dict[str, str],
+        ingester: dict[str, str], feeder: dict[str, Any], settings: Settings) -> None:
+    fid = feeder["id"]
+    stock = client.get("/v1/feedstocks", headers=admin).json()[0]["id"]
+    other = client.post("/v1/feeders", headers=admin, json={
+        "geometry": DEMO_GEOMETRY_JSON, "drive": DRIVE_JSON, "name": "feeder B",
+        "feedstock_id": stock})
+    assert other.status_code == 201, other.text
+    oid = other.json()["id"]
+    for f in (fid, oid):
+        post_now(client, ingester, f, "reactor_pressure_pa", 2.0e5)
+        served(client, reader, f, settings)
+    reads = runtime_of(client).reads
+    post_now(client, ingester, fid, "reactor_pressure_pa", 3.0e5)
+    assert reads.statuses.get(fid) is None and reads.predictions.get(fid) is None
+    assert reads.statuses.get(oid) is not None and reads.predictions.get(oid) is not None
+    _, prediction = served(client, reader, fid, settings)
+    assert prediction["reactor_pressure_pa"] == 3.0e5

@@ -104,7 +104,7 @@ class KeyGate:
         key = self.verified.get(digest)
         if isinstance(key, ApiKey):
             return key
-        generation = self.verified.mark()
+        generation = self.verified.mark(digest)
         key = await run_in_threadpool(self._authenticate, presented)
         self.verified.put(digest, key, generation, _until(key.expires_us))
         return key
@@ -114,7 +114,7 @@ class KeyGate:
         web = self.verified.get(digest)
         if isinstance(web, WebSession):
             return web
-        generation = self.verified.mark()
+        generation = self.verified.mark(digest)
         web = await run_in_threadpool(self._resume, cookie)
         self.verified.put(digest, web, generation,
                           min(web.expires_us, _until(web.key.expires_us)))
@@ -145,7 +145,7 @@ class KeyGate:
             return self.needed[asked]
         needed = None
         for route, wanted in self.scopes:
-            if route.path_regex.match(scope["path"]) and route.matches(scope)[0] == Match.FULL:
+            if route.matches(scope)[0] == Match.FULL:
                 needed = wanted
                 break
         if len(self.needed) >= MAX_REMEMBERED_PATHS:

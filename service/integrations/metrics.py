@@ -28,9 +28,10 @@ from sqlalchemy.exc import DBAPIError
 from core.clock import now_us
 from service.alarms import lifecycle
 from service.errors import InvalidInputError
-from service.ingest import IngestPipeline, IngestResult, RawReading
+from service.ingest import IngestPipeline, IngestResult, RawReading, _feeder_ids
 from service.integrations.live import FeederLive, live_states
 from service.predictions import unit_result
+from service.read_cache import batch_for
 from service.tables import DeliveryAttemptRow, OutboxRow
 
 if TYPE_CHECKING:  # the runtime imports this module to build its pipeline
@@ -86,7 +87,8 @@ class MeteredPipeline(IngestPipeline):
     def ingest(self, items: Sequence[RawReading], field: str = "readings") -> IngestResult:
         start = time.perf_counter()
         try:
-            result = super().ingest(items, field)
+            with batch_for(batch_feeders(items)):
+                result = super().ingest(items, field)
         except InvalidInputError:
             _count_failed("rejected", _rejected, len(items))
             raise
@@ -101,6 +103,15 @@ class MeteredPipeline(IngestPipeline):
         _conflicts.inc(len(result.conflicts))
         _batches.labels("stored").inc()
         return result
+
+
+def batch_feeders(items: Sequence[RawReading]) -> set[int] | None:
+    """The feeders a batch names, or None if one is not a plain id (validation refuses it)."""
+    try:
+        found = _feeder_ids(items)
+    except (AttributeError, KeyError, TypeError):
+        return None
+    return found if all(type(f) is int for f in found) else None
 
 
 def _count_failed(result: str, counter: Counter, n: int) -> None:

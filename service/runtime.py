@@ -17,6 +17,7 @@ from adapters import Adapter, AdapterError, AdapterPolicy, adapter_class
 from service.alarms.engine import AlarmEngine
 from service.db import check_schema, make_engine, session_factory
 from service.events import EventHub
+from service.feeder_reads import FeederReads
 from service.history.rollups import RollupHook
 from service.ingest import IngestPipeline
 from service.integrations.metrics import MeteredPipeline
@@ -40,6 +41,15 @@ class Runtime:
     """Adapters this process runs, by feeder id (their counters show in the feeder status)"""
     events: EventHub | None = None
     """The live event hub (``GET /v1/events``), fed by the pipeline after each commit"""
+    feeder_reads: FeederReads | None = None
+
+    @property
+    def reads(self) -> FeederReads:
+        """The cached prediction and status reads, made on first use"""
+        if self.feeder_reads is None:
+            self.feeder_reads = FeederReads(self.sessions, self.adapters,
+                                            self.settings.cache_ttl_s)
+        return self.feeder_reads
 
     @property
     def hub(self) -> EventHub:

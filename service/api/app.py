@@ -22,7 +22,7 @@ from service.api.deps import ReadScope, State, dependant_scope
 from service.api.docs import Responses, message, message_or_problems, problems
 from service.api.history_routes import router as history_router
 from service.api.key_routes import router as key_router
-from service.api.middleware import BodyLimit, KeyGate, NulGuard
+from service.api.middleware import BodyLimit, CachedReads, KeyGate, NulGuard
 from service.api.page_routes import router as page_router
 from service.api.params import query_checks
 from service.api.readings_body import add_body_schemas
@@ -55,6 +55,10 @@ named by where it is and its JSON path: `body.readings[17].value`, `body.geometr
 field name (SI).
 """
 
+PROBES = ("/healthz", "/readyz")
+"""Routed first: a probe does not wait for every other route to be tried"""
+
+
 def create_app(runtime: Runtime) -> FastAPI:
     """The PlugWatch API over ``runtime`` (see :func:`service.runtime.build_runtime`)."""
     settings = runtime.settings
@@ -66,6 +70,8 @@ def create_app(runtime: Runtime) -> FastAPI:
         app.include_router(included, dependencies=[Depends(query_checks)])
     app.include_router(web_router)
     _add_health(app)
+    probes = [r for r in app.router.routes if getattr(r, "path", None) in PROBES]
+    app.router.routes[:] = probes + [r for r in app.router.routes if r not in probes]
     _add_handlers(app)
     v1 = [r for source in routers for r in source.routes if isinstance(r, APIRoute)]
     health = [r for r in app.router.routes if isinstance(r, APIRoute)]
@@ -74,6 +80,7 @@ def create_app(runtime: Runtime) -> FastAPI:
     _document_errors(health, checks_query=False)
     routes = v1 + health
     _document_bodies(app)
+    app.add_middleware(CachedReads, runtime=runtime)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
     app.add_middleware(NulGuard)
     app.add_middleware(KeyGate, runtime=runtime, routes=routes)
@@ -82,7 +89,7 @@ def create_app(runtime: Runtime) -> FastAPI:
 
 def _add_health(app: FastAPI) -> None:
     @app.get("/healthz", tags=["health"])
-    def healthz() -> HealthPublic:
+    async def healthz() -> HealthPublic:  # no thread-pool hop: the floor of the stack
         """The process is alive."""
         return HealthPublic(status="alive")
 

@@ -1,15 +1,22 @@
 """What runs before FastAPI reads a request (pure ASGI, outermost first):
 
 1. :class:`KeyGate`: the API key (a bearer key, or the session cookie standing for one, with
-   its CSRF token and ``Origin`` check), looked up on every request (401), and the route's
-   scope (403), before a byte of the body is read or parsed;
+   its CSRF token and ``Origin`` check; 401), and the route's scope (403), before a byte of
+   the body is read or parsed. A key or session it verified is kept in a
+   :class:`service.read_cache.ReadCache` (by its HMAC, never in clear), so a known key costs
+   no query and no thread-pool hop; a miss looks it up in the thread pool;
 2. :class:`NulGuard`: a NUL character in the path or the query string (422; PostgreSQL cannot
    hold one in a text value);
-3. :class:`BodyLimit`: a body larger than the limit (413), declared or sent chunked.
+3. :class:`BodyLimit`: a body larger than the limit (413), declared or sent chunked;
+4. :class:`CachedReads`: a feeder's prediction or status (``GET``, no query) this process
+   holds in its read cache (:mod:`service.feeder_reads`), answered before FastAPI routes the
+   request and solves its dependencies (most of what a cached read cost); anything else, and
+   a miss, goes on to the route, which reads the database and keeps what it read.
 """
 
 from __future__ import annotations
 
+import re
 from urllib.parse import parse_qsl
 
 from fastapi.routing import APIRoute
@@ -19,9 +26,11 @@ from starlette.responses import JSONResponse
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.api.deps import NO_KEY, dependant_scope, scope_refusal
-from service.auth import ApiKey, Unauthenticated, authenticate
+from core.limits import MAX_ID
+from service.api.deps import NO_KEY, JSONBytes, dependant_scope, scope_refusal
+from service.auth import ApiKey, Unauthenticated, authenticate, hash_key
 from service.errors import FieldProblem
+from service.read_cache import FOREVER_US, ReadCache
 from service.runtime import Runtime
 from service.sessions import (
     CSRF_HEADER,
@@ -37,6 +46,8 @@ PROTECTED = ("/v1/", "/metrics")
 SIGN_IN_PATH = "/v1/session"
 """POST here exchanges a key in the body for a session cookie: no key in the headers"""
 NUL_REASON = "must not contain NUL (U+0000) characters"
+MAX_REMEMBERED_PATHS = 4_096
+"""(method, path) pairs whose scope the key gate remembers; past that it starts again"""
 
 
 class KeyGate:
@@ -47,6 +58,11 @@ class KeyGate:
         self.scopes = [(route, needed) for route in routes
                        if (needed := dependant_scope(route.dependant)) is not None]
         """Each route with the scope it needs"""
+        self.needed: dict[tuple[str, str], str | None] = {}
+        """The scope each (method, path) asked lately needs"""
+        self.verified: ReadCache[str, ApiKey | WebSession] = ReadCache(
+            runtime.settings.cache_ttl_s)
+        """Keys and sessions verified lately, by the HMAC of the bearer key or cookie"""
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or not scope["path"].startswith(PROTECTED):
@@ -59,9 +75,9 @@ class KeyGate:
         cookie = _session_cookie(headers)
         try:
             if "authorization" in headers or cookie is None:  # a bearer key wins
-                key = await run_in_threadpool(self._authenticate, _bearer(headers))
+                key = await self._key(_bearer(headers))
             else:
-                web = await run_in_threadpool(self._resume, cookie)
+                web = await self._session(cookie)
                 key = web.key
         except Unauthenticated as error:
             await _unauthorized(str(error))(scope, receive, send)
@@ -81,9 +97,30 @@ class KeyGate:
         scope.setdefault("state", {})["api_key"] = key
         await self.app(scope, receive, send)
 
-    def _authenticate(self, presented: str | None) -> ApiKey:
+    async def _key(self, presented: str | None) -> ApiKey:
         if presented is None:
             raise Unauthenticated(NO_KEY)
+        digest = "key:" + hash_key(presented, self.runtime.settings.secret_key)
+        key = self.verified.get(digest)
+        if isinstance(key, ApiKey):
+            return key
+        generation = self.verified.mark(digest)
+        key = await run_in_threadpool(self._authenticate, presented)
+        self.verified.put(digest, key, generation, _until(key.expires_us))
+        return key
+
+    async def _session(self, cookie: str) -> WebSession:
+        digest = "session:" + hash_key(cookie, self.runtime.settings.secret_key)
+        web = self.verified.get(digest)
+        if isinstance(web, WebSession):
+            return web
+        generation = self.verified.mark(digest)
+        web = await run_in_threadpool(self._resume, cookie)
+        self.verified.put(digest, web, generation,
+                          min(web.expires_us, _until(web.key.expires_us)))
+        return web
+
+    def _authenticate(self, presented: str) -> ApiKey:
         with self.runtime.sessions() as session:
             return authenticate(session, presented, self.runtime.settings.secret_key)
 
@@ -101,10 +138,24 @@ class KeyGate:
         await self.app(scope, receive, send)
 
     def _route_scope(self, scope: Scope) -> str | None:
-        for route, needed in self.scopes:
+        """The scope the request's route needs (remembered per method and path: matching
+        every route in turn costs more than the rest of a cached read)."""
+        asked = (scope["method"], scope["path"])
+        if asked in self.needed:
+            return self.needed[asked]
+        needed = None
+        for route, wanted in self.scopes:
             if route.matches(scope)[0] == Match.FULL:
-                return needed
-        return None
+                needed = wanted
+                break
+        if len(self.needed) >= MAX_REMEMBERED_PATHS:
+            self.needed.clear()
+        self.needed[asked] = needed
+        return needed
+
+
+def _until(expires_us: int | None) -> int:
+    return FOREVER_US if expires_us is None else expires_us
 
 
 def _headers(scope: Scope) -> dict[str, str]:
@@ -216,3 +267,33 @@ def _replay(body: bytes, receive: Receive) -> Receive:
         return {"type": "http.request", "body": body, "more_body": False}
 
     return replayed
+
+
+CACHED_READ = re.compile(r"/v1/feeders/([1-9][0-9]{0,9})/(prediction|status)")
+"""The reads :class:`CachedReads` may answer (an id as FastAPI reads it: no sign, no leading
+zero; anything else goes to the route, which answers or refuses it)"""
+
+
+class CachedReads:
+    """Answer a cached prediction or status without routing, a dependency or a thread hop."""
+
+    def __init__(self, app: ASGIApp, runtime: Runtime) -> None:
+        self.app, self.runtime = app, runtime
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        answer = self._cached(scope) if scope["type"] == "http" else None
+        if answer is None:
+            await self.app(scope, receive, send)
+            return
+        await JSONBytes(answer)(scope, receive, send)
+
+    def _cached(self, scope: Scope) -> bytes | None:
+        if scope["method"] != "GET" or scope.get("query_string"):
+            return None
+        match = CACHED_READ.fullmatch(scope["path"])
+        if match is None or int(match[1]) > MAX_ID:
+            return None
+        reads, feeder_id = self.runtime.reads, int(match[1])
+        found = (reads.cached_prediction(feeder_id) if match[2] == "prediction"
+                 else reads.cached_status(feeder_id))
+        return None if found is None else found.model_dump_json().encode()

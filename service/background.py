@@ -13,6 +13,7 @@ from core.clock import now_us
 from service.alarms.engine import AlarmEngine
 from service.history.retention import maintain
 from service.leadership import Leadership
+from service.read_cache import batch_for
 from service.runtime import Runtime, dispatch_config
 from service.webhooks.dispatcher import Dispatcher
 
@@ -97,15 +98,20 @@ class Background:
         alarms = AlarmEngine()
         while not stop.wait(TICK_S):
             try:
-                with self.runtime.sessions() as session:
-                    feeder_ids = alarms.ticked(session)
-                for feeder_id in feeder_ids:
-                    # a transaction per feeder: a feeder's rule-state lock is held for its own
-                    # work only, not while the tick walks every other feeder
-                    with self.runtime.sessions() as session, session.begin():
-                        alarms.tick(session, now_us(), [feeder_id])
+                self.tick_round(alarms)
             except Exception:  # a failed round (database busy) is retried next tick
                 log.exception("alarm tick failed")
+
+    def tick_round(self, alarms: AlarmEngine) -> None:
+        """One round of wall-clock alarm work: a transaction per feeder, so a feeder's
+        rule-state lock is held for its own work only, not while the tick walks the others;
+        each commit makes only its feeder's cached reads stale, not every key's and feeder's
+        once a second."""
+        with self.runtime.sessions() as session:
+            feeder_ids = alarms.ticked(session)
+        for feeder_id in feeder_ids:
+            with batch_for({feeder_id}), self.runtime.sessions() as session, session.begin():
+                alarms.tick(session, now_us(), [feeder_id])
 
     def _history_forever(self, stop: threading.Event) -> None:
         """Partitions ahead of need and retention, at start and every interval."""

@@ -19,6 +19,8 @@ from alarm_fixtures import iso
 from conftest import DEMO_GEOMETRY_JSON, DRIVE_JSON, FEEDSTOCK_JSON, make_key
 from core.clock import now_us, to_us
 from service import read_cache
+from service.alarms.engine import AlarmEngine
+from service.background import Background
 from service.db import make_engine, session_factory
 from service.predictions import predict
 from service.runtime import Runtime
@@ -334,3 +336,22 @@ def test_an_ingest_batch_makes_only_its_own_feeders_reads_stale(
     assert reads.statuses.get(oid) is not None and reads.predictions.get(oid) is not None
     _, prediction = served(client, reader, fid, settings)
     assert prediction["reactor_pressure_pa"] == 3.0e5
+
+
+def test_the_alarm_tick_makes_only_its_feeders_reads_stale(
+        client: TestClient, admin: dict[str, str], reader: dict[str, str],
+        ingester: dict[str, str], feeder: dict[str, Any], settings: Settings) -> None:
+    """The wall-clock tick commits once a second per feeder (its rule-state lock): that must
+    not empty the key gate's cache, nor a feeder's reads the tick did not touch."""
+    fid = feeder["id"]
+    post_now(client, ingester, fid, "reactor_pressure_pa", 2.0e5)
+    served(client, reader, fid, settings)
+    runtime = runtime_of(client)
+    with runtime.sessions() as session:
+        assert AlarmEngine.ticked(session) == [fid]
+    keys_before = read_cache.GENERATION.value
+    Background(runtime).tick_round(AlarmEngine())
+    assert read_cache.GENERATION.value == keys_before  # keys, sessions, other feeders: kept
+    assert runtime.reads.statuses.get(fid) is None  # the ticked feeder's: stale
+    status, _ = served(client, reader, fid, settings)
+    assert status["feeder_id"] == fid

@@ -41,6 +41,7 @@ from service.history.partitions import (
     partitions,
 )
 from service.history.rollups import ADVISORY_LOCK_CLASS
+from service.read_cache import batch_for
 
 log = logging.getLogger("plugwatch.retention")
 
@@ -212,7 +213,7 @@ def _delete_before(engine: Engine, table: str, column: str, feeder: int, channel
     delete = text(f"DELETE FROM {table} WHERE feeder_id = :f AND channel = :c AND "
                   f"{column} < :end")
     key = {"f": feeder, "c": channel, "end": end_us}
-    with engine.connect() as conn:
+    with batch_for({feeder}), engine.connect() as conn:  # stale: this feeder's cached reads
         sqlite = conn.dialect.name == "sqlite"
         if sqlite:
             level = int(conn.exec_driver_sql("PRAGMA synchronous").scalar_one())

@@ -30,6 +30,7 @@ service running through them would have.
 Writes ``history_bench.md`` and ``history_bench.csv`` to ``--out`` (default docs/benchmarks)::
 
     python bench/history_bench.py [--quick] [--out DIR]      # plugwatch bench history
+    python bench/history_bench.py --ingest-only [--quick]    # the rollup hook's ingest cost only
 """
 
 from __future__ import annotations
@@ -109,16 +110,20 @@ class Config:
     export: bool
     out: Path
     quick: bool
+    ingest_only: bool = False
+    """Only :func:`time_ingest` on an empty history (no page written)"""
 
 
 def parse_args(argv: list[str] | None) -> Config:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="2 days of history, few windows")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--ingest-only", action="store_true",
+                        help="only the ingest with / without rollups, printed (no page written)")
     args = parser.parse_args(argv)
     if args.quick:
-        return Config(2, 3, 4, True, args.out, True)
-    return Config(30, 20, 30, True, args.out, False)
+        return Config(2, 3, 4, True, args.out, True, args.ingest_only)
+    return Config(30, 20, 30, True, args.out, False, args.ingest_only)
 
 
 # ----------------------------------------------------------------------------- databases
@@ -631,8 +636,31 @@ def span_label(span_s: int) -> str:
     return f"{span_s} s"
 
 
+def ingest_only(engine_name: str, cfg: Config) -> list[IngestFigures]:
+    """The ingest part alone, on a history holding only the demo seed."""
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        with database(engine_name, tmp) as url:
+            _, with_id, without_id = prepare(url, tmp)
+            end_us = now_us() // (3600 * S) * (3600 * S) - HEADROOM_US
+            if engine_name == "postgresql":
+                engine = make_engine(url)
+                with engine.begin() as conn:
+                    ensure_partitions(conn, end_us - DAY_US, ahead_days=7)
+                engine.dispose()
+            return [time_ingest(url, tmp, (with_id, without_id), end_us + i * 3600 * S, batch,
+                                cfg.ingest_batches * (10 if batch == 500 else 1))
+                    for i, batch in enumerate((5000, 500))]
+
+
 def main(argv: list[str] | None = None) -> int:
     cfg = parse_args(argv)
+    if cfg.ingest_only:
+        for name in ("sqlite", "postgresql"):
+            for f in ingest_only(name, cfg):
+                print(f"{name} batch {f.batch}: loss {f.loss:.3f} ({f.with_rollups_per_s:,.0f} "
+                      f"with rollups vs {f.without_per_s:,.0f} without, readings/s)", flush=True)
+        return 0
     started = dt.datetime.now(dt.UTC)
     results = [run_engine(name, cfg) for name in ("sqlite", "postgresql")]
     cfg.out.mkdir(parents=True, exist_ok=True)

@@ -15,12 +15,13 @@ import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import datetime, timedelta, timezone
 from itertools import repeat
-from operator import floordiv, itemgetter, methodcaller, sub
+from operator import attrgetter, floordiv, itemgetter, methodcaller, sub
 from typing import Any, NamedTuple, Protocol, overload
 
 import numpy as np
+from pydantic_core import TzInfo
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.orm import Session
 
@@ -346,7 +347,7 @@ def _all_valid_records(rows: list[Mapping[str, Any]], drives: dict[int, Drive],
         feeder_ids = list(map(_FEEDER_ID, rows))
         codes = list(map(_CODE.__getitem__, map(_CHANNEL, rows)))
         sources = list(map(SOURCE_CODE.__getitem__, map(_SOURCE, rows)))
-        times = list(map(floordiv, map(sub, map(_TIME, rows), repeat(EPOCH)), repeat(_ONE_US)))
+        times = _epoch_us(list(map(_TIME, rows)))
         values = list(map(float, map(_VALUE, rows)))
     except (KeyError, TypeError, ValueError, AttributeError):
         raise _Invalid from None
@@ -362,6 +363,26 @@ def _all_valid_records(rows: list[Mapping[str, Any]], drives: dict[int, Drive],
                     zip(feeder_ids, codes, times, values, sources, strict=True)))
 
 
+def _epoch_us(moments: list[datetime]) -> list[int]:
+    """Microseconds since the epoch of aware datetimes [µs].
+
+    A JSON batch's times share one fixed-offset tzinfo object (pydantic's ``TzInfo`` per
+    offset): subtracting an epoch in that same tzinfo is naive arithmetic, which skips the two
+    ``utcoffset`` calls each ``moment − EPOCH`` pays (a third of the cost); the offset is then
+    taken off once. Anything else (mixed zones, naive, zoneinfo) takes the general path.
+    """
+    zones = set(map(_TZINFO, moments))
+    if len(zones) == 1 and type(zone := zones.pop()) in _FIXED_OFFSETS:
+        offset_us = zone.utcoffset(None) // _ONE_US
+        local_epoch = EPOCH.replace(tzinfo=zone)
+        return list(map(sub, map(floordiv, map(sub, moments, repeat(local_epoch)),
+                                 repeat(_ONE_US)), repeat(offset_us)))
+    return list(map(floordiv, map(sub, moments, repeat(EPOCH)), repeat(_ONE_US)))
+
+
+_TZINFO = attrgetter("tzinfo")
+_FIXED_OFFSETS = (TzInfo, timezone)
+"""tzinfo types whose offset is the same at every time"""
 _FEEDER_ID, _CHANNEL, _TIME, _VALUE = (itemgetter(k) for k in ("feeder_id", "channel", "time",
                                                                "value"))
 _SOURCE = methodcaller("get", "source", "http")

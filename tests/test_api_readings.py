@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import statistics
-from datetime import UTC, datetime, timedelta
+from datetime import UTC, datetime, timedelta, timezone
 from typing import Any
 
 import pytest
@@ -232,3 +232,19 @@ def test_schema_and_pipeline_errors_name_fields_alike(client: TestClient,
     assert [(p["field"], p["index"]) for p in schema.json()["detail"]] == \
         [(p["field"], p["index"]) for p in pipeline.json()["detail"]] == \
         [("body.readings[0].value", 0)]
+
+
+@pytest.mark.parametrize("offsets_h", [(2,), (-5.5,), (0, 1, -3)])
+def test_times_in_any_offset_are_stored_at_their_instant(
+        client: TestClient, ingester: dict[str, str], reader: dict[str, str],
+        feeder: dict[str, Any], offsets_h: tuple[float, ...]) -> None:
+    """One offset for a whole batch (the fast path) or several mixed: the same UTC instants."""
+    fid = feeder["id"]
+    moments = [T0 + timedelta(seconds=i * 0.25) for i in range(12)]
+    items = [{"feeder_id": fid, "channel": "reactor_pressure_pa", "value": 2e5 + i,
+              "time": m.astimezone(timezone(timedelta(hours=offsets_h[i % len(offsets_h)])))
+              .isoformat()} for i, m in enumerate(moments)]
+    assert post(client, ingester, items).json()["stored"] == 12
+    points = raw(client, reader, fid, "reactor_pressure_pa")
+    assert [datetime.fromisoformat(p["time"]) for p in points] == moments
+    assert [p["value"] for p in points] == [2e5 + i for i in range(12)]

@@ -13,7 +13,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from itertools import repeat
@@ -163,8 +164,8 @@ class IngestPipeline:
         if len(items) > self.max_batch:
             raise InvalidInputError([FieldProblem(field, f"at most {self.max_batch} readings "
                                                   f"per batch, got {len(items)}")])
-        with self.engine.begin() as conn:
-            drives = self._drives(conn, _feeder_ids(items))
+        with self.engine.begin() as conn, _shared_session(conn) as session:
+            drives = self._drives(session, _feeder_ids(items))
             readings = self._validate(items, drives, field)
             motor, derived = _derive(readings, drives)
             stored, held = self._store(conn, readings)
@@ -183,8 +184,9 @@ class IngestPipeline:
                             tuple(conflicts), stored_derived, tuple(not_derived),
                             tuple(readings))
 
-    def _drives(self, conn: Connection, feeder_ids: set[int]) -> dict[int, Drive]:
-        rows = Session(bind=conn).scalars(select(FeederRow).where(FeederRow.id.in_(feeder_ids)))
+    def _drives(self, session: Session, feeder_ids: set[int]) -> dict[int, Drive]:
+        rows = list(session.scalars(select(FeederRow).where(FeederRow.id.in_(feeder_ids))))
+        session.info[_FEEDERS] = rows  # held: the identity map keeps only weak references
         return {row.id: drive_of(row) for row in rows}
 
     def _validate(self, items: Sequence[RawReading], drives: dict[int, Drive],
@@ -253,6 +255,35 @@ class IngestPipeline:
 
 class _Invalid(Exception):
     pass
+
+
+_SESSION = "plugwatch.batch_session"
+"""``Connection.info`` key of the batch's ORM session while its hooks run"""
+_FEEDERS = "plugwatch.batch_feeders"
+
+
+@contextmanager
+def _shared_session(conn: Connection) -> Iterator[Session]:
+    session = Session(bind=conn)
+    conn.info[_SESSION] = session
+    try:
+        yield session
+    finally:
+        del conn.info[_SESSION]
+        session.close()
+
+
+@contextmanager
+def batch_session(conn: Connection) -> Iterator[Session]:
+    """The ORM session of the batch being stored on ``conn``: the pipeline's, whose identity
+    map already holds the batch's feeders (a hook reads them without a query); a session of
+    its own, closed afterwards, for a hook called outside the pipeline."""
+    shared = conn.info.get(_SESSION)
+    if shared is not None:
+        yield shared
+        return
+    with Session(bind=conn) as session:
+        yield session
 
 
 def _derive(readings: list[Reading], drives: dict[int, Drive]) -> tuple[list[int],

@@ -38,7 +38,7 @@ from service.alarms.rules import (
     RuleSet,
 )
 from service.feeders import drive_of, model_feedstock, model_geometry
-from service.ingest import Reading
+from service.ingest import Reading, batch_session
 from service.predictions import unit_result
 from service.tables import (
     AlarmRow,
@@ -77,15 +77,16 @@ def contexts(session: Session, feeder: FeederRow, start_us: int, end_us: int,
     """(from [µs], context) for every feedstock holding within [start, end], in time order:
     each reading is judged with the model of the feedstock loaded at its own time."""
     base = base_context(feeder, ruleset)
-    rows = list(session.scalars(
-        select(FeedstockAssignmentRow).where(FeedstockAssignmentRow.feeder_id == feeder.id,
-                                             FeedstockAssignmentRow.start_us <= end_us)
-        .order_by(FeedstockAssignmentRow.start_us, FeedstockAssignmentRow.id)))
-    holding = [r for r in rows if r.start_us <= start_us][-1:]
-    later = [r for r in rows if r.start_us > start_us]
+    rows = list(session.execute(  # each assignment with its feedstock: one query
+        select(FeedstockAssignmentRow, FeedstockRow)
+        .outerjoin(FeedstockRow, FeedstockRow.id == FeedstockAssignmentRow.feedstock_id)
+        .where(FeedstockAssignmentRow.feeder_id == feeder.id,
+               FeedstockAssignmentRow.start_us <= end_us)
+        .order_by(FeedstockAssignmentRow.start_us, FeedstockAssignmentRow.id)).tuples())
+    holding = [r for r in rows if r[0].start_us <= start_us][-1:]
+    later = [r for r in rows if r[0].start_us > start_us]
     out: list[tuple[int, FeederContext]] = [] if holding else [(start_us, base)]
-    for row in holding + later:
-        feedstock = session.get(FeedstockRow, row.feedstock_id)
+    for row, feedstock in holding + later:
         if feedstock is None:
             continue
         out.append((row.start_us, feedstock_context(base, feeder, row, feedstock)))
@@ -327,12 +328,12 @@ class AlarmEngine:
         every reading through :meth:`Evaluator.step` (the reference)"""
 
     def __call__(self, conn: Connection, readings: Sequence[Reading]) -> None:
-        session = Session(bind=conn)
-        # feeders in id order, as the tick and the rollup hook take them: two batches naming
-        # the same feeders in other orders must not deadlock on their rule-state locks
-        for feeder_id, batch in sorted(vector.by_feeder(readings).items(), key=lambda fb: fb[0]):
-            self._guarded(session, feeder_id, batch)
-        session.close()
+        with batch_session(conn) as session:
+            # feeders in id order, as the tick and the rollup hook take them: two batches naming
+            # the same feeders in other orders must not deadlock on their rule-state locks
+            for feeder_id, batch in sorted(vector.by_feeder(readings).items(),
+                                           key=lambda fb: fb[0]):
+                self._guarded(session, feeder_id, batch)
 
     def _guarded(self, session: Session, feeder_id: int, batch: vector.FeederBatch) -> None:
         try:

@@ -22,6 +22,7 @@ from operator import attrgetter, floordiv, itemgetter, methodcaller, sub
 from typing import Any, NamedTuple, Protocol, overload
 
 import numpy as np
+import psycopg
 from pydantic_core import TzInfo
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.orm import Session
@@ -426,6 +427,35 @@ for _channel in BY_NAME.values():
 
 
 def _store_postgres(raw: Any, rows: list[Reading]) -> tuple[int, Held]:
+    """COPY straight into ``readings`` under a savepoint: a batch of new readings (the normal
+    case) costs what the driver's bulk load does. A key already stored (a re-send, or another
+    worker's batch committing the same reading) makes it fail on the unique index; then the
+    savepoint is rolled back and the batch stored through :func:`_store_staged`."""
+    with raw.cursor() as cur:
+        cur.execute("SAVEPOINT readings_copy")
+        try:
+            _copy_rows(cur, "readings", rows)
+        except psycopg.errors.UniqueViolation:
+            cur.execute("ROLLBACK TO SAVEPOINT readings_copy")
+            return _store_staged(raw, rows)
+        cur.execute("RELEASE SAVEPOINT readings_copy")
+        return len(rows), {}
+
+
+def _copy_rows(cur: Any, table: str, rows: list[Reading]) -> None:
+    """COPY in binary (the columns' own types: no number printed and parsed back)."""
+    with cur.copy(f"COPY {table} (feeder_id, channel, ts_us, value, source) FROM STDIN "
+                  "(FORMAT BINARY)") as copy:
+        copy.set_types(_READING_TYPES)
+        for row in rows:
+            copy.write_row(row)
+
+
+_READING_TYPES = ("int4", "int2", "int8", "float8", "int2")
+"""``readings``' column types (integer, smallint, bigint, double precision, smallint)"""
+
+
+def _store_staged(raw: Any, rows: list[Reading]) -> tuple[int, Held]:
     """COPY into a session-temporary staging table, then one INSERT ... ON CONFLICT DO NOTHING;
     when some rows were not new, the stored rows that differ from a staged one (a pure retry
     returns none)."""
@@ -433,10 +463,7 @@ def _store_postgres(raw: Any, rows: list[Reading]) -> tuple[int, Held]:
         cur.execute("CREATE TEMP TABLE IF NOT EXISTS readings_stage (feeder_id integer, "
                     "channel smallint, ts_us bigint, value double precision, source smallint) "
                     "ON COMMIT DELETE ROWS")
-        with cur.copy("COPY readings_stage (feeder_id, channel, ts_us, value, source) "
-                      "FROM STDIN") as copy:
-            for row in rows:
-                copy.write_row(row)
+        _copy_rows(cur, "readings_stage", rows)
         cur.execute("INSERT INTO readings SELECT feeder_id, channel, ts_us, value, source "
                     "FROM readings_stage ON CONFLICT DO NOTHING")
         stored = int(cur.rowcount)

@@ -248,3 +248,23 @@ def test_times_in_any_offset_are_stored_at_their_instant(
     points = raw(client, reader, fid, "reactor_pressure_pa")
     assert [datetime.fromisoformat(p["time"]) for p in points] == moments
     assert [p["value"] for p in points] == [2e5 + i for i in range(12)]
+
+
+def test_a_key_twice_in_one_batch_is_stored_once(client: TestClient, ingester: dict[str, str],
+                                                 reader: dict[str, str],
+                                                 feeder: dict[str, Any]) -> None:
+    """Within one batch too (PostgreSQL: the bulk COPY fails on the key, the batch is stored
+    through the staging table): the first value stands, a repeat is a duplicate, another value
+    a conflict; nothing is stored twice."""
+    fid = feeder["id"]
+    items = [reading(fid, i * 0.01, "reactor_pressure_pa", 2e5 + i) for i in range(20)]
+    body = post(client, ingester, [*items, items[3], {**items[5], "value": 1.0}]).json()
+    assert {k: body[k] for k in ("received", "stored", "duplicates", "conflicts")} == {
+        "received": 22, "stored": 20, "duplicates": 1, "conflicts": 1}
+    assert body["conflict_items"][0]["index"] == 21
+    assert body["conflict_items"][0]["stored_value"] == 2e5 + 5
+    points = raw(client, reader, fid, "reactor_pressure_pa")
+    assert [p["value"] for p in points] == [2e5 + i for i in range(20)]
+    again = post(client, ingester, [*items[10:], reading(fid, 5.0, "reactor_pressure_pa", 7.0)])
+    assert {k: again.json()[k] for k in ("stored", "duplicates", "conflicts")} == {
+        "stored": 1, "duplicates": 10, "conflicts": 0}

@@ -77,12 +77,13 @@ def contexts(session: Session, feeder: FeederRow, start_us: int, end_us: int,
     """(from [µs], context) for every feedstock holding within [start, end], in time order:
     each reading is judged with the model of the feedstock loaded at its own time."""
     base = base_context(feeder, ruleset)
-    rows = list(session.execute(  # each assignment with its feedstock: one query
-        select(FeedstockAssignmentRow, FeedstockRow)
-        .outerjoin(FeedstockRow, FeedstockRow.id == FeedstockAssignmentRow.feedstock_id)
-        .where(FeedstockAssignmentRow.feeder_id == feeder.id,
-               FeedstockAssignmentRow.start_us <= end_us)
-        .order_by(FeedstockAssignmentRow.start_us, FeedstockAssignmentRow.id)).tuples())
+    query = (select(FeedstockAssignmentRow, FeedstockRow)  # with its feedstock: one query
+             .outerjoin(FeedstockRow, FeedstockRow.id == FeedstockAssignmentRow.feedstock_id)
+             .where(FeedstockAssignmentRow.feeder_id == feeder.id,
+                    FeedstockAssignmentRow.start_us <= end_us)
+             .order_by(FeedstockAssignmentRow.start_us, FeedstockAssignmentRow.id))
+    rows: list[tuple[FeedstockAssignmentRow, FeedstockRow | None]] = [
+        (row, feedstock) for row, feedstock in session.execute(query)]
     holding = [r for r in rows if r[0].start_us <= start_us][-1:]
     later = [r for r in rows if r[0].start_us > start_us]
     out: list[tuple[int, FeederContext]] = [] if holding else [(start_us, base)]

@@ -24,6 +24,7 @@ from history_fixtures import (
 )
 from service.history.levels import LEVELS
 from service.history.planner import plan, straddling
+from service.history.rollups import rebuild
 from service.runtime import Runtime
 
 SECOND_US = 1_000_000
@@ -158,3 +159,23 @@ def test_an_unaligned_grid_costs_a_few_finer_rows_per_boundary() -> None:
 def test_sub_second_buckets_come_from_raw_rows() -> None:
     steps = plan(BASE_US, BASE_US + 10 * SECOND_US, 500_000, {})
     assert [(s.level, s.ranges) for s in steps] == [(None, [(BASE_US, BASE_US + 10_000_000)])]
+
+
+def test_bucket_by_bucket_and_grouped_recomputes_agree(
+        history: tuple[Runtime, int]) -> None:  # noqa: F811
+    """The hook recomputes short ranges bucket by bucket (SQLite) and long ones grouped; the
+    rebuild, grouped a day at a time, finds every level as the hook left it."""
+    runtime, fid = history
+    t = BASE_US + 5 * SECOND_US + 123
+    ingest(runtime, fid, [(t + i * 750_000, "screw_torque_nm", 100.0 + i % 7) for i in range(200)])
+    ingest(runtime, fid, [(t + i * 250_000, "reactor_pressure_pa", 2e5 + i) for i in range(30)])
+    ingest(runtime, fid, [(t + 3_000_000, "screw_torque_nm", 55.5),  # one re-send, one late
+                          (t + HOUR_US + 42, "screw_torque_nm", 1.25)])
+    tables = [level.table for level in LEVELS]
+    kept = {table: rollup(runtime, table, fid) for table in tables}
+    assert sum(r[5] for r in kept["readings_1s"]) == 231
+    with runtime.engine.begin() as conn:
+        for table in tables:
+            conn.execute(text(f"DELETE FROM {table} WHERE feeder_id = :f"), {"f": fid})
+        rebuild(conn, [fid])
+    assert {table: rollup(runtime, table, fid) for table in tables} == kept

@@ -23,7 +23,7 @@ from typing import Any
 
 from sqlalchemy import Connection, select, update
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, undefer
 
 from core.clock import iso_z, now_us
 from service.alarms import lifecycle, vector
@@ -248,11 +248,15 @@ def apply_outcome(alarms: FeederAlarms, outcome: Outcome) -> None:
 # ------------------------------------------------------------------------- the rule state
 
 
-def locked_state(session: Session, feeder_id: int, wall_us: int) -> RuleStateRow:
+def locked_state(session: Session, feeder_id: int, wall_us: int, *,
+                 learner: bool = False) -> RuleStateRow:
     """The feeder's rule-state row, locked (FOR UPDATE on PostgreSQL; SQLite serialises
-    writers), created race-free: insert-if-absent, then lock."""
+    writers), created race-free: insert-if-absent, then lock. ``learner``: read the deferred
+    band learner in the same query (a batch needs it; the tick does not)."""
     query = (select(RuleStateRow).where(RuleStateRow.feeder_id == feeder_id).with_for_update()
              .execution_options(populate_existing=True))
+    if learner:
+        query = query.options(undefer(RuleStateRow.learner))
     row = session.scalars(query).first()
     if row is not None:
         return row
@@ -373,7 +377,7 @@ class AlarmEngine:
         if feeder is None:
             return
         wall = self.clock()
-        state_row = locked_state(session, feeder_id, wall)
+        state_row = locked_state(session, feeder_id, wall, learner=True)
         evaluator = load_evaluator(state_row)
         timeline = contexts(session, feeder, batch.ts[0], batch.ts[-1], self.ruleset)
         calibrations = new_calibrations(session, feeder_id, evaluator.calibration)

@@ -3,7 +3,8 @@
 The hook (:class:`RollupHook`, registered by ``service.runtime.build_runtime``) runs after the
 batch is stored: it finds the spans of time the batch touched per (feeder, channel), then
 recomputes, level by level, every bucket in them from the rows now stored (raw → 1 s → 10 s →
-1 min → 10 min → 1 h), each level one ``INSERT … SELECT … GROUP BY … ON CONFLICT DO UPDATE``.
+1 min → 10 min → 1 h), each level one ``INSERT … SELECT … GROUP BY … ON CONFLICT DO UPDATE``
+(SQLite: one plain aggregate per bucket of a short range, see :data:`BUCKETS_PER_RANGE`).
 Recomputing from stored rows, not adding the batch in, is what keeps a rollup exact when a
 batch holds duplicates, re-sent readings or readings hours late: the stored rows are the truth.
 
@@ -21,6 +22,7 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from contextlib import closing
+from functools import cache
 from operator import itemgetter
 from typing import Any
 
@@ -132,9 +134,15 @@ def recompute(conn: Connection, spans: Spans) -> None:
                     cur.execute(_upsert_sql(index, postgres=True), _array_params(level_spans))
             return
         for index, level_spans in enumerate(levels):
-            cur.executemany(_upsert_sql(index, postgres=False),
-                            [(f, c, lo, hi) for (f, c), ranges in level_spans.items()
-                             for lo, hi in ranges])
+            width = LEVELS[index].width_us
+            ranges = [(f, c, lo, hi) for (f, c), found in level_spans.items() for lo, hi in found]
+            long = [r for r in ranges if r[3] - r[2] > BUCKETS_PER_RANGE * width]
+            buckets = [(f, c, b) for f, c, lo, hi in ranges if hi - lo <= BUCKETS_PER_RANGE * width
+                       for b in range(lo, hi, width)]
+            if buckets:
+                cur.executemany(_bucket_sql(index), buckets)
+            if long:
+                cur.executemany(_upsert_sql(index, postgres=False), long)
 
 
 def _array_params(spans: Spans) -> dict[str, Any]:
@@ -145,6 +153,28 @@ def _array_params(spans: Spans) -> dict[str, Any]:
 
 
 _SQL_CACHE: dict[tuple[int, bool], str] = {}
+BUCKETS_PER_RANGE = 64
+"""SQLite recomputes a range of at most this many buckets bucket by bucket: one plain
+aggregate over an index range each, where a ``GROUP BY`` of the range sorts every row it reads
+through a temporary B-tree (3× the time at a batch's few buckets); longer ranges (the rebuild's
+days, mostly empty buckets of sparse data) keep the ``GROUP BY``"""
+
+
+@cache
+def _bucket_sql(index: int) -> str:
+    """SQLite: level ``index``'s upsert of one bucket (feeder, channel, start) from the level
+    below (no row: no bucket)."""
+    level = LEVELS[index]
+    source, column, aggregates = _SOURCES[index]
+    return (f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, max_value, "
+            f"sum_value, value_count) SELECT ?1, ?2, ?3, {aggregates} FROM {source} s WHERE "
+            f"s.feeder_id = ?1 AND s.channel = ?2 AND s.{column} >= ?3 AND s.{column} < ?3 + "
+            f"{level.width_us} HAVING COUNT(*) > 0{_ON_CONFLICT}")
+
+
+_ON_CONFLICT = (" ON CONFLICT (feeder_id, channel, bucket_us) DO UPDATE SET min_value = "
+                "excluded.min_value, max_value = excluded.max_value, sum_value = "
+                "excluded.sum_value, value_count = excluded.value_count")
 
 
 def _upsert_sql(index: int, *, postgres: bool) -> str:
@@ -170,10 +200,7 @@ def _upsert_sql(index: int, *, postgres: bool) -> str:
                        f"s.{column} >= ? AND s.{column} < ?")
         _SQL_CACHE[key] = (
             f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, max_value, "
-            f"sum_value, value_count) {select} GROUP BY 1, 2, 3 ON CONFLICT (feeder_id, "
-            "channel, bucket_us) DO UPDATE SET min_value = excluded.min_value, max_value = "
-            "excluded.max_value, sum_value = excluded.sum_value, value_count = "
-            "excluded.value_count")
+            f"sum_value, value_count) {select} GROUP BY 1, 2, 3{_ON_CONFLICT}")
     return _SQL_CACHE[key]
 
 

@@ -153,11 +153,12 @@ def _array_params(spans: Spans) -> dict[str, Any]:
 
 
 _SQL_CACHE: dict[tuple[int, bool], str] = {}
-BUCKETS_PER_RANGE = 64
+BUCKETS_PER_RANGE = 4096
 """SQLite recomputes a range of at most this many buckets bucket by bucket: one plain
 aggregate over an index range each, where a ``GROUP BY`` of the range sorts every row it reads
-through a temporary B-tree (3× the time at a batch's few buckets); longer ranges (the rebuild's
-days, mostly empty buckets of sparse data) keep the ``GROUP BY``"""
+through a temporary B-tree (1.3–3× the time for a batch's buckets); longer ranges (the rebuild's
+days of 1 s buckets) keep the ``GROUP BY``. A batch's range spans at most 60 s or 2 s per
+reading of its channel (:func:`touched_spans`), so none is mostly seeks into empty buckets"""
 
 
 @cache

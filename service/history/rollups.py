@@ -131,22 +131,35 @@ def recompute(conn: Connection, spans: Spans) -> None:
         if postgres:  # the five statements in one round trip
             with raw.pipeline():
                 for index, level_spans in enumerate(levels):
-                    cur.execute(_upsert_sql(index, postgres=True), _array_params(level_spans))
+                    cur.execute(_upsert_sql(index, postgres=True),
+                                _array_params(_ranges(level_spans)))
             return
         for index, level_spans in enumerate(levels):
-            width = LEVELS[index].width_us
-            ranges = [(f, c, lo, hi) for (f, c), found in level_spans.items() for lo, hi in found]
-            long = [r for r in ranges if r[3] - r[2] > BUCKETS_PER_RANGE * width]
-            buckets = [(f, c, b) for f, c, lo, hi in ranges if hi - lo <= BUCKETS_PER_RANGE * width
-                       for b in range(lo, hi, width)]
+            buckets, long = _split(index, level_spans)
             if buckets:
                 cur.executemany(_bucket_sql(index), buckets)
             if long:
                 cur.executemany(_upsert_sql(index, postgres=False), long)
 
 
-def _array_params(spans: Spans) -> dict[str, Any]:
-    rows = [(f, c, lo, hi) for (f, c), ranges in spans.items() for lo, hi in ranges]
+Range = tuple[int, int, int, int]
+"""(feeder_id, channel, lo, hi) [µs]"""
+
+
+def _ranges(spans: Spans) -> list[Range]:
+    return [(f, c, lo, hi) for (f, c), found in spans.items() for lo, hi in found]
+
+
+def _split(index: int, spans: Spans) -> tuple[list[tuple[int, int, int]], list[Range]]:
+    """SQLite: level ``index``'s buckets (feeder, channel, start) of the ranges short enough to
+    be recomputed bucket by bucket, and the longer ranges."""
+    width, ranges = LEVELS[index].width_us, _ranges(spans)
+    short = [r for r in ranges if r[3] - r[2] <= BUCKETS_PER_RANGE * width]
+    return ([(f, c, b) for f, c, lo, hi in short for b in range(lo, hi, width)],
+            [r for r in ranges if r[3] - r[2] > BUCKETS_PER_RANGE * width])
+
+
+def _array_params(rows: list[Range]) -> dict[str, Any]:
     feeders, channels, los, his = (list(column) for column in zip(*rows, strict=True))
     return {"f": feeders, "c": channels, "lo": los, "hi": his, "all_lo": min(los),
             "all_hi": max(his)}
@@ -164,7 +177,8 @@ reading of its channel (:func:`touched_spans`), so none is mostly seeks into emp
 @cache
 def _bucket_sql(index: int) -> str:
     """SQLite: level ``index``'s upsert of one bucket (feeder, channel, start) from the level
-    below (no row: no bucket)."""
+    below, a plain aggregate over one index range (no row: no bucket). (PostgreSQL's hash
+    aggregate does not sort, and one bucket per row planned no faster there.)"""
     level = LEVELS[index]
     source, column, aggregates = _SOURCES[index]
     return (f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, max_value, "

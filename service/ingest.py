@@ -13,14 +13,17 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import datetime, timedelta, timezone
 from itertools import repeat
-from operator import floordiv, itemgetter, methodcaller, sub
+from operator import attrgetter, floordiv, itemgetter, methodcaller, sub
 from typing import Any, NamedTuple, Protocol, overload
 
 import numpy as np
+import psycopg
+from pydantic_core import TzInfo
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.orm import Session
 
@@ -163,8 +166,9 @@ class IngestPipeline:
         if len(items) > self.max_batch:
             raise InvalidInputError([FieldProblem(field, f"at most {self.max_batch} readings "
                                                   f"per batch, got {len(items)}")])
-        with write_gate(self.engine), self.engine.begin() as conn:
-            drives = self._drives(conn, _feeder_ids(items))
+        with write_gate(self.engine), self.engine.begin() as conn, \
+                _shared_session(conn) as session:
+            drives = self._drives(session, _feeder_ids(items))
             readings = self._validate(items, drives, field)
             motor, derived = _derive(readings, drives)
             stored, held = self._store(conn, readings)
@@ -183,8 +187,9 @@ class IngestPipeline:
                             tuple(conflicts), stored_derived, tuple(not_derived),
                             tuple(readings))
 
-    def _drives(self, conn: Connection, feeder_ids: set[int]) -> dict[int, Drive]:
-        rows = Session(bind=conn).scalars(select(FeederRow).where(FeederRow.id.in_(feeder_ids)))
+    def _drives(self, session: Session, feeder_ids: set[int]) -> dict[int, Drive]:
+        rows = list(session.scalars(select(FeederRow).where(FeederRow.id.in_(feeder_ids))))
+        session.info[_FEEDERS] = rows  # held: the identity map keeps only weak references
         return {row.id: drive_of(row) for row in rows}
 
     def _validate(self, items: Sequence[RawReading], drives: dict[int, Drive],
@@ -253,6 +258,35 @@ class IngestPipeline:
 
 class _Invalid(Exception):
     pass
+
+
+_SESSION = "plugwatch.batch_session"
+"""``Connection.info`` key of the batch's ORM session while its hooks run"""
+_FEEDERS = "plugwatch.batch_feeders"
+
+
+@contextmanager
+def _shared_session(conn: Connection) -> Iterator[Session]:
+    session = Session(bind=conn)
+    conn.info[_SESSION] = session
+    try:
+        yield session
+    finally:
+        del conn.info[_SESSION]
+        session.close()
+
+
+@contextmanager
+def batch_session(conn: Connection) -> Iterator[Session]:
+    """The ORM session of the batch being stored on ``conn``: the pipeline's, whose identity
+    map already holds the batch's feeders (a hook reads them without a query); a session of
+    its own, closed afterwards, for a hook called outside the pipeline."""
+    shared = conn.info.get(_SESSION)
+    if shared is not None:
+        yield shared
+        return
+    with Session(bind=conn) as session:
+        yield session
 
 
 def _derive(readings: list[Reading], drives: dict[int, Drive]) -> tuple[list[int],
@@ -347,7 +381,7 @@ def _all_valid_records(rows: list[Mapping[str, Any]], drives: dict[int, Drive],
         feeder_ids = list(map(_FEEDER_ID, rows))
         codes = list(map(_CODE.__getitem__, map(_CHANNEL, rows)))
         sources = list(map(SOURCE_CODE.__getitem__, map(_SOURCE, rows)))
-        times = list(map(floordiv, map(sub, map(_TIME, rows), repeat(EPOCH)), repeat(_ONE_US)))
+        times = _epoch_us(list(map(_TIME, rows)))
         values = list(map(float, map(_VALUE, rows)))
     except (KeyError, TypeError, ValueError, AttributeError):
         raise _Invalid from None
@@ -363,6 +397,26 @@ def _all_valid_records(rows: list[Mapping[str, Any]], drives: dict[int, Drive],
                     zip(feeder_ids, codes, times, values, sources, strict=True)))
 
 
+def _epoch_us(moments: list[datetime]) -> list[int]:
+    """Microseconds since the epoch of aware datetimes [µs].
+
+    A JSON batch's times share one fixed-offset tzinfo object (pydantic's ``TzInfo`` per
+    offset): subtracting an epoch in that same tzinfo is naive arithmetic, which skips the two
+    ``utcoffset`` calls each ``moment − EPOCH`` pays (a third of the cost); the offset is then
+    taken off once. Anything else (mixed zones, naive, zoneinfo) takes the general path.
+    """
+    zones = set(map(_TZINFO, moments))
+    if len(zones) == 1 and type(zone := zones.pop()) in _FIXED_OFFSETS:
+        offset_us = zone.utcoffset(None) // _ONE_US
+        local_epoch = EPOCH.replace(tzinfo=zone)
+        return list(map(sub, map(floordiv, map(sub, moments, repeat(local_epoch)),
+                                 repeat(_ONE_US)), repeat(offset_us)))
+    return list(map(floordiv, map(sub, moments, repeat(EPOCH)), repeat(_ONE_US)))
+
+
+_TZINFO = attrgetter("tzinfo")
+_FIXED_OFFSETS = (TzInfo, timezone)
+"""tzinfo types whose offset is the same at every time"""
 _FEEDER_ID, _CHANNEL, _TIME, _VALUE = (itemgetter(k) for k in ("feeder_id", "channel", "time",
                                                                "value"))
 _SOURCE = methodcaller("get", "source", "http")
@@ -375,6 +429,35 @@ for _channel in BY_NAME.values():
 
 
 def _store_postgres(raw: Any, rows: list[Reading]) -> tuple[int, Held]:
+    """COPY straight into ``readings`` under a savepoint: a batch of new readings (the normal
+    case) costs what the driver's bulk load does. A key already stored (a re-send, or another
+    worker's batch committing the same reading) makes it fail on the unique index; then the
+    savepoint is rolled back and the batch stored through :func:`_store_staged`."""
+    with raw.cursor() as cur:
+        cur.execute("SAVEPOINT readings_copy")
+        try:
+            _copy_rows(cur, "readings", rows)
+        except psycopg.errors.UniqueViolation:
+            cur.execute("ROLLBACK TO SAVEPOINT readings_copy")
+            return _store_staged(raw, rows)
+        cur.execute("RELEASE SAVEPOINT readings_copy")
+        return len(rows), {}
+
+
+def _copy_rows(cur: Any, table: str, rows: list[Reading]) -> None:
+    """COPY in binary (the columns' own types: no number printed and parsed back)."""
+    with cur.copy(f"COPY {table} (feeder_id, channel, ts_us, value, source) FROM STDIN "
+                  "(FORMAT BINARY)") as copy:
+        copy.set_types(_READING_TYPES)
+        for row in rows:
+            copy.write_row(row)
+
+
+_READING_TYPES = ("int4", "int2", "int8", "float8", "int2")
+"""``readings``' column types (integer, smallint, bigint, double precision, smallint)"""
+
+
+def _store_staged(raw: Any, rows: list[Reading]) -> tuple[int, Held]:
     """COPY into a session-temporary staging table, then one INSERT ... ON CONFLICT DO NOTHING;
     when some rows were not new, the stored rows that differ from a staged one (a pure retry
     returns none)."""
@@ -382,10 +465,7 @@ def _store_postgres(raw: Any, rows: list[Reading]) -> tuple[int, Held]:
         cur.execute("CREATE TEMP TABLE IF NOT EXISTS readings_stage (feeder_id integer, "
                     "channel smallint, ts_us bigint, value double precision, source smallint) "
                     "ON COMMIT DELETE ROWS")
-        with cur.copy("COPY readings_stage (feeder_id, channel, ts_us, value, source) "
-                      "FROM STDIN") as copy:
-            for row in rows:
-                copy.write_row(row)
+        _copy_rows(cur, "readings_stage", rows)
         cur.execute("INSERT INTO readings SELECT feeder_id, channel, ts_us, value, source "
                     "FROM readings_stage ON CONFLICT DO NOTHING")
         stored = int(cur.rowcount)

@@ -23,7 +23,7 @@ from typing import Any
 
 from sqlalchemy import Connection, select, update
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, undefer
 
 from core.clock import iso_z, now_us
 from service.alarms import lifecycle, vector
@@ -38,7 +38,7 @@ from service.alarms.rules import (
     RuleSet,
 )
 from service.feeders import drive_of, model_feedstock, model_geometry
-from service.ingest import Reading
+from service.ingest import Reading, batch_session
 from service.predictions import unit_result
 from service.tables import (
     AlarmRow,
@@ -77,15 +77,17 @@ def contexts(session: Session, feeder: FeederRow, start_us: int, end_us: int,
     """(from [µs], context) for every feedstock holding within [start, end], in time order:
     each reading is judged with the model of the feedstock loaded at its own time."""
     base = base_context(feeder, ruleset)
-    rows = list(session.scalars(
-        select(FeedstockAssignmentRow).where(FeedstockAssignmentRow.feeder_id == feeder.id,
-                                             FeedstockAssignmentRow.start_us <= end_us)
-        .order_by(FeedstockAssignmentRow.start_us, FeedstockAssignmentRow.id)))
-    holding = [r for r in rows if r.start_us <= start_us][-1:]
-    later = [r for r in rows if r.start_us > start_us]
+    query = (select(FeedstockAssignmentRow, FeedstockRow)  # with its feedstock: one query
+             .outerjoin(FeedstockRow, FeedstockRow.id == FeedstockAssignmentRow.feedstock_id)
+             .where(FeedstockAssignmentRow.feeder_id == feeder.id,
+                    FeedstockAssignmentRow.start_us <= end_us)
+             .order_by(FeedstockAssignmentRow.start_us, FeedstockAssignmentRow.id))
+    rows: list[tuple[FeedstockAssignmentRow, FeedstockRow | None]] = [
+        (row, feedstock) for row, feedstock in session.execute(query)]
+    holding = [r for r in rows if r[0].start_us <= start_us][-1:]
+    later = [r for r in rows if r[0].start_us > start_us]
     out: list[tuple[int, FeederContext]] = [] if holding else [(start_us, base)]
-    for row in holding + later:
-        feedstock = session.get(FeedstockRow, row.feedstock_id)
+    for row, feedstock in holding + later:
         if feedstock is None:
             continue
         out.append((row.start_us, feedstock_context(base, feeder, row, feedstock)))
@@ -246,11 +248,15 @@ def apply_outcome(alarms: FeederAlarms, outcome: Outcome) -> None:
 # ------------------------------------------------------------------------- the rule state
 
 
-def locked_state(session: Session, feeder_id: int, wall_us: int) -> RuleStateRow:
+def locked_state(session: Session, feeder_id: int, wall_us: int, *,
+                 learner: bool = False) -> RuleStateRow:
     """The feeder's rule-state row, locked (FOR UPDATE on PostgreSQL; SQLite serialises
-    writers), created race-free: insert-if-absent, then lock."""
+    writers), created race-free: insert-if-absent, then lock. ``learner``: read the deferred
+    band learner in the same query (a batch needs it; the tick does not)."""
     query = (select(RuleStateRow).where(RuleStateRow.feeder_id == feeder_id).with_for_update()
              .execution_options(populate_existing=True))
+    if learner:
+        query = query.options(undefer(RuleStateRow.learner))
     row = session.scalars(query).first()
     if row is not None:
         return row
@@ -327,12 +333,12 @@ class AlarmEngine:
         every reading through :meth:`Evaluator.step` (the reference)"""
 
     def __call__(self, conn: Connection, readings: Sequence[Reading]) -> None:
-        session = Session(bind=conn)
-        # feeders in id order, as the tick and the rollup hook take them: two batches naming
-        # the same feeders in other orders must not deadlock on their rule-state locks
-        for feeder_id, batch in sorted(vector.by_feeder(readings).items(), key=lambda fb: fb[0]):
-            self._guarded(session, feeder_id, batch)
-        session.close()
+        with batch_session(conn) as session:
+            # feeders in id order, as the tick and the rollup hook take them: two batches naming
+            # the same feeders in other orders must not deadlock on their rule-state locks
+            for feeder_id, batch in sorted(vector.by_feeder(readings).items(),
+                                           key=lambda fb: fb[0]):
+                self._guarded(session, feeder_id, batch)
 
     def _guarded(self, session: Session, feeder_id: int, batch: vector.FeederBatch) -> None:
         try:
@@ -371,7 +377,7 @@ class AlarmEngine:
         if feeder is None:
             return
         wall = self.clock()
-        state_row = locked_state(session, feeder_id, wall)
+        state_row = locked_state(session, feeder_id, wall, learner=True)
         evaluator = load_evaluator(state_row)
         timeline = contexts(session, feeder, batch.ts[0], batch.ts[-1], self.ruleset)
         calibrations = new_calibrations(session, feeder_id, evaluator.calibration)

@@ -37,6 +37,7 @@ import argparse
 import contextlib
 import csv
 import datetime as dt
+import http.client
 import importlib.util
 import json
 import os
@@ -49,7 +50,7 @@ import sys
 import tempfile
 import time
 import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -326,8 +327,8 @@ class SqliteWriter:
 
     def __init__(self, path: str) -> None:
         self.conn = sqlite3.connect(path, timeout=10.0, isolation_level=None)
-        for pragma in ("journal_mode=WAL", "synchronous=NORMAL", "foreign_keys=ON",
-                       "busy_timeout=10000"):
+        for pragma in ("journal_mode=WAL", f"synchronous={Settings().sqlite_synchronous}",
+                       "foreign_keys=ON", "busy_timeout=10000"):
             self.conn.execute(f"PRAGMA {pragma}")
 
     def write(self, rows: list[Row]) -> None:
@@ -451,30 +452,56 @@ def time_ingest(alarms: httpx.Client, no_alarms: httpx.Client, writer: RawWriter
     return http, plain, raw
 
 
-def time_gets(targets: Sequence[tuple[httpx.Client, str]], requests: int
+class KeepAlive:
+    """One keep-alive HTTP/1.1 connection of the standard library's ``http.client``: a client
+    that costs a few tens of µs a request, so a GET's time is the server's and the loopback's
+    (httpx's own cost per request is several times that, timed beside it)."""
+
+    def __init__(self, client: httpx.Client) -> None:
+        url = client.base_url
+        self.conn = http.client.HTTPConnection(url.host, url.port, timeout=120.0)
+        self.headers = {"Authorization": client.headers["Authorization"]}
+
+    def get(self, path: str) -> tuple[int, bytes]:
+        self.conn.request("GET", path, headers=self.headers)
+        response = self.conn.getresponse()
+        return response.status, response.read()
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def httpx_get(client: httpx.Client) -> Callable[[str], tuple[int, bytes]]:
+    def get(path: str) -> tuple[int, bytes]:
+        response = client.get(path)
+        return response.status_code, response.content
+    return get
+
+
+def time_gets(targets: Sequence[tuple[Callable[[str], tuple[int, bytes]], str]], requests: int
               ) -> list[tuple[Timed, int]]:
     """Warm up, then ``requests`` rounds of one GET of each (client, path) in turn, so every
     target sees the same load; per target (timing, response bytes)."""
     sizes = [0] * len(targets)
     for _ in range(PREDICTION_WARMUP):
-        for t, (client, path) in enumerate(targets):
-            sizes[t] = len(checked_get(client, path).content)
+        for t, (get, path) in enumerate(targets):
+            sizes[t] = len(checked(get, path))
     seconds: list[list[float]] = [[] for _ in targets]
     for _ in range(requests):
-        for t, (client, path) in enumerate(targets):
+        for t, (get, path) in enumerate(targets):
             start = time.perf_counter()
-            response = client.get(path)
+            status, body = get(path)
             seconds[t].append(time.perf_counter() - start)
-            if response.status_code != 200:
-                raise RuntimeError(f"GET {path}: {response.status_code} {response.text[:500]}")
+            if status != 200:
+                raise RuntimeError(f"GET {path}: {status} {body[:500]!r}")
     return [(Timed(requests, s), size) for s, size in zip(seconds, sizes, strict=True)]
 
 
-def checked_get(client: httpx.Client, path: str) -> httpx.Response:
-    response = client.get(path)
-    if response.status_code != 200:
-        raise RuntimeError(f"GET {path}: {response.status_code} {response.text[:500]}")
-    return response
+def checked(get: Callable[[str], tuple[int, bytes]], path: str) -> bytes:
+    status, body = get(path)
+    if status != 200:
+        raise RuntimeError(f"GET {path}: {status} {body[:500]!r}")
+    return body
 
 
 def post_pressure(client: httpx.Client, feeder_id: int) -> None:
@@ -535,6 +562,10 @@ class Latency:
     status: Timed
     prediction_bytes: int
     status_bytes: int
+    healthz_httpx: Timed
+    """The same GETs through ``httpx.Client``, in the same rounds"""
+    prediction_httpx: Timed
+    status_httpx: Timed
 
 
 def time_latency(clients: Sequence[httpx.Client], feeder_id: int,
@@ -544,10 +575,17 @@ def time_latency(clients: Sequence[httpx.Client], feeder_id: int,
     post_pressure(clients[0], feeder_id)
     paths = ("/healthz", f"/v1/feeders/{feeder_id}/prediction",
              f"/v1/feeders/{feeder_id}/status")
-    timed = time_gets([(c, p) for c in clients for p in paths], requests)
-    return [Latency(healthz[0], prediction[0], status[0], prediction[1], status[1])
-            for healthz, prediction, status in zip(timed[0::3], timed[1::3], timed[2::3],
-                                                   strict=True)]
+    lean = [KeepAlive(c) for c in clients]
+    try:
+        getters = [g for c, k in zip(clients, lean, strict=True) for g in (k.get, httpx_get(c))]
+        timed = time_gets([(g, p) for g in getters for p in paths], requests)
+    finally:
+        for connection in lean:
+            connection.close()
+    per_getter = [timed[i:i + 3] for i in range(0, len(timed), 3)]
+    return [Latency(mine[0][0], mine[1][0], mine[2][0], mine[1][1], mine[2][1],
+                    via_httpx[0][0], via_httpx[1][0], via_httpx[2][0])
+            for mine, via_httpx in zip(per_getter[0::2], per_getter[1::2], strict=True)]
 
 
 def run_latency_engine(url: str, data_dir: Path, cfg: Config) -> list[Latency]:
@@ -588,9 +626,12 @@ def run_latency(cfg: Config) -> None:
 
 
 def latency_rows(latency: Latency) -> list[tuple[str, Timed]]:
-    return [("`GET /healthz` (floor)", latency.healthz),
-            ("`GET /v1/feeders/{id}/prediction`", latency.prediction),
-            ("`GET /v1/feeders/{id}/status`", latency.status)]
+    return [("`GET /healthz` (floor), http.client", latency.healthz),
+            ("`GET /v1/feeders/{id}/prediction`, http.client", latency.prediction),
+            ("`GET /v1/feeders/{id}/status`, http.client", latency.status),
+            ("`GET /healthz` (floor), httpx", latency.healthz_httpx),
+            ("`GET /v1/feeders/{id}/prediction`, httpx", latency.prediction_httpx),
+            ("`GET /v1/feeders/{id}/status`, httpx", latency.status_httpx)]
 
 
 def run(cfg: Config) -> list[EngineResult]:
@@ -627,7 +668,8 @@ def rows_of(r: EngineResult) -> list[tuple[str, str, Timed, str]]:
          in zip(LATENCY_NAMES, latency_rows(r.latency), strict=True)]
 
 
-LATENCY_NAMES = ("healthz", "prediction", "status")
+LATENCY_NAMES = ("healthz", "prediction", "status", "healthz_httpx", "prediction_httpx",
+                 "status_httpx")
 
 
 def print_table(results: list[EngineResult]) -> None:
@@ -704,8 +746,9 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
         "`PLUGWATCH_DATABASE_URL` / `PLUGWATCH_DATA_DIR`: one as configured (the alarm engine "
         "on, the default: every reading evaluated in the batch's transaction, quiet stretches "
         "over arrays), one with `PLUGWATCH_ALARMS_ENABLED=false`. Both keep the rollups hook. "
-        "SQLite: a file in a temporary directory (WAL, synchronous=NORMAL, as "
-        "`service.db.make_engine` sets); PostgreSQL: a fresh database on 127.0.0.1:5432, "
+        f"SQLite: a file in a temporary directory (WAL, synchronous="
+        f"{Settings().sqlite_synchronous}, the service's default, as `service.db.make_engine` "
+        "sets it); PostgreSQL: a fresh database on 127.0.0.1:5432, "
         "dropped afterwards. Migrated with `service.db.upgrade`, seeded with `seed_demo` (its "
         "admin key authenticates every request).",
         f"- Ingest: {cfg.batches} batches of {BATCH:,} readings per path "
@@ -727,9 +770,11 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
         "batch by batch (alarms on, alarms off, raw), so they see the same table size and load.",
         f"- Latency: one `reactor_pressure_pa` reading posted, then {PREDICTION_WARMUP} "
         f"warm-up rounds (fill the caches) and {cfg.requests:,} timed rounds of one `GET` "
-        "each of `/healthz`, the prediction and the status, in turn on the same keep-alive "
-        "client, server with alarms: the three see the same load; `/healthz` (a coroutine "
-        "answering a constant) is the floor of uvicorn, httpx and the loopback here.",
+        "each of `/healthz`, the prediction and the status, in turn, through two keep-alive "
+        "clients taking turns: the standard library's `http.client` (a few tens of µs of "
+        "client a request: what the targets are judged on) and `httpx.Client` (several times "
+        "that), server with alarms: all six see the same load; `/healthz` (a coroutine "
+        "answering a constant) is the floor of uvicorn, the client and the loopback here.",
         "- Rates are readings (or requests) over the sum of the timed batches (or requests); "
         "p50 / p99 interpolate between order statistics.",
         "",
@@ -760,15 +805,18 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
             f"- {r.engine}, alarms on / alarms off ≥ {TARGET_ALARMS_RATIO:g}: "
             f"{verdict(r.alarms_ratio >= TARGET_ALARMS_RATIO)} — {r.alarms_ratio:.3f}.",
         ]
-        for name, timed in (("prediction", r.latency.prediction),
-                            ("status", r.latency.status)):
+        for name, timed, via_httpx in (
+                ("prediction", r.latency.prediction, r.latency.prediction_httpx),
+                ("status", r.latency.status, r.latency.status_httpx)):
             p50, p99 = timed.percentile_ms(50), timed.percentile_ms(99)
             lines.append(
                 f"- {r.engine}, {name} p50 ≤ {TARGET_P50_MS:g} ms and p99 ≤ {TARGET_P99_MS:g} "
                 f"ms: {verdict(p50 <= TARGET_P50_MS and p99 <= TARGET_P99_MS)} — p50 "
-                f"{p50:.2f} ms, p99 {p99:.2f} ms; the floor beside it, `GET /healthz`: p50 "
-                f"{r.latency.healthz.percentile_ms(50):.2f} ms, p99 "
-                f"{r.latency.healthz.percentile_ms(99):.2f} ms.")
+                f"{p50:.2f} ms, p99 {p99:.2f} ms through `http.client`; the floor beside it, "
+                f"`GET /healthz`: p50 {r.latency.healthz.percentile_ms(50):.2f} ms, p99 "
+                f"{r.latency.healthz.percentile_ms(99):.2f} ms; through httpx p50 "
+                f"{via_httpx.percentile_ms(50):.2f} ms, p99 {via_httpx.percentile_ms(99):.2f} "
+                "ms.")
     lines += ["", "Where a batch's and a request's time goes, and what is left: "
               "`ingest_profile.md` (profiles, by hand)."]
     if cfg.quick:

@@ -16,9 +16,10 @@ service running through them would have.
    asked again, plus 7 d and 30 d windows. p95 against the 50 ms target; the ratio of the p95 of
    the same windows at the long history to the short one against 1.5. Starts off the grid are
    timed too (for information).
-2. Ingest: two pipelines on the same database, batch for batch alternately, one with the
-   rollup hook (the service's) and one without, both with the alarm engine (the default); five
-   channels at 10 Hz, batches of 5,000 readings and of 500 (the adapters' default).
+2. Ingest: two of the service's pipelines (``build_runtime``: metered, the alarm engine, the
+   rollup hook) on the same database, batch for batch alternately, the second with its rollup
+   hook taken out; five channels at 10 Hz, batches of 5,000 readings and of 500 (the adapters'
+   default).
 3. Bytes per row: SQLite's ``dbstat`` pages per table; PostgreSQL's ``pg_total_relation_size``
    (heap, index, TOAST; every partition), over the rows each table holds.
 4. Export: ``plugwatch export`` of one day and of the whole history to ``/dev/null`` in a child
@@ -65,15 +66,13 @@ from sqlalchemy import Engine, select, text  # noqa: E402
 from bench.ingest_bench import PG_ADMIN_DSN, postgres_database  # noqa: E402
 from core.clock import from_us, now_us  # noqa: E402
 from core.reading import Reading  # noqa: E402
-from service.alarms.engine import AlarmEngine  # noqa: E402
 from service.db import make_engine, upgrade  # noqa: E402
 from service.demo import DEMO_FEEDER, demo_geometry_in, seed_demo  # noqa: E402
 from service.feeders import create_feeder  # noqa: E402
 from service.history.levels import DAY_US, LEVELS  # noqa: E402
 from service.history.partitions import ensure_partitions  # noqa: E402
 from service.history.retention import prune  # noqa: E402
-from service.history.rollups import rebuild  # noqa: E402
-from service.ingest import IngestPipeline  # noqa: E402
+from service.history.rollups import RollupHook, rebuild  # noqa: E402
 from service.readings import query_readings  # noqa: E402
 from service.runtime import build_runtime  # noqa: E402
 from service.schemas import DriveIn, FeederCreate  # noqa: E402
@@ -296,23 +295,27 @@ def ingest_batches(feeder: int, first_us: int, batch: int, count: int,
 
 def time_ingest(url: str, data_dir: Path, feeders: tuple[int, int], first_us: int, batch: int,
                 count: int) -> IngestFigures:
-    """Alternate batches (which goes first alternating too): the service's pipeline (alarms,
-    rollups) and one without rollups."""
-    runtime = build_runtime(Settings(database_url=url, data_dir=data_dir))
-    plain = IngestPipeline(runtime.engine)
-    plain.hooks.append(AlarmEngine())
+    """Alternate batches (which goes first alternating too) between two of the service's
+    pipelines (``build_runtime``: metered, alarms, rollups) that differ only in the second
+    having no rollup hook."""
+    runtimes = [build_runtime(Settings(database_url=url, data_dir=data_dir)) for _ in feeders]
+    plain = runtimes[1].pipeline
+    plain.hooks[:] = [hook for hook in plain.hooks if not isinstance(hook, RollupHook)]
     with_rollups, without = (ingest_batches(f, first_us, batch, count + 2) for f in feeders)
     spent = {"with": 0.0, "without": 0.0}
+    gc.collect()
+    gc.freeze()  # as plugwatch serve does: start-up objects out of the collector's way
     try:
         for i in range(count + 2):
-            order = [("with", runtime.pipeline, with_rollups), ("without", plain, without)]
+            order = [("with", runtimes[0].pipeline, with_rollups), ("without", plain, without)]
             for name, pipeline, batches in order if i % 2 else order[::-1]:  # no order bias
                 t0 = time.perf_counter()
                 pipeline.ingest(batches[i])
                 if i >= 2:
                     spent[name] += time.perf_counter() - t0
     finally:
-        runtime.close()
+        for runtime in runtimes:
+            runtime.close()
     return IngestFigures(batch, batch * count / spent["with"], batch * count / spent["without"])
 
 

@@ -108,10 +108,6 @@ class Reading(NamedTuple):
     source: int
 
 
-BATCH_ALL_NEW = "plugwatch.batch_all_new"
-"""``Connection.info`` key while a batch's hooks run: True when every reading they are given was
-stored by this batch (none was there already: no re-send, no key twice, no conflict)"""
-
 Key = tuple[int, int, int]
 """(feeder_id, channel code, ts_us): what makes a reading unique"""
 Held = dict[Key, tuple[float, int]]
@@ -180,12 +176,8 @@ class IngestPipeline:
             stored_derived, held_derived = self._store(conn, derived) if derived else (0, {})
             not_derived = _not_derived(derived, motor, held_derived)
             accepted = _accepted(readings, conflicts, derived, motor, not_derived)
-            conn.info[BATCH_ALL_NEW] = stored == len(readings) and stored_derived == len(derived)
-            try:
-                for hook in self.hooks:
-                    hook(conn, accepted)
-            finally:
-                del conn.info[BATCH_ALL_NEW]
+            for hook in self.hooks:
+                hook(conn, accepted)
         for listener in self.after_commit:
             try:
                 listener(accepted)

@@ -13,7 +13,6 @@ from sqlalchemy import text
 
 from history_fixtures import (
     BASE_US,
-    EPS,
     HOUR_US,
     PRESSURE,
     TORQUE,
@@ -26,7 +25,6 @@ from history_fixtures import (
 from service.history.levels import LEVELS
 from service.history.planner import plan, straddling
 from service.history.rollups import rebuild
-from service.ingest import BATCH_ALL_NEW
 from service.runtime import Runtime
 
 SECOND_US = 1_000_000
@@ -181,31 +179,3 @@ def test_bucket_by_bucket_and_grouped_recomputes_agree(
             conn.execute(text(f"DELETE FROM {table} WHERE feeder_id = :f"), {"f": fid})
         rebuild(conn, [fid])
     assert {table: rollup(runtime, table, fid) for table in tables} == kept
-
-
-def test_a_batch_of_new_readings_is_added_and_any_other_recomputed(
-        history: tuple[Runtime, int]) -> None:  # noqa: F811
-    """The pipeline tells the hook when every reading was new (it merges the batch's own
-    aggregates in: no stored row read); a re-send is recomputed. Either way every level equals
-    a rebuild from the raw rows (sums to the rounding of another order)."""
-    runtime, fid = history
-    seen: list[bool] = []
-    runtime.pipeline.hooks.insert(0, lambda conn, _: seen.append(conn.info[BATCH_ALL_NEW]))
-    t = BASE_US + 5 * SECOND_US + 123
-    for part in range(4):  # batches that share buckets at every level
-        ingest(runtime, fid, [(t + (part * 50 + i) * 330_000, "screw_torque_nm",
-                               100.0 + (i * 7919) % 97 / 7) for i in range(50)])
-    ingest(runtime, fid, [(t, "screw_torque_nm", 100.0)])  # a re-send of the first reading
-    assert seen == [True] * 4 + [False]
-    tables = [level.table for level in LEVELS]
-    kept = {table: rollup(runtime, table, fid) for table in tables}
-    assert sum(r[5] for r in kept["readings_1s"]) == 200
-    with runtime.engine.begin() as conn:
-        for table in tables:
-            conn.execute(text(f"DELETE FROM {table} WHERE feeder_id = :f"), {"f": fid})
-        rebuild(conn, [fid])
-    rebuilt = {table: rollup(runtime, table, fid) for table in tables}
-    for table in tables:
-        assert [r[:4] + r[5:] for r in rebuilt[table]] == [r[:4] + r[5:] for r in kept[table]]
-        for mine, theirs in zip(kept[table], rebuilt[table], strict=True):
-            assert abs(mine[4] - theirs[4]) <= 4 * mine[5] * EPS * mine[5] * abs(mine[3])

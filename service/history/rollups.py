@@ -26,13 +26,12 @@ from functools import cache
 from operator import itemgetter
 from typing import Any
 
-import numpy as np
 from sqlalchemy import Connection
 
 from core.channels import BY_CODE
 from core.clock import US_PER_S
 from service.history.levels import LEVELS, RAW, ceil_to, floor_to
-from service.ingest import BATCH_ALL_NEW, Reading
+from service.ingest import Reading
 
 Pair = tuple[int, int]
 """(feeder_id, channel code)"""
@@ -52,115 +51,11 @@ _SOURCES = (("readings", "ts_us", "MIN(s.value), MAX(s.value), SUM(s.value), COU
 
 
 class RollupHook:
-    """Keeps the rollups of every stored batch exact (an :class:`IngestPipeline` hook).
-
-    A batch whose every reading was new (the pipeline says so: no re-send, no key twice, no
-    conflict; the normal case) is *added* to its buckets: its own min, max, sum and count per
-    bucket, computed over arrays, merged into each level's rows (``min``/``max`` of both,
-    sums and counts added). A bucket then holds exactly the rows stored in it, as after a
-    recompute, without reading a stored row (sums equal to the rounding of the same doubles
-    added in another order). Any other batch is recomputed from the stored rows."""
+    """Keeps the rollups of every stored batch exact (an :class:`IngestPipeline` hook)."""
 
     def __call__(self, conn: Connection, readings: Sequence[Reading]) -> None:
-        if not readings:
-            return
-        if conn.info.get(BATCH_ALL_NEW):
-            add(conn, readings)
-        else:
+        if readings:
             recompute(conn, touched_spans(readings))
-
-
-def add(conn: Connection, readings: Sequence[Reading]) -> None:
-    """Merge a batch of readings that were all newly stored into every level's buckets."""
-    raw: Any = conn.connection.dbapi_connection
-    postgres = conn.dialect.name == "postgresql"
-    feeders = sorted(set(map(itemgetter(0), readings)))
-    with closing(raw.cursor()) as cur:
-        horizons = _locked_horizons(cur, feeders, postgres)
-        kept = [r for r in readings if r.ts_us >= horizons.get(r.feeder_id, r.ts_us)]
-        if not kept:
-            return
-        sorted_columns = _sorted_columns(kept)
-        if postgres:
-            with raw.pipeline():
-                for level in LEVELS:
-                    cur.execute(_merge_sql(level.table, postgres=True),
-                                _merge_arrays(sorted_columns, level.width_us))
-            return
-        for level in LEVELS:
-            cur.executemany(_merge_sql(level.table, postgres=False),
-                            _merge_rows(sorted_columns, level.width_us))
-
-
-def _locked_horizons(cur: Any, feeders: list[int], postgres: bool) -> dict[int, int]:
-    """On PostgreSQL lock the feeders (in order; see the module's docstring), then read every
-    feeder's raw horizon."""
-    if postgres:  # no JIT: the estimates of many ranges can cross its threshold
-        cur.execute("SELECT set_config('jit', 'off', true), pg_advisory_xact_lock(%s, f) "
-                    "FROM unnest(%s::integer[]) AS f", (ADVISORY_LOCK_CLASS, feeders))
-    cur.execute("SELECT feeder_id, kept_from_us FROM history_horizons WHERE level = "
-                + ("%s" if postgres else "?"), (RAW,))
-    return dict(cur.fetchall())
-
-
-Columns = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-"""feeder ids, channel codes, times [µs], values: sorted by feeder, channel and time"""
-
-
-def _sorted_columns(readings: Sequence[Reading]) -> Columns:
-    n = len(readings)
-    feeder = np.fromiter(map(itemgetter(0), readings), np.int64, n)
-    channel = np.fromiter(map(itemgetter(1), readings), np.int64, n)
-    ts = np.fromiter(map(itemgetter(2), readings), np.int64, n)
-    value = np.fromiter(map(itemgetter(3), readings), np.float64, n)
-    order = np.lexsort((ts, channel, feeder))
-    return feeder[order], channel[order], ts[order], value[order]
-
-
-def _bucket_aggregates(columns: Columns, width_us: int) -> tuple[np.ndarray, ...]:
-    """Per (feeder, channel, bucket of ``width_us``): feeder, channel, bucket start [µs],
-    min, max, sum, count."""
-    feeder, channel, ts, value = columns
-    bucket = ts // width_us * width_us
-    change = (feeder[1:] != feeder[:-1]) | (channel[1:] != channel[:-1]) | \
-        (bucket[1:] != bucket[:-1])
-    starts = np.flatnonzero(np.concatenate(([True], change)))
-    counts = np.diff(np.append(starts, len(ts)))
-    return (feeder[starts], channel[starts], bucket[starts], np.minimum.reduceat(value, starts),
-            np.maximum.reduceat(value, starts), np.add.reduceat(value, starts), counts)
-
-
-def _merge_rows(columns: Columns, width_us: int) -> list[tuple[Any, ...]]:
-    return list(zip(*(a.tolist() for a in _bucket_aggregates(columns, width_us)), strict=True))
-
-
-def _merge_arrays(columns: Columns, width_us: int) -> dict[str, list[Any]]:
-    names = ("f", "c", "b", "lo", "hi", "total", "n")
-    return {name: a.tolist() for name, a in zip(names, _bucket_aggregates(columns, width_us),
-                                                strict=True)}
-
-
-_MERGE_CACHE: dict[tuple[str, bool], str] = {}
-
-
-def _merge_sql(table: str, *, postgres: bool) -> str:
-    """Merge per-bucket aggregates of new rows into ``table``'s rows."""
-    key = (table, postgres)
-    if key not in _MERGE_CACHE:
-        if postgres:
-            rows = ("SELECT * FROM unnest(%(f)s::integer[], %(c)s::smallint[], %(b)s::bigint[], "
-                    "%(lo)s::float8[], %(hi)s::float8[], %(total)s::float8[], "
-                    "%(n)s::bigint[])")
-            least, greatest = "LEAST", "GREATEST"
-        else:
-            rows, least, greatest = "VALUES (?, ?, ?, ?, ?, ?, ?)", "min", "max"
-        _MERGE_CACHE[key] = (
-            f"INSERT INTO {table} AS t (feeder_id, channel, bucket_us, min_value, max_value, "
-            f"sum_value, value_count) {rows} ON CONFLICT (feeder_id, channel, bucket_us) DO "
-            f"UPDATE SET min_value = {least}(t.min_value, excluded.min_value), max_value = "
-            f"{greatest}(t.max_value, excluded.max_value), sum_value = t.sum_value + "
-            "excluded.sum_value, value_count = t.value_count + excluded.value_count")
-    return _MERGE_CACHE[key]
 
 
 def touched_spans(readings: Sequence[Reading]) -> Spans:
@@ -219,7 +114,14 @@ def recompute(conn: Connection, spans: Spans) -> None:
     raw: Any = conn.connection.dbapi_connection
     postgres = conn.dialect.name == "postgresql"
     with closing(raw.cursor()) as cur:
-        spans = clipped(spans, _locked_horizons(cur, sorted({f for f, _ in spans}), postgres))
+        if postgres:  # lock the feeders (in order), then read their horizons; no JIT: the
+            # estimates of many ranges can cross its threshold (300 ms of compiling)
+            cur.execute("SELECT set_config('jit', 'off', true), pg_advisory_xact_lock(%s, f) "
+                        "FROM unnest(%s::integer[]) AS f",
+                        (ADVISORY_LOCK_CLASS, sorted({feeder for feeder, _ in spans})))
+        cur.execute("SELECT feeder_id, kept_from_us FROM history_horizons WHERE level = "
+                    + ("%s" if postgres else "?"), (RAW,))
+        spans = clipped(spans, dict(cur.fetchall()))
         levels = []
         for level in LEVELS:
             spans = widened(spans, level.width_us)

@@ -17,6 +17,8 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
+from typing import TypeVar
 from urllib.parse import parse_qsl
 
 from fastapi.routing import APIRoute
@@ -48,6 +50,8 @@ SIGN_IN_PATH = "/v1/session"
 NUL_REASON = "must not contain NUL (U+0000) characters"
 MAX_REMEMBERED_PATHS = 4_096
 """(method, path) pairs whose scope the key gate remembers; past that it starts again"""
+V = TypeVar("V", ApiKey, WebSession)
+"""What the key gate verifies and keeps: a key or a browser session"""
 
 
 class KeyGate:
@@ -100,25 +104,27 @@ class KeyGate:
     async def _key(self, presented: str | None) -> ApiKey:
         if presented is None:
             raise Unauthenticated(NO_KEY)
-        digest = "key:" + hash_key(presented, self.runtime.settings.secret_key)
-        key = self.verified.get(digest)
-        if isinstance(key, ApiKey):
-            return key
-        generation = self.verified.mark(digest)
-        key = await run_in_threadpool(self._authenticate, presented)
-        self.verified.put(digest, key, generation, _until(key.expires_us))
-        return key
+        return await self._verified("key:" + hash_key(presented, self.runtime.settings.secret_key),
+                                    ApiKey, lambda: self._authenticate(presented),
+                                    lambda key: _until(key.expires_us))
 
     async def _session(self, cookie: str) -> WebSession:
-        digest = "session:" + hash_key(cookie, self.runtime.settings.secret_key)
-        web = self.verified.get(digest)
-        if isinstance(web, WebSession):
-            return web
+        return await self._verified(
+            "session:" + hash_key(cookie, self.runtime.settings.secret_key), WebSession,
+            lambda: self._resume(cookie),
+            lambda web: min(web.expires_us, _until(web.key.expires_us)))
+
+    async def _verified(self, digest: str, kind: type[V], verify: Callable[[], V],
+                        until_us: Callable[[V], int]) -> V:
+        """What ``verify`` finds for ``digest`` (in the thread pool), kept until ``until_us``
+        of it or the cache's own rules end it."""
+        found = self.verified.get(digest)
+        if isinstance(found, kind):
+            return found
         generation = self.verified.mark(digest)
-        web = await run_in_threadpool(self._resume, cookie)
-        self.verified.put(digest, web, generation,
-                          min(web.expires_us, _until(web.key.expires_us)))
-        return web
+        found = await run_in_threadpool(verify)
+        self.verified.put(digest, found, generation, until_us(found))
+        return found
 
     def _authenticate(self, presented: str) -> ApiKey:
         with self.runtime.sessions() as session:

@@ -150,12 +150,12 @@ def _drop_partitions(engine: Engine, report: LevelReport, cutoff_us: int) -> Non
             continue
         report.partitions.append(name)
         report.rows += rows
-        _count_step(report, started)
+        _count_step(report, time.perf_counter() - started)
 
 
-def _count_step(report: LevelReport, started: float) -> None:
+def _count_step(report: LevelReport, seconds: float) -> None:
     report.steps += 1
-    report.longest_step_ms = max(report.longest_step_ms, (time.perf_counter() - started) * 1e3)
+    report.longest_step_ms = max(report.longest_step_ms, seconds * 1e3)
 
 
 def _delete_chunks(engine: Engine, report: LevelReport, cutoff_us: int,
@@ -177,8 +177,7 @@ def _delete_chunks(engine: Engine, report: LevelReport, cutoff_us: int,
                 if deleted:
                     report.rows += deleted
                     report.largest_step_rows = max(report.largest_step_rows, deleted)
-                    report.steps += 1
-                    report.longest_step_ms = max(report.longest_step_ms, seconds * 1e3)
+                    _count_step(report, seconds)
                     _checkpoint(engine)
                     pause.wait(PAUSE_S)
 

@@ -98,7 +98,7 @@ class Settings(BaseSettings):
     mqtt_topic_prefix: str = Field("plugwatch", min_length=1,
                                    description="First level of every published topic")
     retention_raw_days: float = Field(30.0, ge=0, description="Raw readings kept [d]; 0: all")
-    retention_1s_days: float = Field(90.0, ge=0, description="1 s rollups kept [d]; 0: all")
+    retention_5s_days: float = Field(180.0, ge=0, description="5 s rollups kept [d]; 0: all")
     retention_10s_days: float = Field(365.0, ge=0, description="10 s rollups kept [d]; 0: all")
     retention_1m_days: float = Field(1826.0, ge=0, description="1 min rollups kept [d]; 0: all")
     retention_10m_days: float = Field(3652.0, ge=0,
@@ -125,8 +125,8 @@ class Settings(BaseSettings):
 
     @property
     def retention_days(self) -> dict[str, float]:
-        """Days kept per level (``raw``, ``1s`` … ``1h``); 0 keeps everything [d]"""
-        return dict(zip(LEVEL_NAMES, (self.retention_raw_days, self.retention_1s_days,
+        """Days kept per level (``raw``, ``5s`` … ``1h``); 0 keeps everything [d]"""
+        return dict(zip(LEVEL_NAMES, (self.retention_raw_days, self.retention_5s_days,
                                       self.retention_10s_days, self.retention_1m_days,
                                       self.retention_10m_days, self.retention_1h_days),
                         strict=True))

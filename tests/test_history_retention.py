@@ -131,13 +131,13 @@ def test_serve_applies_retention_in_the_background(history: tuple[Runtime, int])
     background.start()
     try:
         deadline = time.monotonic() + 30
-        while (count(runtime, "readings", fid) or count(runtime, "readings_1s", fid)) \
+        while (count(runtime, "readings", fid) or count(runtime, "readings_5s", fid)) \
                 and time.monotonic() < deadline:
             time.sleep(0.1)
     finally:
         background.stop()
     # all of 2026-01 is older than 2 days of raw and 90 of 1 s, not than 5 years of 1 min
-    assert count(runtime, "readings", fid) == count(runtime, "readings_1s", fid) == 0
+    assert count(runtime, "readings", fid) == count(runtime, "readings_5s", fid) == 0
     assert count(runtime, "readings_1m", fid) == 5 * 1440
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import threading
 from typing import Any
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sqlalchemy import text
@@ -89,11 +90,11 @@ def test_resends_and_late_readings_leave_every_level_exact(
     t = BASE_US + 10 * SECOND_US
     ingest(runtime, fid, [(t, "screw_torque_nm", 100.0), (t + 500_000, "screw_torque_nm", 300.0)])
     ingest(runtime, fid, [(t, "screw_torque_nm", 999.0)])  # a re-send with another value
-    assert rollup(runtime, "readings_1s", fid) == [(TORQUE, t, 100.0, 300.0, 400.0, 2)]
+    assert rollup(runtime, "readings_5s", fid) == [(TORQUE, t, 100.0, 300.0, 400.0, 2)]
     late = BASE_US + 2 * HOUR_US - 1  # an hour later first, then one straggler back in time
     ingest(runtime, fid, [(late, "screw_torque_nm", 50.0)])
     ingest(runtime, fid, [(t + 700_000, "screw_torque_nm", 200.0)])
-    assert rollup(runtime, "readings_1s", fid)[0] == (TORQUE, t, 100.0, 300.0, 600.0, 3)
+    assert rollup(runtime, "readings_5s", fid)[0] == (TORQUE, t, 100.0, 300.0, 600.0, 3)
     assert rollup(runtime, "readings_1h", fid) == [
         (TORQUE, BASE_US, 100.0, 300.0, 600.0, 3),
         (TORQUE, BASE_US + HOUR_US, 50.0, 50.0, 50.0, 1)]
@@ -134,7 +135,7 @@ def test_concurrent_batches_of_one_feeder_never_lose_a_reading(
     planned, raw = answers(runtime, fid, TORQUE, BASE_US, BASE_US + 120 * SECOND_US, SECOND_US)
     assert sum(b.count for b in raw) == 2 * 25 * 20
     assert_same_buckets(planned, raw)
-    assert sum(r[5] for r in rollup(runtime, "readings_1s", fid)) == 1000
+    assert sum(r[5] for r in rollup(runtime, "readings_5s", fid)) == 1000
 
 
 def test_an_aligned_query_reads_one_level_and_a_sliver_at_the_end() -> None:
@@ -142,8 +143,8 @@ def test_an_aligned_query_reads_one_level_and_a_sliver_at_the_end() -> None:
     assert [(s.level.name if s.level else "raw", s.ranges) for s in steps] == [
         ("1m", [(BASE_US, BASE_US + 1801_500_000)]),
         ("10s", [(BASE_US + 1800_000_000, BASE_US + 1801_500_000)]),
-        ("1s", [(BASE_US + 1800_000_000, BASE_US + 1801_500_000)]),
-        ("raw", [(BASE_US + 1801_000_000, BASE_US + 1801_500_000)])]
+        ("5s", [(BASE_US + 1800_000_000, BASE_US + 1801_500_000)]),
+        ("raw", [(BASE_US + 1800_000_000, BASE_US + 1801_500_000)])]
 
 
 def test_an_unaligned_grid_costs_a_few_finer_rows_per_boundary() -> None:
@@ -152,13 +153,20 @@ def test_an_unaligned_grid_costs_a_few_finer_rows_per_boundary() -> None:
     assert steps[0].level is not None and steps[0].level.name == "1h"
     raw = steps[-1]
     assert raw.level is None
-    assert raw.ranges == straddling(start, start + 3 * HOUR_US, HOUR_US, SECOND_US)
-    assert len(raw.ranges) == 4 and all(hi - lo <= SECOND_US for lo, hi in raw.ranges)
+    assert raw.ranges == straddling(start, start + 3 * HOUR_US, HOUR_US, 5 * SECOND_US)
+    assert len(raw.ranges) == 4 and all(hi - lo <= 5 * SECOND_US for lo, hi in raw.ranges)
 
 
-def test_sub_second_buckets_come_from_raw_rows() -> None:
-    steps = plan(BASE_US, BASE_US + 10 * SECOND_US, 500_000, {})
+@pytest.mark.parametrize("bucket_us", [500_000, SECOND_US, 2 * SECOND_US])
+def test_buckets_finer_than_the_5_s_level_come_from_raw_rows(bucket_us: int) -> None:
+    steps = plan(BASE_US, BASE_US + 10 * SECOND_US, bucket_us, {})
     assert [(s.level, s.ranges) for s in steps] == [(None, [(BASE_US, BASE_US + 10_000_000)])]
+
+
+def test_a_5_s_bucket_reads_the_5_s_level_alone() -> None:
+    steps = plan(BASE_US, BASE_US + 600 * SECOND_US, 5 * SECOND_US, {})
+    assert [(s.level.name if s.level else "raw", s.ranges) for s in steps] == [
+        ("5s", [(BASE_US, BASE_US + 600 * SECOND_US)])]
 
 
 def test_bucket_by_bucket_and_grouped_recomputes_agree(
@@ -173,7 +181,7 @@ def test_bucket_by_bucket_and_grouped_recomputes_agree(
                           (t + HOUR_US + 42, "screw_torque_nm", 1.25)])
     tables = [level.table for level in LEVELS]
     kept = {table: rollup(runtime, table, fid) for table in tables}
-    assert sum(r[5] for r in kept["readings_1s"]) == 231
+    assert sum(r[5] for r in kept["readings_5s"]) == 231
     with runtime.engine.begin() as conn:
         for table in tables:
             conn.execute(text(f"DELETE FROM {table} WHERE feeder_id = :f"), {"f": fid})

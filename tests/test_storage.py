@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import socket
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
@@ -24,7 +25,7 @@ from service.settings import Settings
 
 TABLES = {"feedstocks", "feeders", "feedstock_assignments", "readings", "api_keys",
           "calibrations", "alarms", "alarm_journal", "rule_state", "webhook_subscriptions",
-          "outbox", "delivery_attempts", "readings_1s", "readings_10s", "readings_1m",
+          "outbox", "delivery_attempts", "readings_5s", "readings_10s", "readings_1m",
           "readings_10m", "readings_1h", "history_horizons", "web_sessions"}
 
 
@@ -127,3 +128,75 @@ def test_readyz_tells_an_anonymous_caller_nothing_of_the_database(tmp_path: Path
     assert r.status_code == 503
     assert r.json() == {"status": "not ready",
                         "reason": "database unreachable (see the service log)"}
+
+
+def test_migration_0008_turns_the_1_s_level_into_5_s_rows_and_back(empty_url: str,
+                                                                   tmp_path: Path) -> None:
+    """Readings stored at head; down to 0007 the 1 s level is rebuilt from them, up again
+    the 5 s level from the 1 s rows; each time equal to a GROUP BY of the raw rows (min, max,
+    count exactly, the sum to the rounding of 10 values added in another order), and the
+    retention horizons follow (the 1 s one the later of 5 s and raw)."""
+    from core.clock import from_us
+    from core.reading import Reading
+    from service.demo import seed_demo
+
+    upgrade(empty_url)
+    runtime = build_runtime(Settings(database_url=empty_url, data_dir=tmp_path), alarms=False)
+    seed_demo(runtime)
+    start = 1_767_225_600_000_000  # 2026-01-01T00:00Z
+    runtime.pipeline.ingest([Reading(1, from_us(start + i * 370_000), "screw_torque_nm",
+                                     100.0 + (i * 37) % 11 / 3, "can") for i in range(400)])
+    runtime.close()
+    engine = make_engine(empty_url)
+
+    def rows(table: str) -> list[tuple[Any, ...]]:
+        with engine.connect() as conn:
+            return [tuple(r) for r in conn.execute(text(
+                f"SELECT feeder_id, channel, bucket_us, min_value, max_value, sum_value, "
+                f"value_count FROM {table} ORDER BY 1, 2, 3"))]
+
+    def raw(width_us: int) -> list[tuple[Any, ...]]:
+        with engine.connect() as conn:
+            return [tuple(r) for r in conn.execute(text(
+                f"SELECT feeder_id, channel, ts_us / {width_us} * {width_us}, MIN(value), "
+                f"MAX(value), SUM(value), COUNT(*) FROM readings GROUP BY 1, 2, 3 "
+                f"ORDER BY 1, 2, 3"))]
+
+    def same(found: list[tuple[Any, ...]], expected: list[tuple[Any, ...]]) -> None:
+        assert [r[:5] + r[6:] for r in found] == [r[:5] + r[6:] for r in expected]
+        assert all(abs(f[5] - e[5]) <= 64 * 2.0**-52 * abs(e[5])
+                   for f, e in zip(found, expected, strict=True))
+
+    def horizons() -> set[tuple[Any, ...]]:
+        with engine.connect() as conn:
+            return {tuple(r) for r in conn.execute(text(
+                "SELECT level, kept_from_us FROM history_horizons"))}
+
+    same(rows("readings_5s"), raw(5_000_000))
+    assert len(rows("readings_5s")) == 30  # 400 readings 0.37 s apart: 148 s
+    with engine.begin() as conn:
+        conn.execute(text("INSERT INTO history_horizons (feeder_id, level, kept_from_us) VALUES "
+                          "(1, 'raw', :raw), (1, '5s', :five)"),
+                     {"raw": start - 86_400_000_000, "five": start - 2 * 86_400_000_000})
+    engine.dispose()
+    downgrade(empty_url, "0007")
+    assert "readings_5s" not in table_names(empty_url)
+    same(rows("readings_1s"), raw(1_000_000))
+    assert horizons() == {("raw", start - 86_400_000_000), ("1s", start - 86_400_000_000)}
+    with engine.begin() as conn:  # what 0007 kept: 1 s rows only (raw ones are not read)
+        conn.execute(text("DELETE FROM readings WHERE ts_us >= :t"), {"t": start + 100_000_000})
+        conn.execute(text("UPDATE history_horizons SET kept_from_us = :k WHERE level = '1s'"),
+                     {"k": start - 3 * 86_400_000_000})
+    one_s = rows("readings_1s")
+    engine.dispose()
+    upgrade(empty_url)
+    assert "readings_1s" not in table_names(empty_url)
+    assert len(rows("readings_5s")) == 30 and sum(r[6] for r in rows("readings_5s")) == 400
+    five: dict[tuple[int, int, int], list[Any]] = {}
+    for f, c, b, lo, hi, total, n in one_s:
+        have = five.setdefault((f, c, b - b % 5_000_000), [lo, hi, 0.0, 0])
+        have[0], have[1], have[2], have[3] = min(have[0], lo), max(have[1], hi), \
+            have[2] + total, have[3] + n
+    same(rows("readings_5s"), [(*k, *v) for k, v in sorted(five.items())])
+    assert horizons() == {("raw", start - 86_400_000_000), ("5s", start - 3 * 86_400_000_000)}
+    engine.dispose()

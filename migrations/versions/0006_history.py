@@ -5,8 +5,8 @@ The rollups are backfilled from the readings already stored. On PostgreSQL the e
 ``readings`` table is not rewritten: it becomes the partition of everything before tomorrow
 (one CHECK validation scan), see ``service.history.partitions.partition_readings``.
 
-The level list, the partition steps and the backfill come from ``service.history`` so there is
-one definition of each (a later change to them must keep this migration's result the same).
+The partition steps and the backfill come from ``service.history`` so there is one definition
+of each; the level list is this revision's own (0008 replaced its 1 s level with 5 s).
 
 Revision ID: 0006
 Revises: 0002
@@ -16,7 +16,8 @@ Create Date: 2026-12-14
 import sqlalchemy as sa
 from alembic import op
 
-from service.history.levels import LEVELS
+from core.clock import US_PER_S
+from service.history.levels import Level
 from service.history.partitions import partition_readings, unpartition_readings
 from service.history.rollups import rebuild
 
@@ -24,6 +25,15 @@ revision = "0006"
 down_revision = "0004"
 branch_labels = None
 depends_on = None
+
+LEVELS = (
+    Level("1s", US_PER_S, "readings_1s"),
+    Level("10s", 10 * US_PER_S, "readings_10s"),
+    Level("1m", 60 * US_PER_S, "readings_1m"),
+    Level("10m", 600 * US_PER_S, "readings_10m"),
+    Level("1h", 3600 * US_PER_S, "readings_1h"),
+)
+"""The levels as this revision made them"""
 
 
 def upgrade() -> None:
@@ -53,7 +63,7 @@ def upgrade() -> None:
     bind = op.get_bind()
     if bind.dialect.name == "postgresql":
         partition_readings(bind)
-    rebuild(bind)
+    rebuild(bind, levels=LEVELS)
 
 
 def downgrade() -> None:

@@ -82,7 +82,7 @@ class LevelReport:
 def cutoffs(days: dict[str, float], now_us: int) -> dict[str, int | None]:
     """Each level's cut-off: the UTC midnight ``days`` before ``now`` (None: kept for ever).
 
-    >>> cutoffs({"raw": 1.5, "1s": 0}, 3 * 86_400_000_000 + 5)["raw"] // 86_400_000_000
+    >>> cutoffs({"raw": 1.5, "5s": 0}, 3 * 86_400_000_000 + 5)["raw"] // 86_400_000_000
     1
     """
     return {level: floor_to(now_us - int(d * DAY_US), DAY_US) if d else None

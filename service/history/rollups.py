@@ -2,9 +2,10 @@
 
 The hook (:class:`RollupHook`, registered by ``service.runtime.build_runtime``) runs after the
 batch is stored: it finds the spans of time the batch touched per (feeder, channel), then
-recomputes, level by level, every bucket in them from the rows now stored (raw → 1 s → 10 s →
+recomputes, level by level, every bucket in them from the rows now stored (raw → 5 s → 10 s →
 1 min → 10 min → 1 h), each level one ``INSERT … SELECT … GROUP BY … ON CONFLICT DO UPDATE``
-(SQLite: one plain aggregate per bucket of a short range, see :data:`BUCKETS_PER_RANGE`).
+(SQLite: one plain aggregate per bucket of a short range, see :data:`BUCKETS_PER_RANGE`;
+PostgreSQL: grouped by hashing, the five statements in one round trip).
 Recomputing from stored rows, not adding the batch in, is what keeps a rollup exact when a
 batch holds duplicates, re-sent readings or readings hours late: the stored rows are the truth.
 
@@ -30,7 +31,7 @@ from sqlalchemy import Connection
 
 from core.channels import BY_CODE
 from core.clock import US_PER_S
-from service.history.levels import LEVELS, RAW, ceil_to, floor_to
+from service.history.levels import LEVELS, RAW, Level, ceil_to, floor_to
 from service.ingest import Reading
 
 Pair = tuple[int, int]
@@ -44,10 +45,18 @@ DENSE_MIN_SPAN_US = 60 * US_PER_S
 """A batch spanning at most this, or at most 2 s per reading per channel, is recomputed as one
 span per channel; a sparser one (late stragglers) second by second [µs]"""
 
-_SOURCES = (("readings", "ts_us", "MIN(s.value), MAX(s.value), SUM(s.value), COUNT(*)"),
-            *((level.table, "bucket_us", "MIN(s.min_value), MAX(s.max_value), "
-               "SUM(s.sum_value), SUM(s.value_count)") for level in LEVELS[:-1]))
-"""What each level is computed from: the table below it, its time column and aggregates"""
+Levels = tuple[Level, ...]
+"""A rollup level list, finest first (the service's :data:`LEVELS`; a migration its own)"""
+_RAW_SOURCE = ("readings", "ts_us", "MIN(s.value), MAX(s.value), SUM(s.value), COUNT(*)")
+_ROLLUP_AGGREGATES = ("MIN(s.min_value), MAX(s.max_value), SUM(s.sum_value), "
+                      "SUM(s.value_count)")
+
+
+def _source(levels: Levels, index: int) -> tuple[str, str, str]:
+    """What level ``index`` is computed from: the table below it, its time column and
+    aggregates."""
+    return _RAW_SOURCE if index == 0 else (levels[index - 1].table, "bucket_us",
+                                           _ROLLUP_AGGREGATES)
 
 
 class RollupHook:
@@ -109,37 +118,41 @@ def clipped(spans: Spans, kept_from_us: dict[int, int]) -> Spans:
     return out
 
 
-def recompute(conn: Connection, spans: Spans) -> None:
+def recompute(conn: Connection, spans: Spans, levels: Levels = LEVELS) -> None:
     """Recompute every rollup bucket overlapping ``spans`` from the rows stored now."""
     raw: Any = conn.connection.dbapi_connection
     postgres = conn.dialect.name == "postgresql"
     with closing(raw.cursor()) as cur:
         if postgres:  # lock the feeders (in order), then read their horizons; no JIT: the
             # estimates of many ranges can cross its threshold (300 ms of compiling)
-            cur.execute("SELECT set_config('jit', 'off', true), pg_advisory_xact_lock(%s, f) "
-                        "FROM unnest(%s::integer[]) AS f",
+            cur.execute("SELECT current_setting('enable_sort'), set_config('jit', 'off', true), "
+                        "pg_advisory_xact_lock(%s, f) FROM unnest(%s::integer[]) AS f",
                         (ADVISORY_LOCK_CLASS, sorted({feeder for feeder, _ in spans})))
+            sort = cur.fetchall()[0][0]
         cur.execute("SELECT feeder_id, kept_from_us FROM history_horizons WHERE level = "
                     + ("%s" if postgres else "?"), (RAW,))
         spans = clipped(spans, dict(cur.fetchall()))
-        levels = []
-        for level in LEVELS:
+        per_level = []
+        for level in levels:
             spans = widened(spans, level.width_us)
-            levels.append(spans)
+            per_level.append(spans)
         if not spans:
             return
-        if postgres:  # the five statements in one round trip
+        if postgres:  # the statements in one round trip; grouped by hashing, not sorting
+            # (a batch's rows come sorted per channel but not by the bucket expression)
             with raw.pipeline():
-                for index, level_spans in enumerate(levels):
-                    cur.execute(_upsert_sql(index, postgres=True),
+                cur.execute("SELECT set_config('enable_sort', 'off', true)")
+                for index, level_spans in enumerate(per_level):
+                    cur.execute(_upsert_sql(levels, index, postgres=True),
                                 _array_params(_ranges(level_spans)))
+                cur.execute("SELECT set_config('enable_sort', %s, true)", (sort,))
             return
-        for index, level_spans in enumerate(levels):
-            buckets, long = _split(index, level_spans)
+        for index, level_spans in enumerate(per_level):
+            buckets, long = _split(levels[index], level_spans)
             if buckets:
-                cur.executemany(_bucket_sql(index), buckets)
+                cur.executemany(_bucket_sql(levels, index), buckets)
             if long:
-                cur.executemany(_upsert_sql(index, postgres=False), long)
+                cur.executemany(_upsert_sql(levels, index, postgres=False), long)
 
 
 Range = tuple[int, int, int, int]
@@ -150,10 +163,10 @@ def _ranges(spans: Spans) -> list[Range]:
     return [(f, c, lo, hi) for (f, c), found in spans.items() for lo, hi in found]
 
 
-def _split(index: int, spans: Spans) -> tuple[list[tuple[int, int, int]], list[Range]]:
-    """SQLite: level ``index``'s buckets (feeder, channel, start) of the ranges short enough to
-    be recomputed bucket by bucket, and the longer ranges."""
-    width, ranges = LEVELS[index].width_us, _ranges(spans)
+def _split(level: Level, spans: Spans) -> tuple[list[tuple[int, int, int]], list[Range]]:
+    """SQLite: the level's buckets (feeder, channel, start) of the ranges short enough to be
+    recomputed bucket by bucket, and the longer ranges."""
+    width, ranges = level.width_us, _ranges(spans)
     short = [r for r in ranges if r[3] - r[2] <= BUCKETS_PER_RANGE * width]
     return ([(f, c, b) for f, c, lo, hi in short for b in range(lo, hi, width)],
             [r for r in ranges if r[3] - r[2] > BUCKETS_PER_RANGE * width])
@@ -165,7 +178,6 @@ def _array_params(rows: list[Range]) -> dict[str, Any]:
             "all_hi": max(his)}
 
 
-_SQL_CACHE: dict[tuple[int, bool], str] = {}
 BUCKETS_PER_RANGE = 4096
 """SQLite recomputes a range of at most this many buckets bucket by bucket: one plain
 aggregate over an index range each, where a ``GROUP BY`` of the range sorts every row it reads
@@ -175,12 +187,12 @@ reading of its channel (:func:`touched_spans`), so none is mostly seeks into emp
 
 
 @cache
-def _bucket_sql(index: int) -> str:
+def _bucket_sql(levels: Levels, index: int) -> str:
     """SQLite: level ``index``'s upsert of one bucket (feeder, channel, start) from the level
     below, a plain aggregate over one index range (no row: no bucket). (PostgreSQL's hash
     aggregate does not sort, and one bucket per row planned no faster there.)"""
-    level = LEVELS[index]
-    source, column, aggregates = _SOURCES[index]
+    level = levels[index]
+    source, column, aggregates = _source(levels, index)
     return (f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, max_value, "
             f"sum_value, value_count) SELECT ?1, ?2, ?3, {aggregates} FROM {source} s WHERE "
             f"s.feeder_id = ?1 AND s.channel = ?2 AND s.{column} >= ?3 AND s.{column} < ?3 + "
@@ -192,38 +204,36 @@ _ON_CONFLICT = (" ON CONFLICT (feeder_id, channel, bucket_us) DO UPDATE SET min_
                 "excluded.sum_value, value_count = excluded.value_count")
 
 
-def _upsert_sql(index: int, *, postgres: bool) -> str:
+@cache
+def _upsert_sql(levels: Levels, index: int, *, postgres: bool) -> str:
     """Level ``index``'s upsert from the level below, over (feeder, channel, range) rows.
 
     PostgreSQL takes the ranges as arrays (one statement) and gets the overall bounds as
     constants too, so only the partitions of ``readings`` they reach are planned.
     """
-    key = (index, postgres)
-    if key not in _SQL_CACHE:
-        level = LEVELS[index]
-        source, column, aggregates = _SOURCES[index]
-        select = (f"SELECT s.feeder_id, s.channel, s.{column} / {level.width_us} * "
-                  f"{level.width_us}, {aggregates} FROM ")
-        if postgres:  # one index range scan per range (LATERAL, OFFSET 0: never flattened)
-            select += (f"unnest(%(f)s::integer[], %(c)s::smallint[], %(lo)s::bigint[], "
-                       f"%(hi)s::bigint[]) AS q(f, c, lo, hi) CROSS JOIN LATERAL (SELECT * "
-                       f"FROM {source} x WHERE x.feeder_id = q.f AND x.channel = q.c AND "
-                       f"x.{column} >= q.lo AND x.{column} < q.hi AND x.{column} >= "
-                       f"%(all_lo)s AND x.{column} < %(all_hi)s OFFSET 0) s")
-        else:
-            select += (f"{source} s WHERE s.feeder_id = ? AND s.channel = ? AND "
-                       f"s.{column} >= ? AND s.{column} < ?")
-        _SQL_CACHE[key] = (
-            f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, max_value, "
-            f"sum_value, value_count) {select} GROUP BY 1, 2, 3{_ON_CONFLICT}")
-    return _SQL_CACHE[key]
+    level = levels[index]
+    source, column, aggregates = _source(levels, index)
+    select = (f"SELECT s.feeder_id, s.channel, s.{column} / {level.width_us} * "
+              f"{level.width_us}, {aggregates} FROM ")
+    if postgres:  # one index range scan per range (LATERAL, OFFSET 0: never flattened)
+        select += (f"unnest(%(f)s::integer[], %(c)s::smallint[], %(lo)s::bigint[], "
+                   f"%(hi)s::bigint[]) AS q(f, c, lo, hi) CROSS JOIN LATERAL (SELECT * "
+                   f"FROM {source} x WHERE x.feeder_id = q.f AND x.channel = q.c AND "
+                   f"x.{column} >= q.lo AND x.{column} < q.hi AND x.{column} >= "
+                   f"%(all_lo)s AND x.{column} < %(all_hi)s OFFSET 0) s")
+    else:
+        select += (f"{source} s WHERE s.feeder_id = ? AND s.channel = ? AND "
+                   f"s.{column} >= ? AND s.{column} < ?")
+    return (f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, "
+            f"max_value, sum_value, value_count) {select} GROUP BY 1, 2, 3{_ON_CONFLICT}")
 
 
 REBUILD_CHUNK_US = 86_400 * US_PER_S
 """The rebuild recomputes a day of one channel per statement, so none sorts the whole table"""
 
 
-def rebuild(conn: Connection, feeder_ids: Iterable[int] | None = None) -> None:
+def rebuild(conn: Connection, feeder_ids: Iterable[int] | None = None,
+            levels: Levels = LEVELS) -> None:
     """Recompute every rollup from the stored readings, a day of one channel at a time (the
     migration's backfill; the benchmark's bulk load)."""
     raw: Any = conn.connection.dbapi_connection
@@ -242,4 +252,4 @@ def rebuild(conn: Connection, feeder_ids: Iterable[int] | None = None) -> None:
                     extents.append((feeder, channel, lo, hi))
     for feeder, channel, lo, hi in extents:
         for start in range(floor_to(lo, REBUILD_CHUNK_US), hi + 1, REBUILD_CHUNK_US):
-            recompute(conn, {(feeder, channel): [(start, start + REBUILD_CHUNK_US)]})
+            recompute(conn, {(feeder, channel): [(start, start + REBUILD_CHUNK_US)]}, levels)

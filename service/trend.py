@@ -4,7 +4,7 @@ the band in force, the torque-inferred and the predicted plug pressure, the abso
 the alarm journal of the window.
 
 The resolution is the finest stored one that gives at most ``points`` buckets: raw readings
-for a short window, else the rollup level (1 s … 1 h, ``service/history``) whose grid the
+for a short window, else the rollup level (5 s … 1 h, ``service/history``) whose grid the
 window's start is floored to, so the planner answers from that level's rows alone. The derived
 columns are the alarm rules' own (:meth:`service.alarms.rules.Snapshot.of`), with, at each
 bucket, the feedstock, the calibration and the learned band that held then.

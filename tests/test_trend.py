@@ -85,9 +85,9 @@ def test_a_finer_window_gets_a_finer_resolution(client: TestClient, reader: dict
     post(client, ingester, fid, healthy(600, 1800))
     widths = [get_trend(client, reader, fid, 1800 - span, 1800)["bucket_s"]
               for span in (30 * 86400, 86400, 3600, 600)]
-    assert widths == [3600.0, 600.0, 10.0, 0.0]  # 1 h, 10 min, 10 s rollups; then raw
+    assert widths == [3600.0, 600.0, 5.0, 0.0]  # 1 h, 10 min, 5 s rollups; then raw
     assert [get_trend(client, reader, fid, 0, 1800, points=n)["bucket_s"]
-            for n in (10, 100, 1000, 2000)] == [600.0, 60.0, 10.0, 0.0]  # wider chart: finer
+            for n in (10, 100, 300, 1000, 2000)] == [600.0, 60.0, 10.0, 5.0, 0.0]  # wider: finer
     raw = get_trend(client, reader, fid, 1200, 1800)
     torque = [v for v in raw["screw_torque_nm_mean"] if v is not None]
     assert len(torque) == 600 and len(raw["time_s"]) == 1200  # torque on the half second

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 import pytest
-from sqlalchemy import text
+from sqlalchemy import event, text
 
 from history_fixtures import (
     BASE_US,
@@ -198,14 +199,29 @@ def test_steps_take_the_write_gate_that_ingest_takes(history: tuple[Runtime, int
 
 def test_a_step_leaves_the_connection_at_the_engines_synchronous_level(
         history: tuple[Runtime, int]) -> None:  # noqa: F811
-    """Steps commit with synchronous=NORMAL on SQLite; the pooled connection goes back FULL
-    (PostgreSQL's commit settings are left alone)."""
+    """Steps delete with synchronous=NORMAL and no automatic WAL checkpoint on SQLite (the
+    explicit one follows outside the gate); the pooled connection goes back FULL with
+    SQLite's default autocheckpoint (PostgreSQL's commit settings are left alone)."""
     runtime, fid = history
     five_days(runtime, fid)
-    assert retention.prune(runtime.engine, KEEP_RAW_2_DAYS, NOW_US)[0].rows == 3 * 1440
+    during: list[tuple[int, int]] = []
+
+    def seen(conn: Any, cursor: Any, statement: str, *_: Any) -> None:
+        if statement.startswith("DELETE FROM readings") and conn.dialect.name == "sqlite":
+            raw = cursor.connection
+            during.append((raw.execute("PRAGMA synchronous").fetchone()[0],
+                           raw.execute("PRAGMA wal_autocheckpoint").fetchone()[0]))
+
+    event.listen(runtime.engine, "before_cursor_execute", seen)
+    try:
+        assert retention.prune(runtime.engine, KEEP_RAW_2_DAYS, NOW_US)[0].rows == 3 * 1440
+    finally:
+        event.remove(runtime.engine, "before_cursor_execute", seen)
     with runtime.engine.connect() as conn:
         if conn.dialect.name == "sqlite":
+            assert during and set(during) == {(1, 0)}  # NORMAL, no autocheckpoint
             assert conn.exec_driver_sql("PRAGMA synchronous").scalar_one() == 2  # FULL
+            assert conn.exec_driver_sql("PRAGMA wal_autocheckpoint").scalar_one() == 1000
         else:
             assert conn.exec_driver_sql("SHOW synchronous_commit").scalar_one() == "on"
 

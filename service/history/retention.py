@@ -215,8 +215,10 @@ def _delete_before(engine: Engine, table: str, column: str, feeder: int, channel
     with batch_for({feeder}), engine.connect() as conn:  # stale: this feeder's cached reads
         sqlite = conn.dialect.name == "sqlite"
         if sqlite:
-            level = int(conn.exec_driver_sql("PRAGMA synchronous").scalar_one())
-            _set_synchronous(conn, 1)  # NORMAL; it can only change outside a transaction
+            own = _pragmas(conn)
+            # NORMAL, and no automatic checkpoint in the step's commit (_checkpoint does it
+            # after the gate); they can only change outside a transaction
+            _set_pragmas(conn, {"synchronous": 1, "wal_autocheckpoint": 0})
         try:
             with write_gate(engine):
                 started = time.perf_counter()
@@ -224,12 +226,22 @@ def _delete_before(engine: Engine, table: str, column: str, feeder: int, channel
                     deleted = int(conn.execute(delete, key).rowcount)
                 return deleted, time.perf_counter() - started
         finally:
-            if sqlite:  # the pooled connection goes back at the engine's own level
-                _set_synchronous(conn, level)
+            if sqlite:  # the pooled connection goes back as the engine set it
+                _set_pragmas(conn, own)
 
 
-def _set_synchronous(conn: Connection, level: int) -> None:
-    conn.exec_driver_sql(f"PRAGMA synchronous={level}")
+STEP_PRAGMAS = ("synchronous", "wal_autocheckpoint")
+"""SQLite settings a deletion step changes on its connection, and restores"""
+
+
+def _pragmas(conn: Connection) -> dict[str, int]:
+    return {name: int(conn.exec_driver_sql(f"PRAGMA {name}").scalar_one())
+            for name in STEP_PRAGMAS}
+
+
+def _set_pragmas(conn: Connection, values: dict[str, int]) -> None:
+    for name, value in values.items():
+        conn.exec_driver_sql(f"PRAGMA {name}={value}")
     conn.commit()
 
 

@@ -121,38 +121,65 @@ def clipped(spans: Spans, kept_from_us: dict[int, int]) -> Spans:
 def recompute(conn: Connection, spans: Spans, levels: Levels = LEVELS) -> None:
     """Recompute every rollup bucket overlapping ``spans`` from the rows stored now."""
     raw: Any = conn.connection.dbapi_connection
-    postgres = conn.dialect.name == "postgresql"
+    if conn.dialect.name == "postgresql":
+        _recompute_postgres(raw, spans, levels)
+        return
     with closing(raw.cursor()) as cur:
-        if postgres:  # lock the feeders (in order), then read their horizons; no JIT: the
-            # estimates of many ranges can cross its threshold (300 ms of compiling)
-            cur.execute("SELECT current_setting('enable_sort'), set_config('jit', 'off', true), "
-                        "pg_advisory_xact_lock(%s, f) FROM unnest(%s::integer[]) AS f",
-                        (ADVISORY_LOCK_CLASS, sorted({feeder for feeder, _ in spans})))
-            sort = cur.fetchall()[0][0]
-        cur.execute("SELECT feeder_id, kept_from_us FROM history_horizons WHERE level = "
-                    + ("%s" if postgres else "?"), (RAW,))
-        spans = clipped(spans, dict(cur.fetchall()))
-        per_level = []
-        for level in levels:
-            spans = widened(spans, level.width_us)
-            per_level.append(spans)
-        if not spans:
-            return
-        if postgres:  # the statements in one round trip; grouped by hashing, not sorting
-            # (a batch's rows come sorted per channel but not by the bucket expression)
-            with raw.pipeline():
-                cur.execute("SELECT set_config('enable_sort', 'off', true)")
-                for index, level_spans in enumerate(per_level):
-                    cur.execute(_upsert_sql(levels, index, postgres=True),
-                                _array_params(_ranges(level_spans)))
-                cur.execute("SELECT set_config('enable_sort', %s, true)", (sort,))
-            return
+        cur.execute("SELECT feeder_id, kept_from_us FROM history_horizons WHERE level = ?",
+                    (RAW,))
+        per_level = _per_level(clipped(spans, dict(cur.fetchall())), levels)
         for index, level_spans in enumerate(per_level):
             buckets, long = _split(levels[index], level_spans)
             if buckets:
                 cur.executemany(_bucket_sql(levels, index), buckets)
             if long:
                 cur.executemany(_upsert_sql(levels, index, postgres=False), long)
+
+
+def _per_level(spans: Spans, levels: Levels) -> list[Spans]:
+    """Each level's spans: the (clipped) batch spans grown to its buckets (none: nothing)."""
+    per_level = []
+    for level in levels:
+        spans = widened(spans, level.width_us)
+        per_level.append(spans)
+    return per_level if spans else []
+
+
+PG_GROUPS = ((0,), (1, 2), (3, 4))
+"""PostgreSQL: the levels recomputed by one statement each (one ``INSERT`` per level in a
+``WITH``), every level of a group from the finest level of the group before it (the first from
+raw rows): 10 s and 1 min from 5 s, 10 min and 1 h from 1 min. A statement's fixed cost (parse,
+executor start, the upsert's triggers) is most of what a small batch's buckets cost"""
+
+
+def _recompute_postgres(raw: Any, spans: Spans, levels: Levels) -> None:
+    feeders = sorted({feeder for feeder, _ in spans})
+    with closing(raw.cursor()) as settings, closing(raw.cursor()) as horizons:
+        with raw.pipeline():  # lock the feeders (in order), then read their horizons; no JIT:
+            # the estimates of many ranges can cross its threshold (300 ms of compiling)
+            settings.execute("SELECT current_setting('enable_sort'), current_setting("
+                             "'plan_cache_mode'), set_config('jit', 'off', true), "
+                             "pg_advisory_xact_lock(%s, f) FROM unnest(%s::integer[]) AS f",
+                             (ADVISORY_LOCK_CLASS, feeders))
+            horizons.execute("SELECT feeder_id, kept_from_us FROM history_horizons WHERE "
+                             "level = %s", (RAW,))
+        sort, plans = settings.fetchall()[0][:2]
+        per_level = _per_level(clipped(spans, dict(horizons.fetchall())), levels)
+        if not per_level:
+            return
+        with raw.pipeline():
+            # grouped by hashing, not sorting (a batch's rows come sorted per channel, not by
+            # bucket); one generic plan per statement, prepared once per connection (planning
+            # these cost as much as running them for a small batch, and no value changes it)
+            settings.execute("SELECT set_config('enable_sort', 'off', true), set_config("
+                             "'plan_cache_mode', 'force_generic_plan', true)")
+            for group in PG_GROUPS:
+                params: dict[str, Any] = {}
+                for index in group:
+                    params.update(_array_params(_ranges(per_level[index]), index))
+                settings.execute(_group_sql(levels, group), params, prepare=True)
+            settings.execute("SELECT set_config('enable_sort', %s, true), set_config("
+                             "'plan_cache_mode', %s, true)", (sort, plans))
 
 
 Range = tuple[int, int, int, int]
@@ -172,10 +199,11 @@ def _split(level: Level, spans: Spans) -> tuple[list[tuple[int, int, int]], list
             [r for r in ranges if r[3] - r[2] > BUCKETS_PER_RANGE * width])
 
 
-def _array_params(rows: list[Range]) -> dict[str, Any]:
+def _array_params(rows: list[Range], index: int) -> dict[str, Any]:
+    """PostgreSQL: level ``index``'s ranges as arrays, and their overall bounds."""
     feeders, channels, los, his = (list(column) for column in zip(*rows, strict=True))
-    return {"f": feeders, "c": channels, "lo": los, "hi": his, "all_lo": min(los),
-            "all_hi": max(his)}
+    return {f"f{index}": feeders, f"c{index}": channels, f"lo{index}": los,
+            f"hi{index}": his, f"all_lo{index}": min(los), f"all_hi{index}": max(his)}
 
 
 BUCKETS_PER_RANGE = 4096
@@ -205,27 +233,41 @@ _ON_CONFLICT = (" ON CONFLICT (feeder_id, channel, bucket_us) DO UPDATE SET min_
 
 
 @cache
-def _upsert_sql(levels: Levels, index: int, *, postgres: bool) -> str:
-    """Level ``index``'s upsert from the level below, over (feeder, channel, range) rows.
+def _upsert_sql(levels: Levels, index: int, *, postgres: bool, source: int | None = None) -> str:
+    """Level ``index``'s upsert over (feeder, channel, range) rows, from the level ``source``
+    (default: the one below; -1: raw readings).
 
-    PostgreSQL takes the ranges as arrays (one statement) and gets the overall bounds as
-    constants too, so only the partitions of ``readings`` they reach are planned.
+    PostgreSQL takes the ranges as arrays named after the level (several levels can share a
+    statement) and gets the overall bounds as constants too, so only the partitions of
+    ``readings`` they reach are planned.
     """
     level = levels[index]
-    source, column, aggregates = _source(levels, index)
+    table, column, aggregates = _source(levels, index if source is None else source + 1)
     select = (f"SELECT s.feeder_id, s.channel, s.{column} / {level.width_us} * "
               f"{level.width_us}, {aggregates} FROM ")
     if postgres:  # one index range scan per range (LATERAL, OFFSET 0: never flattened)
-        select += (f"unnest(%(f)s::integer[], %(c)s::smallint[], %(lo)s::bigint[], "
-                   f"%(hi)s::bigint[]) AS q(f, c, lo, hi) CROSS JOIN LATERAL (SELECT * "
-                   f"FROM {source} x WHERE x.feeder_id = q.f AND x.channel = q.c AND "
+        i = index
+        select += (f"unnest(%(f{i})s::integer[], %(c{i})s::smallint[], %(lo{i})s::bigint[], "
+                   f"%(hi{i})s::bigint[]) AS q(f, c, lo, hi) CROSS JOIN LATERAL (SELECT * "
+                   f"FROM {table} x WHERE x.feeder_id = q.f AND x.channel = q.c AND "
                    f"x.{column} >= q.lo AND x.{column} < q.hi AND x.{column} >= "
-                   f"%(all_lo)s AND x.{column} < %(all_hi)s OFFSET 0) s")
+                   f"%(all_lo{i})s AND x.{column} < %(all_hi{i})s OFFSET 0) s")
     else:
-        select += (f"{source} s WHERE s.feeder_id = ? AND s.channel = ? AND "
+        select += (f"{table} s WHERE s.feeder_id = ? AND s.channel = ? AND "
                    f"s.{column} >= ? AND s.{column} < ?")
     return (f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, "
             f"max_value, sum_value, value_count) {select} GROUP BY 1, 2, 3{_ON_CONFLICT}")
+
+
+@cache
+def _group_sql(levels: Levels, group: tuple[int, ...]) -> str:
+    """PostgreSQL: one statement upserting every level of ``group`` (:data:`PG_GROUPS`)."""
+    source = -1 if group[0] == 0 else next(g for g in PG_GROUPS if group[0] - 1 in g)[-1]
+    upserts = [_upsert_sql(levels, index, postgres=True, source=source) for index in group]
+    if len(upserts) == 1:
+        return upserts[0]
+    return ("WITH " + ", ".join(f"l{index} AS ({sql})" for index, sql in
+                                zip(group, upserts[:-1], strict=False)) + " " + upserts[-1])
 
 
 REBUILD_CHUNK_US = 86_400 * US_PER_S

@@ -105,12 +105,13 @@ class Background:
     def tick_round(self, alarms: AlarmEngine) -> None:
         """One round of wall-clock alarm work: a transaction per feeder, so a feeder's
         rule-state lock is held for its own work only, not while the tick walks the others;
-        each commit makes only its feeder's cached reads stale, not every key's and feeder's
-        once a second."""
+        each commit that changed something makes only its feeder's cached reads stale, not
+        every key's and feeder's once a second (the lock alone changes nothing)."""
         with self.runtime.sessions() as session:
             feeder_ids = alarms.ticked(session)
         for feeder_id in feeder_ids:
-            with batch_for({feeder_id}), self.runtime.sessions() as session, session.begin():
+            with batch_for({feeder_id}, unseen_writes=False), self.runtime.sessions() as \
+                    session, session.begin():
                 alarms.tick(session, now_us(), [feeder_id])
 
     def _history_forever(self, stop: threading.Event) -> None:

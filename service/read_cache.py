@@ -13,7 +13,8 @@ An entry holds until the first of:
   a key revoked, a session signed out, a reading stored or a feedstock assigned by this
   process (the API, the CLI, an adapter) is seen by the very next request. A reader notes the
   generation *before* it queries: a commit landing while it reads makes its entry stale.
-  Transactions that only read (the webhook dispatcher's idle poll) leave the cache alone;
+  Transactions that only read (the webhook dispatcher's idle poll, an alarm tick that found
+  nothing to change) leave the cache alone;
 - ``ttl_s`` (``PLUGWATCH_CACHE_TTL_S``, 1 s) after it was read: the bound on a change made by
   another process sharing the database (another worker, a CLI in another shell, a replay);
 - the wall-clock time its rows stop holding (``until_us``): a key's or a session's expiry, the
@@ -65,11 +66,12 @@ _batch = threading.local()
 
 
 @contextmanager
-def batch_for(feeder_ids: set[int] | None) -> Iterator[None]:
+def batch_for(feeder_ids: set[int] | None, *, unseen_writes: bool = True) -> Iterator[None]:
     """While this thread stores an ingest batch for ``feeder_ids``, its commit makes only
     those feeders' cached reads stale (a batch writes nothing else a cache holds: not a key,
-    not another feeder's readings, rule state or calibration); once more when it is done.
-    None: feeders not known, every commit counts as usual."""
+    not another feeder's readings, rule state or calibration); ``unseen_writes`` (it may write
+    through the driver, as an ingest's ``COPY`` does): once more when it is done, whatever
+    SQLAlchemy saw. None: feeders not known, every commit counts as usual."""
     if feeder_ids is None:
         yield
         return
@@ -78,7 +80,8 @@ def batch_for(feeder_ids: set[int] | None) -> Iterator[None]:
         yield
     finally:
         _batch.feeders = None
-        _bump_feeders(feeder_ids)
+        if unseen_writes:
+            _bump_feeders(feeder_ids)
 
 
 def _bump_feeders(feeder_ids: set[int]) -> None:
@@ -100,10 +103,15 @@ WROTE = "plugwatch_wrote"
 """The connection's ``info`` flag: its transaction ran a statement that may write"""
 READS = ("SELECT", "BEGIN ", "PRAGMA", "SAVEPO", "RELEAS")
 """How statements that write nothing start"""
+LOCK_ONLY = "plugwatch_lock_only"
+"""Execution option of a statement that changes no value, only takes a lock (the tick's
+no-op ``UPDATE`` of a rule state on SQLite): not a write to the cache"""
 
 
-def _note_write(conn: Connection, _cursor: Any, statement: str, *_args: Any) -> None:
-    if statement.lstrip()[:6].upper() not in READS:
+def _note_write(conn: Connection, _cursor: Any, statement: str, _parameters: Any,
+                context: Any, _executemany: bool) -> None:
+    if statement.lstrip()[:6].upper() not in READS and not (
+            context is not None and context.execution_options.get(LOCK_ONLY)):
         conn.info[WROTE] = True
 
 

@@ -338,19 +338,29 @@ def test_an_ingest_batch_makes_only_its_own_feeders_reads_stale(
     assert prediction["reactor_pressure_pa"] == 3.0e5
 
 
-def test_the_alarm_tick_makes_only_its_feeders_reads_stale(
+def test_the_alarm_tick_makes_only_its_feeders_reads_stale_and_only_when_it_changed_them(
         client: TestClient, admin: dict[str, str], reader: dict[str, str],
         ingester: dict[str, str], feeder: dict[str, Any], settings: Settings) -> None:
-    """The wall-clock tick commits once a second per feeder (its rule-state lock): that must
-    not empty the key gate's cache, nor a feeder's reads the tick did not touch."""
+    """The wall-clock tick takes each feeder's rule-state lock once a second (on SQLite a
+    no-op UPDATE): that alone must not make anything stale. A tick that raises an alarm (a
+    channel silent an hour later) makes its own feeder's reads stale, never the key gate's
+    cache nor another feeder's; the next reads equal fresh ones."""
     fid = feeder["id"]
     post_now(client, ingester, fid, "reactor_pressure_pa", 2.0e5)
-    served(client, reader, fid, settings)
     runtime = runtime_of(client)
     with runtime.sessions() as session:
         assert AlarmEngine.ticked(session) == [fid]
+    background = Background(runtime)
+    background.tick_round(AlarmEngine())  # whatever a first tick finds to do
+    served(client, reader, fid, settings)
     keys_before = read_cache.GENERATION.value
-    Background(runtime).tick_round(AlarmEngine())
+    background.tick_round(AlarmEngine())  # nothing left to change: the lock alone
+    assert runtime.reads.statuses.get(fid) is not None
+    assert runtime.reads.predictions.get(fid) is not None
+    an_hour_later = now_us() + 3_600_000_000
+    with read_cache.batch_for({fid}, unseen_writes=False), runtime.sessions() as session, \
+            session.begin():
+        AlarmEngine().tick(session, an_hour_later, [fid])  # what tick_round does, later
     assert read_cache.GENERATION.value == keys_before  # keys, sessions, other feeders: kept
     assert runtime.reads.statuses.get(fid) is None  # the ticked feeder's: stale
     status, _ = served(client, reader, fid, settings)

@@ -40,6 +40,7 @@ from service.alarms.rules import (
 from service.feeders import drive_of, model_feedstock, model_geometry
 from service.ingest import Reading, batch_session
 from service.predictions import unit_result
+from service.read_cache import LOCK_ONLY
 from service.tables import (
     AlarmRow,
     CalibrationRow,
@@ -426,7 +427,8 @@ class AlarmEngine:
         # working from a stale copy would overwrite a batch that committed in between. (On
         # SQLite the no-op UPDATE takes the write lock; on PostgreSQL FOR UPDATE the row's.)
         session.execute(update(RuleStateRow).where(RuleStateRow.feeder_id == feeder_id)
-                        .values(updated_us=RuleStateRow.updated_us))
+                        .values(updated_us=RuleStateRow.updated_us)
+                        .execution_options(**{LOCK_ONLY: True}))  # cached reads stay good
         state_row = locked_state(session, feeder_id, wall_us)
         feeder = session.get(FeederRow, feeder_id)
         if feeder is None:

@@ -666,7 +666,7 @@ class TrendPublic(BaseModel):
                             "floored to the bucket grid)")
     end: datetime = Field(description="End of the window (exclusive)")
     bucket_s: float = Field(description="The resolution chosen [s]: the finest stored one "
-                            "(raw, 1 s, 10 s, 1 min, 10 min, 1 h) giving at most `points` "
+                            "(raw, 5 s, 10 s, 1 min, 10 min, 1 h) giving at most `points` "
                             "buckets, a multiple of 1 h beyond; 0 = raw readings")
     time_s: list[float] = Field(description="Bucket start, or a raw reading's time, as Unix "
                                 "time [s]")

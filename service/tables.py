@@ -281,8 +281,8 @@ class _RollupColumns:
     value_count: Mapped[int] = mapped_column(Integer)
 
 
-class Rollup1sRow(_RollupColumns, Base):
-    __tablename__ = "readings_1s"
+class Rollup5sRow(_RollupColumns, Base):
+    __tablename__ = "readings_5s"
 
 
 class Rollup10sRow(_RollupColumns, Base):

@@ -16,7 +16,6 @@ Create Date: 2026-12-14
 import sqlalchemy as sa
 from alembic import op
 
-from core.clock import US_PER_S
 from service.history.levels import Level
 from service.history.partitions import partition_readings, unpartition_readings
 from service.history.rollups import rebuild
@@ -27,13 +26,13 @@ branch_labels = None
 depends_on = None
 
 LEVELS = (
-    Level("1s", US_PER_S, "readings_1s"),
-    Level("10s", 10 * US_PER_S, "readings_10s"),
-    Level("1m", 60 * US_PER_S, "readings_1m"),
-    Level("10m", 600 * US_PER_S, "readings_10m"),
-    Level("1h", 3600 * US_PER_S, "readings_1h"),
+    Level("1s", 1_000_000, "readings_1s"),
+    Level("10s", 10_000_000, "readings_10s"),
+    Level("1m", 60_000_000, "readings_1m"),
+    Level("10m", 600_000_000, "readings_10m"),
+    Level("1h", 3_600_000_000, "readings_1h"),
 )
-"""The levels as this revision made them"""
+"""The levels as this revision made them (widths [µs])"""
 
 
 def upgrade() -> None:

@@ -104,6 +104,8 @@ class Settings(BaseSettings):
     retention_10m_days: float = Field(3652.0, ge=0,
                                       description="10 min rollups kept [d]; 0: all")
     retention_1h_days: float = Field(0.0, ge=0, description="1 h rollups kept [d]; 0: all")
+    retention_1s_days: float | None = Field(None, description="Read only to refuse it: the 1 s "
+                                            "level became 5 s in migration 0008")
     retention_interval_s: float = Field(3600.0, ge=0, description="How often plugwatch serve "
                                         "applies retention and creates partitions [s]; 0: never")
 
@@ -133,9 +135,13 @@ class Settings(BaseSettings):
 
     @model_validator(mode="after")
     def _check_retention(self) -> Settings:
+        if self.retention_1s_days is not None:  # silently ignored, it would keep the old days
+            raise ValueError("PLUGWATCH_RETENTION_1S_DAYS is no longer read: the finest rollup "
+                             "level is 5 s since migration 0008; set "
+                             "PLUGWATCH_RETENTION_5S_DAYS instead")
         kept = [days or float("inf") for days in self.retention_days.values()]
         if any(finer > coarser for finer, coarser in pairwise(kept)):
-            raise ValueError("PLUGWATCH_RETENTION_*_DAYS must not fall from raw to 1s, 10s, "
+            raise ValueError("PLUGWATCH_RETENTION_*_DAYS must not fall from raw to 5s, 10s, "
                              "1m, 10m, 1h: a level is computed from the one below it")
         return self
 

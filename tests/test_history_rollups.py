@@ -24,6 +24,7 @@ from history_fixtures import (
     ingest,
 )
 from service.history.levels import LEVELS
+from service.history.partitions import ensure_partitions, is_partitioned
 from service.history.planner import plan, straddling
 from service.history.rollups import rebuild
 from service.runtime import Runtime
@@ -187,3 +188,34 @@ def test_bucket_by_bucket_and_grouped_recomputes_agree(
             conn.execute(text(f"DELETE FROM {table} WHERE feeder_id = :f"), {"f": fid})
         rebuild(conn, [fid])
     assert {table: rollup(runtime, table, fid) for table in tables} == kept
+
+
+def test_a_batch_locks_only_the_readings_partition_it_reaches(
+        history: tuple[Runtime, int]) -> None:  # noqa: F811
+    """PostgreSQL: the hook's statement over raw readings keeps a custom plan, which prunes the
+    partitions before it locks them. In a history of 40 daily partitions a batch holds a lock
+    on the one its day falls in, not on all 40 (a generic plan locks every partition at
+    executor start, and the shared lock table fills as the kept days grow)."""
+    runtime, fid = history
+    with runtime.engine.begin() as conn:
+        if not is_partitioned(conn):
+            assert conn.dialect.name == "sqlite"  # one table: nothing to prune
+            return
+        ensure_partitions(conn, BASE_US, ahead_days=40)
+    held: list[int] = []
+
+    def partitions_locked(conn: Any, _readings: Any) -> None:
+        held.append(conn.exec_driver_sql(
+            "SELECT COUNT(DISTINCT c.relname) FROM pg_locks l JOIN pg_class c ON c.oid = "
+            "l.relation WHERE l.pid = pg_backend_pid() AND c.relname ~ '^readings_p[0-9]+$'"
+        ).scalar_one())
+
+    runtime.pipeline.hooks.append(partitions_locked)  # after the rollup hook
+    try:
+        for day, shift_us in ((3, 0), (3, 1), (20, 0)):  # new readings each time; the same
+            # connection again, its statements prepared by then
+            ingest(runtime, fid, [(BASE_US + day * 86_400 * SECOND_US + i * 100_000 + shift_us,
+                                   "screw_torque_nm", 1.0 + i) for i in range(50)])
+    finally:
+        runtime.pipeline.hooks.remove(partitions_locked)
+    assert held == [1, 1, 1]

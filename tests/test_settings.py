@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from pydantic import ValidationError
 
-from service.settings import Settings, SettingsError, check_bind
+from service.settings import Settings, SettingsError, check_bind, get_settings, load_settings
 
 
 def test_environment_is_read(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -54,3 +54,20 @@ def test_the_development_secret_serves_only_on_loopback(host: str, allowed: bool
         with pytest.raises(SettingsError, match="development secret only serves on loopback"):
             check_bind(Settings(), host)
     check_bind(Settings(secret_key="x" * 40), host)  # a private secret serves anywhere
+
+
+def test_the_retired_1_s_retention_setting_is_refused_with_its_replacement(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Since migration 0008 the finest rollup is 5 s: an operator's old variable must not be
+    ignored (it would keep days they no longer asked for), but named with the fix."""
+    monkeypatch.setenv("PLUGWATCH_RETENTION_1S_DAYS", "30")
+    get_settings.cache_clear()
+    try:
+        with pytest.raises(SettingsError, match=r"PLUGWATCH_RETENTION_1S_DAYS is no longer read"
+                                                r".*set PLUGWATCH_RETENTION_5S_DAYS"):
+            load_settings()
+    finally:
+        get_settings.cache_clear()
+    monkeypatch.setenv("PLUGWATCH_RETENTION_5S_DAYS", "30")
+    monkeypatch.delenv("PLUGWATCH_RETENTION_1S_DAYS")
+    assert Settings().retention_days["5s"] == 30.0

@@ -145,7 +145,10 @@ def test_migration_0008_turns_the_1_s_level_into_5_s_rows_and_back(empty_url: st
     seed_demo(runtime)
     start = 1_767_225_600_000_000  # 2026-01-01T00:00Z
     runtime.pipeline.ingest([Reading(1, from_us(start + i * 370_000), "screw_torque_nm",
-                                     100.0 + (i * 37) % 11 / 3, "can") for i in range(400)])
+                                     100.0 + (i * 37) % 11 / 3, "can") for i in range(400)]
+                            + [Reading(1, from_us(start + 2 * 86_400_000_000 + i * 1_000_000),
+                                       "reactor_pressure_pa", 2e5 + i, "can")  # 2 days on
+                               for i in range(20)])
     runtime.close()
     engine = make_engine(empty_url)
 
@@ -173,7 +176,7 @@ def test_migration_0008_turns_the_1_s_level_into_5_s_rows_and_back(empty_url: st
                 "SELECT level, kept_from_us FROM history_horizons"))}
 
     same(rows("readings_5s"), raw(5_000_000))
-    assert len(rows("readings_5s")) == 30  # 400 readings 0.37 s apart: 148 s
+    assert len(rows("readings_5s")) == 30 + 4  # 400 readings 0.37 s apart: 148 s; 20 s
     with engine.begin() as conn:
         conn.execute(text("INSERT INTO history_horizons (feeder_id, level, kept_from_us) VALUES "
                           "(1, 'raw', :raw), (1, '5s', :five)"),
@@ -191,7 +194,7 @@ def test_migration_0008_turns_the_1_s_level_into_5_s_rows_and_back(empty_url: st
     engine.dispose()
     upgrade(empty_url)
     assert "readings_1s" not in table_names(empty_url)
-    assert len(rows("readings_5s")) == 30 and sum(r[6] for r in rows("readings_5s")) == 400
+    assert len(rows("readings_5s")) == 34 and sum(r[6] for r in rows("readings_5s")) == 420
     five: dict[tuple[int, int, int], list[Any]] = {}
     for f, c, b, lo, hi, total, n in one_s:
         have = five.setdefault((f, c, b - b % 5_000_000), [lo, hi, 0.0, 0])

@@ -15,6 +15,8 @@ Revises: 0007
 Create Date: 2026-12-15
 """
 
+from collections.abc import Iterator
+
 import sqlalchemy as sa
 from alembic import op
 
@@ -42,20 +44,50 @@ def _create(table: str) -> None:
     )
 
 
+DAY_US = 86_400_000_000
+"""Each statement converts a day of one channel, along the primary key (as 0006's backfill
+does), so none sorts or hashes a whole table of a plant's history"""
+
+
+def _day_chunks(bind: sa.Connection, table: str, column: str) -> Iterator[dict[str, int]]:
+    """(feeder, channel, day start) of every day of ``table`` holding rows, found by index
+    probes: each feeder's channels one after the other, then each channel's first and last
+    time."""
+    for (feeder,) in bind.execute(sa.text("SELECT id FROM feeders ORDER BY id")).all():
+        after = -1
+        while (channel := bind.execute(sa.text(
+                f"SELECT MIN(channel) FROM {table} WHERE feeder_id = :f AND channel > :c"),
+                {"f": feeder, "c": after}).scalar()) is not None:
+            after = channel
+            lo, hi = bind.execute(sa.text(
+                f"SELECT MIN({column}), MAX({column}) FROM {table} WHERE feeder_id = :f AND "
+                f"channel = :c"), {"f": feeder, "c": channel}).one()
+            for day in range(lo - lo % DAY_US, hi + 1, DAY_US):
+                yield {"f": feeder, "c": channel, "d": day, "e": day + DAY_US}
+
+
+def _convert(source: str, column: str, target: str, width_us: int, aggregates: str) -> None:
+    bind = op.get_bind()
+    insert = sa.text(
+        f"INSERT INTO {target} ({COLUMNS}) SELECT feeder_id, channel, {column} / {width_us} * "
+        f"{width_us}, {aggregates} FROM {source} WHERE feeder_id = :f AND channel = :c AND "
+        f"{column} >= :d AND {column} < :e GROUP BY 1, 2, 3")
+    for chunk in list(_day_chunks(bind, source, column)):
+        bind.execute(insert, chunk)
+
+
 def upgrade() -> None:
     _create("readings_5s")
-    op.execute(f"INSERT INTO readings_5s ({COLUMNS}) SELECT feeder_id, channel, "
-               "bucket_us / 5000000 * 5000000, MIN(min_value), MAX(max_value), SUM(sum_value), "
-               "SUM(value_count) FROM readings_1s GROUP BY 1, 2, 3")
+    _convert("readings_1s", "bucket_us", "readings_5s", 5_000_000,
+             "MIN(min_value), MAX(max_value), SUM(sum_value), SUM(value_count)")
     op.execute("UPDATE history_horizons SET level = '5s' WHERE level = '1s'")
     op.drop_table("readings_1s")
 
 
 def downgrade() -> None:
     _create("readings_1s")
-    op.execute(f"INSERT INTO readings_1s ({COLUMNS}) SELECT feeder_id, channel, "
-               "ts_us / 1000000 * 1000000, MIN(value), MAX(value), SUM(value), COUNT(*) "
-               "FROM readings GROUP BY 1, 2, 3")
+    _convert("readings", "ts_us", "readings_1s", 1_000_000,
+             "MIN(value), MAX(value), SUM(value), COUNT(*)")
     bind = op.get_bind()
     kept = bind.execute(sa.text(
         "SELECT feeder_id, MAX(kept_from_us) FROM history_horizons WHERE level IN ('5s', 'raw') "

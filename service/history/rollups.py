@@ -5,7 +5,7 @@ batch is stored: it finds the spans of time the batch touched per (feeder, chann
 recomputes, level by level, every bucket in them from the rows now stored (raw → 5 s → 10 s →
 1 min → 10 min → 1 h), each level one ``INSERT … SELECT … GROUP BY … ON CONFLICT DO UPDATE``
 (SQLite: one plain aggregate per bucket of a short range, see :data:`BUCKETS_PER_RANGE`;
-PostgreSQL: grouped by hashing, the five statements in one round trip).
+PostgreSQL: grouped by hashing, three statements for the five levels, :data:`PG_GROUPS`).
 Recomputing from stored rows, not adding the batch in, is what keeps a rollup exact when a
 batch holds duplicates, re-sent readings or readings hours late: the stored rows are the truth.
 
@@ -169,15 +169,20 @@ def _recompute_postgres(raw: Any, spans: Spans, levels: Levels) -> None:
             return
         with raw.pipeline():
             # grouped by hashing, not sorting (a batch's rows come sorted per channel, not by
-            # bucket); one generic plan per statement, prepared once per connection (planning
-            # these cost as much as running them for a small batch, and no value changes it)
-            settings.execute("SELECT set_config('enable_sort', 'off', true), set_config("
-                             "'plan_cache_mode', 'force_generic_plan', true)")
+            # bucket)
+            settings.execute("SELECT set_config('enable_sort', 'off', true)")
             for group in PG_GROUPS:
                 params: dict[str, Any] = {}
                 for index in group:
                     params.update(_array_params(_ranges(per_level[index]), index))
-                settings.execute(_group_sql(levels, group), params, prepare=True)
+                from_raw = group[0] == 0
+                if group is PG_GROUPS[1]:  # from here on only the rollup tables are read: a
+                    # generic plan, prepared (planning these costs as much as running them for
+                    # a small batch, and no value changes it); the raw statement keeps a custom
+                    # plan, which prunes readings' partitions before locking them
+                    settings.execute("SELECT set_config('plan_cache_mode', "
+                                     "'force_generic_plan', true)")
+                settings.execute(_group_sql(levels, group), params, prepare=not from_raw)
             settings.execute("SELECT set_config('enable_sort', %s, true), set_config("
                              "'plan_cache_mode', %s, true)", (sort, plans))
 
@@ -210,7 +215,7 @@ BUCKETS_PER_RANGE = 4096
 """SQLite recomputes a range of at most this many buckets bucket by bucket: one plain
 aggregate over an index range each, where a ``GROUP BY`` of the range sorts every row it reads
 through a temporary B-tree (1.3–3× the time for a batch's buckets); longer ranges (the rebuild's
-days of 1 s buckets) keep the ``GROUP BY``. A batch's range spans at most 60 s or 2 s per
+days of 5 s buckets) keep the ``GROUP BY``. A batch's range spans at most 60 s or 2 s per
 reading of its channel (:func:`touched_spans`), so none is mostly seeks into empty buckets"""
 
 

@@ -470,10 +470,13 @@ def _store_staged(raw: Any, rows: list[Reading]) -> tuple[int, Held]:
                     "FROM readings_stage ON CONFLICT DO NOTHING")
         stored = int(cur.rowcount)
         held: Held = {}
-        if stored < len(rows):
+        if stored < len(rows):  # the batch's time bounds as constants: only the partitions
+            # they reach are planned (and locked), not every day kept
+            times = [row[2] for row in rows]
             cur.execute("SELECT r.feeder_id, r.channel, r.ts_us, r.value, r.source FROM "
                         "readings_stage s JOIN readings r USING (feeder_id, channel, ts_us) "
-                        "WHERE r.value <> s.value OR r.source <> s.source")
+                        "WHERE r.ts_us >= %s AND r.ts_us <= %s AND (r.value <> s.value OR "
+                        "r.source <> s.source)", (min(times), max(times)))
             held = {(f, c, t): (v, src) for f, c, t, v, src in cur.fetchall()}
         cur.execute("TRUNCATE readings_stage")
         return stored, held

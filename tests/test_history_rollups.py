@@ -195,7 +195,8 @@ def test_a_batch_locks_only_the_readings_partition_it_reaches(
     """PostgreSQL: the hook's statement over raw readings keeps a custom plan, which prunes the
     partitions before it locks them. In a history of 40 daily partitions a batch holds a lock
     on the one its day falls in, not on all 40 (a generic plan locks every partition at
-    executor start, and the shared lock table fills as the kept days grow)."""
+    executor start, and the shared lock table fills as the kept days grow); a re-sent batch
+    with a changed value (the staging path and its lookup of what is held) too."""
     runtime, fid = history
     with runtime.engine.begin() as conn:
         if not is_partitioned(conn):
@@ -212,10 +213,12 @@ def test_a_batch_locks_only_the_readings_partition_it_reaches(
 
     runtime.pipeline.hooks.append(partitions_locked)  # after the rollup hook
     try:
-        for day, shift_us in ((3, 0), (3, 1), (20, 0)):  # new readings each time; the same
-            # connection again, its statements prepared by then
+        for day, shift_us, changed in ((3, 0, 0.0), (3, 1, 0.0), (20, 0, 0.0), (3, 0, 0.5)):
+            # new readings each time, then the first batch re-sent with one value changed; the
+            # same connection again, its statements prepared by then
             ingest(runtime, fid, [(BASE_US + day * 86_400 * SECOND_US + i * 100_000 + shift_us,
-                                   "screw_torque_nm", 1.0 + i) for i in range(50)])
+                                   "screw_torque_nm", 1.0 + i + (changed if i == 7 else 0.0))
+                                  for i in range(50)])
     finally:
         runtime.pipeline.hooks.remove(partitions_locked)
-    assert held == [1, 1, 1]
+    assert held == [1, 1, 1, 1]

@@ -428,6 +428,19 @@ class Proc:
         self.popen.wait(timeout_s)
         self._reader.join(timeout_s)
 
+    def interrupt(self, timeout_s: float = 10.0) -> None:
+        """Ctrl-C, as an operator stops ``can.logger``; once more if the process is still up
+        after ``timeout_s`` (once, under a loaded suite, the first one was not acted on)."""
+        for _ in range(2):
+            self.popen.send_signal(signal.SIGINT)
+            try:
+                self.popen.wait(timeout_s)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        assert self.popen.poll() is not None, f"still running: {self.errors.read_text()}"
+        self._reader.join(timeout_s)
+
     def kill(self) -> None:
         if self.popen.poll() is None:
             self.popen.kill()
@@ -477,9 +490,8 @@ def test_udp_multicast_between_processes_in_a_network_namespace(tmp_path: Path) 
             until(lambda: len(receiver.lines) > 60, 20)  # "ready" + 60 readings
             assert receiver.popen.stdin is not None
             receiver.popen.stdin.close()
-            logger.popen.send_signal(signal.SIGINT)
             receiver.finish()
-            logger.finish()
+            logger.interrupt()
         finally:
             receiver.kill()
             logger.kill()

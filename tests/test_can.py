@@ -400,6 +400,16 @@ bus.shutdown()
 """
 
 
+CAN_LOGGER = """
+import runpy, signal
+# Ctrl-C must stop it even when the suite was started with SIGINT ignored (a background job
+# of a non-interactive shell): Python then installs no KeyboardInterrupt handler of its own
+signal.signal(signal.SIGINT, signal.default_int_handler)
+runpy.run_module("can.logger", run_name="__main__", alter_sys=True)
+"""
+"""python-can's own ``python -m can.logger``, its arguments after ``-c``"""
+
+
 class Proc:
     """A process in the namespace whose stdout lines are collected as they come."""
 
@@ -428,17 +438,13 @@ class Proc:
         self.popen.wait(timeout_s)
         self._reader.join(timeout_s)
 
-    def interrupt(self, timeout_s: float = 10.0) -> None:
-        """Ctrl-C, as an operator stops ``can.logger``; once more if the process is still up
-        after ``timeout_s`` (once, under a loaded suite, the first one was not acted on)."""
-        for _ in range(2):
-            self.popen.send_signal(signal.SIGINT)
-            try:
-                self.popen.wait(timeout_s)
-                break
-            except subprocess.TimeoutExpired:
-                continue
-        assert self.popen.poll() is not None, f"still running: {self.errors.read_text()}"
+    def interrupt(self, timeout_s: float = 20.0) -> None:
+        """Ctrl-C, as an operator stops ``can.logger``; it must have exited by ``timeout_s``."""
+        self.popen.send_signal(signal.SIGINT)
+        try:
+            self.popen.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"still running {timeout_s:g} s after SIGINT: {self.errors.read_text()}")
         self._reader.join(timeout_s)
 
     def kill(self) -> None:
@@ -478,7 +484,7 @@ def test_udp_multicast_between_processes_in_a_network_namespace(tmp_path: Path) 
         ip("netns", "exec", ns, "ip", "route", "add", "224.0.0.0/4", "dev", "lo")
         receiver = Proc(ns, [sys.executable, "-c", RECEIVER, cfg], tmp_path / "receiver.err",
                         stdin=True)
-        logger = Proc(ns, [sys.executable, "-u", "-m", "can.logger", "-i", "udp_multicast",
+        logger = Proc(ns, [sys.executable, "-u", "-c", CAN_LOGGER, "-i", "udp_multicast",
                            "-c", GROUP, "-f", str(log_file)], tmp_path / "logger.err")
         try:
             receiver.wait_for("ready")

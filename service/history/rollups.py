@@ -167,24 +167,29 @@ def _recompute_postgres(raw: Any, spans: Spans, levels: Levels) -> None:
         per_level = _per_level(clipped(spans, dict(horizons.fetchall())), levels)
         if not per_level:
             return
+        from_raw, *from_rollups = PG_GROUPS
         with raw.pipeline():
             # grouped by hashing, not sorting (a batch's rows come sorted per channel, not by
-            # bucket)
+            # bucket); over raw readings a custom plan, which prunes readings' partitions
+            # before locking them
             settings.execute("SELECT set_config('enable_sort', 'off', true)")
-            for group in PG_GROUPS:
-                params: dict[str, Any] = {}
-                for index in group:
-                    params.update(_array_params(_ranges(per_level[index]), index))
-                from_raw = group[0] == 0
-                if group is PG_GROUPS[1]:  # from here on only the rollup tables are read: a
-                    # generic plan, prepared (planning these costs as much as running them for
-                    # a small batch, and no value changes it); the raw statement keeps a custom
-                    # plan, which prunes readings' partitions before locking them
-                    settings.execute("SELECT set_config('plan_cache_mode', "
-                                     "'force_generic_plan', true)")
-                settings.execute(_group_sql(levels, group), params, prepare=not from_raw)
+            settings.execute(_group_sql(levels, from_raw), _group_params(per_level, from_raw))
+            # over the rollup tables a generic plan, prepared: planning these costs as much as
+            # running them for a small batch, and no value changes it
+            settings.execute("SELECT set_config('plan_cache_mode', 'force_generic_plan', true)")
+            for group in from_rollups:
+                settings.execute(_group_sql(levels, group), _group_params(per_level, group),
+                                 prepare=True)
             settings.execute("SELECT set_config('enable_sort', %s, true), set_config("
                              "'plan_cache_mode', %s, true)", (sort, plans))
+
+
+def _group_params(per_level: list[Spans], group: tuple[int, ...]) -> dict[str, Any]:
+    """PostgreSQL: the arrays of every level of a :data:`PG_GROUPS` statement."""
+    params: dict[str, Any] = {}
+    for index in group:
+        params.update(_array_params(_ranges(per_level[index]), index))
+    return params
 
 
 Range = tuple[int, int, int, int]
@@ -267,12 +272,12 @@ def _upsert_sql(levels: Levels, index: int, *, postgres: bool, source: int | Non
 @cache
 def _group_sql(levels: Levels, group: tuple[int, ...]) -> str:
     """PostgreSQL: one statement upserting every level of ``group`` (:data:`PG_GROUPS`)."""
-    source = -1 if group[0] == 0 else next(g for g in PG_GROUPS if group[0] - 1 in g)[-1]
+    source = group[0] - 1  # the last level of the group before (-1: raw readings)
     upserts = [_upsert_sql(levels, index, postgres=True, source=source) for index in group]
     if len(upserts) == 1:
         return upserts[0]
     return ("WITH " + ", ".join(f"l{index} AS ({sql})" for index, sql in
-                                zip(group, upserts[:-1], strict=False)) + " " + upserts[-1])
+                                zip(group[:-1], upserts[:-1], strict=True)) + " " + upserts[-1])
 
 
 REBUILD_CHUNK_US = 86_400 * US_PER_S

@@ -176,8 +176,12 @@ class IngestPipeline:
             stored_derived, held_derived = self._store(conn, derived) if derived else (0, {})
             not_derived = _not_derived(derived, motor, held_derived)
             accepted = _accepted(readings, conflicts, derived, motor, not_derived)
-            for hook in self.hooks:
-                hook(conn, accepted)
+            conn.info[_ALL_NEW] = stored == len(readings) and stored_derived == len(derived)
+            try:
+                for hook in self.hooks:
+                    hook(conn, accepted)
+            finally:
+                del conn.info[_ALL_NEW]
         for listener in self.after_commit:
             try:
                 listener(accepted)
@@ -263,6 +267,8 @@ class _Invalid(Exception):
 _SESSION = "plugwatch.batch_session"
 """``Connection.info`` key of the batch's ORM session while its hooks run"""
 _FEEDERS = "plugwatch.batch_feeders"
+_ALL_NEW = "plugwatch.batch_all_new"
+"""``Connection.info`` key: whether the hooks' readings were all stored by this batch"""
 
 
 @contextmanager
@@ -287,6 +293,14 @@ def batch_session(conn: Connection) -> Iterator[Session]:
         return
     with Session(bind=conn) as session:
         yield session
+
+
+def batch_all_new(conn: Connection) -> bool:
+    """Whether every reading the hooks of the batch being stored on ``conn`` see was stored by
+    it, none held before (no duplicate, re-send or conflict, derived torque included): then
+    what the database held for their keys before is what it holds without them. False
+    outside the pipeline."""
+    return bool(conn.info.get(_ALL_NEW, False))
 
 
 def _derive(readings: list[Reading], drives: dict[int, Drive]) -> tuple[list[int],

@@ -14,6 +14,7 @@ from sqlalchemy import text
 
 from history_fixtures import (
     BASE_US,
+    EPS,
     HOUR_US,
     PRESSURE,
     TORQUE,
@@ -27,6 +28,7 @@ from service.history.levels import LEVELS
 from service.history.partitions import ensure_partitions, is_partitioned
 from service.history.planner import plan, straddling
 from service.history.rollups import rebuild
+from service.ingest import batch_all_new
 from service.runtime import Runtime
 
 SECOND_US = 1_000_000
@@ -222,3 +224,71 @@ def test_a_batch_locks_only_the_readings_partition_it_reaches(
     finally:
         runtime.pipeline.hooks.remove(partitions_locked)
     assert held == [1, 1, 1, 1]
+
+
+def levels_as_rebuilt(runtime: Runtime, fid: int) -> tuple[dict[str, list[Any]],
+                                                            dict[str, list[Any]]]:
+    """Every level as the hook left it, then as :func:`rebuild` computes it from raw rows."""
+    tables = [level.table for level in LEVELS]
+    kept = {table: rollup(runtime, table, fid) for table in tables}
+    with runtime.engine.begin() as conn:
+        for table in tables:
+            conn.execute(text(f"DELETE FROM {table} WHERE feeder_id = :f"), {"f": fid})
+        rebuild(conn, [fid])
+    return kept, {table: rollup(runtime, table, fid) for table in tables}
+
+
+def assert_same_rows(merged: list[Any], rebuilt: list[Any]) -> None:
+    """Same buckets, min, max and count; sums equal to the rounding of ``count`` doubles added
+    in another order (≤ 4 · count · ε · max |value|, as :func:`assert_same_buckets`)."""
+    assert [(r[0], r[1], r[2], r[3], r[5]) for r in merged] == \
+        [(r[0], r[1], r[2], r[3], r[5]) for r in rebuilt]
+    for m, r in zip(merged, rebuilt, strict=True):
+        assert abs(m[4] - r[4]) <= 4 * r[5] * EPS * max(abs(r[2]), abs(r[3])), (m, r)
+
+
+# readings never repeated within or across batches: every batch is all new and merges
+new_streams = st.lists(st.tuples(offsets, channels, values), min_size=1, max_size=120,
+                       unique_by=lambda r: (r[0], r[1])).flatmap(
+    lambda rows: st.lists(st.integers(1, 40), min_size=1, max_size=6).map(
+        lambda cuts: [rows[sum(cuts[:i]):sum(cuts[:i + 1])] for i in range(len(cuts))]
+        + [rows[sum(cuts):]]))
+
+
+@settings(max_examples=40, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(stream=new_streams)
+def test_merging_new_batches_equals_recomputing_every_level(
+        history: tuple[Runtime, int],  # noqa: F811
+        stream: list[list[tuple[int, str, float]]]) -> None:
+    """Batches of readings none of which was stored before (late ones among them, into
+    buckets earlier batches filled) add their own aggregates to every level; the levels equal
+    a rebuild from raw rows (min, max and count exactly, sums to rounding)."""
+    runtime, fid = history
+    clear_history(runtime, fid)
+    for batch in stream:
+        ingest(runtime, fid, [(BASE_US + t, channel, value) for t, channel, value in batch])
+    kept, rebuilt = levels_as_rebuilt(runtime, fid)
+    for table in kept:
+        assert_same_rows(kept[table], rebuilt[table])
+
+
+def test_only_a_batch_of_readings_all_new_is_told_so(
+        history: tuple[Runtime, int]) -> None:  # noqa: F811
+    """What the hooks learn from :func:`batch_all_new`: a duplicate, a conflicting re-send or
+    derived torque whose key holds measured torque each make the batch recompute."""
+    runtime, fid = history
+    told: list[bool] = []
+    runtime.pipeline.hooks.append(lambda conn, readings: told.append(batch_all_new(conn)))
+    t = BASE_US + 10 * SECOND_US
+    ingest(runtime, fid, [(t, "screw_torque_nm", 1.0), (t + 1, "screw_torque_nm", 2.0)])
+    ingest(runtime, fid, [(t + 2, "screw_torque_nm", 3.0), (t, "screw_torque_nm", 1.0)])
+    ingest(runtime, fid, [(t + 3, "screw_torque_nm", 4.0), (t + 1, "screw_torque_nm", 9.0)])
+    ingest(runtime, fid, [(t + 4, "motor_torque_pct", 40.0)])
+    ingest(runtime, fid, [(t + 3, "motor_torque_pct", 40.0)])
+    assert told == [True, False, False, True, False]
+    with runtime.engine.connect() as conn:
+        assert batch_all_new(conn) is False  # outside the pipeline
+    kept, rebuilt = levels_as_rebuilt(runtime, fid)
+    assert kept == rebuilt
+    _, _, low, derived, total, n = kept["readings_5s"][0]  # 1, 2, 3, 4 and derived torque
+    assert (low, n, total) == (1.0, 5, 1.0 + 2.0 + 3.0 + 4.0 + derived) and derived > 4.0

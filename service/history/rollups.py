@@ -1,21 +1,28 @@
-"""Exact rollups, kept in the ingest transaction by recomputing what a batch touched.
+"""Exact rollups, kept in the ingest transaction: a batch of new readings adds its own
+aggregates in, any other batch recomputes what it touched.
 
 The hook (:class:`RollupHook`, registered by ``service.runtime.build_runtime``) runs after the
-batch is stored: it finds the spans of time the batch touched per (feeder, channel), then
-recomputes, level by level, every bucket in them from the rows now stored (raw → 5 s → 10 s →
-1 min → 10 min → 1 h), each level one ``INSERT … SELECT … GROUP BY … ON CONFLICT DO UPDATE``
-(SQLite: one plain aggregate per bucket of a short range, see :data:`BUCKETS_PER_RANGE`;
-PostgreSQL: grouped by hashing, three statements for the five levels, :data:`PG_GROUPS`).
-Recomputing from stored rows, not adding the batch in, is what keeps a rollup exact when a
-batch holds duplicates, re-sent readings or readings hours late: the stored rows are the truth.
+batch is stored. When every reading of it was new (``service.ingest.batch_all_new``: no
+duplicate, re-send or conflict, the normal case), :func:`merge` groups the batch per level in
+arrays and adds each bucket in: min and max of the two, sums and counts added, one upsert per
+level (PostgreSQL: all five in one statement), no stored row read. Otherwise :func:`recompute`
+finds the spans of time the batch touched per (feeder, channel) and recomputes, level by level,
+every bucket in them from the rows now stored (raw → 5 s → 10 s → 1 min → 10 min → 1 h), each
+level one ``INSERT … SELECT … GROUP BY … ON CONFLICT DO UPDATE`` (SQLite: one plain aggregate
+per bucket of a short range, see :data:`BUCKETS_PER_RANGE`; PostgreSQL: grouped by hashing,
+three statements for the five levels, :data:`PG_GROUPS`). Recomputing from stored rows is what
+keeps a rollup exact when a batch holds duplicates or re-sent readings (the stored row wins);
+adding in is exact only when the batch's rows are all new, which is when it is used. Either way
+min, max and count are exact and a sum rounds as any sum of those values does.
 
 Buckets older than a feeder's raw horizon (``history_horizons``, set by retention before it
 deletes anything) are final: their raw rows are gone, so a late reading there is stored but
 no longer changes them (docs/storage.md, "Late readings after retention").
 
 On PostgreSQL two batches of one feeder could each recompute a bucket without seeing the
-other's uncommitted rows, the second overwriting the first; a transaction-level advisory lock
-per feeder serialises the hook (retention takes it too before it moves a horizon).
+other's uncommitted rows, the second overwriting the first (a merge too, if a recompute
+overwrote it); a transaction-level advisory lock per feeder serialises the hook (retention
+takes it too before it moves a horizon).
 """
 
 from __future__ import annotations
@@ -27,12 +34,13 @@ from functools import cache
 from operator import itemgetter
 from typing import Any
 
+import numpy as np
 from sqlalchemy import Connection
 
 from core.channels import BY_CODE
 from core.clock import US_PER_S
 from service.history.levels import LEVELS, RAW, Level, ceil_to, floor_to
-from service.ingest import Reading
+from service.ingest import Reading, batch_all_new
 
 Pair = tuple[int, int]
 """(feeder_id, channel code)"""
@@ -60,11 +68,135 @@ def _source(levels: Levels, index: int) -> tuple[str, str, str]:
 
 
 class RollupHook:
-    """Keeps the rollups of every stored batch exact (an :class:`IngestPipeline` hook)."""
+    """Keeps the rollups of every stored batch exact (an :class:`IngestPipeline` hook): a
+    batch of readings all new merges its own aggregates in (:func:`merge`), any other (a
+    duplicate, re-send or conflict in it) recomputes what it touched (:func:`recompute`)."""
 
     def __call__(self, conn: Connection, readings: Sequence[Reading]) -> None:
-        if readings:
+        if not readings:
+            return
+        if batch_all_new(conn):
+            merge(conn, readings)
+        else:
             recompute(conn, touched_spans(readings))
+
+
+Columns = tuple[Any, ...]
+"""One level's aggregates, as arrays: feeder_id, channel, bucket_us, min, max, sum, count"""
+
+
+def batch_aggregates(readings: Sequence[Reading], levels: Levels = LEVELS) -> list[Columns]:
+    """Each level's min, max, sum and count of ``readings`` alone, per (feeder, channel,
+    bucket), sorted by them; every level grouped from the one below, as the tables are.
+
+    >>> from service.ingest import Reading, batch_all_new
+    >>> five_s = batch_aggregates([Reading(1, 0, 0, 2.0, 0), Reading(1, 0, 6_000_000, 5.0, 0),
+    ...                            Reading(1, 0, 1_000_000, 1.0, 0)])[0]
+    >>> [column.tolist() for column in five_s]
+    [[1, 1], [0, 0], [0, 5000000], [1.0, 5.0], [2.0, 5.0], [3.0, 5.0], [2, 1]]
+    """
+    n = len(readings)
+    feeder, channel, ts_us = (np.fromiter(map(itemgetter(k), readings), np.int64, n)
+                              for k in range(3))
+    value = np.fromiter(map(itemgetter(3), readings), np.float64, n)
+    bucket = ts_us - ts_us % levels[0].width_us
+    order = np.lexsort((bucket, channel, feeder))
+    feeder, channel, bucket, value = feeder[order], channel[order], bucket[order], value[order]
+    ones = np.ones(n, np.int64)
+    out = [_grouped(feeder, channel, bucket, value, value, value, ones)]
+    for level in levels[1:]:
+        f, c, b, low, high, total, count = out[-1]
+        out.append(_grouped(f, c, b - b % level.width_us, low, high, total, count))
+    return out
+
+
+def _grouped(feeder: Any, channel: Any, bucket: Any, low: Any, high: Any, total: Any,
+             count: Any) -> Columns:
+    """Rows sorted by (feeder, channel, bucket) reduced to one per key."""
+    new_key = np.empty(len(bucket), bool)
+    new_key[0] = True
+    new_key[1:] = (feeder[1:] != feeder[:-1]) | (channel[1:] != channel[:-1]) \
+        | (bucket[1:] != bucket[:-1])
+    starts = np.flatnonzero(new_key)
+    return (feeder[starts], channel[starts], bucket[starts], np.minimum.reduceat(low, starts),
+            np.maximum.reduceat(high, starts), np.add.reduceat(total, starts),
+            np.add.reduceat(count, starts))
+
+
+def merge(conn: Connection, readings: Sequence[Reading], levels: Levels = LEVELS) -> None:
+    """Add a batch of readings that were all new to every level's buckets: min and max of the
+    two, sums and counts added. Exact as a recompute is (the rows held before are what the
+    bucket held; the sum rounds in another order), for a fraction of its cost: no stored row
+    is read. Buckets before a feeder's raw horizon stay final, as :func:`recompute` keeps
+    them; on PostgreSQL under the same per-feeder lock, so a recompute of another batch of
+    the feeder never runs between."""
+    per_level = batch_aggregates(readings, levels)
+    raw: Any = conn.connection.dbapi_connection
+    if conn.dialect.name == "postgresql":
+        _merge_postgres(raw, per_level, levels)
+        return
+    with closing(raw.cursor()) as cur:
+        kept_from = _raw_horizons(cur)
+        for level, columns in zip(levels, per_level, strict=True):
+            cur.executemany(_merge_sql(level), _rows_after(columns, kept_from))
+
+
+def _rows_after(columns: Columns, kept_from: dict[int, int]) -> list[tuple[Any, ...]]:
+    """The level's rows as tuples, without buckets before their feeder's raw horizon."""
+    rows = list(zip(*(column.tolist() for column in columns), strict=True))
+    if not kept_from:
+        return rows
+    return [row for row in rows if row[2] >= kept_from.get(row[0], row[2])]
+
+
+@cache
+def _merge_sql(level: Level) -> str:
+    """SQLite: one row added into a level's bucket."""
+    return (f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, max_value, "
+            f"sum_value, value_count) VALUES (?, ?, ?, ?, ?, ?, ?)"
+            + _MERGE_CONFLICT.format(t=level.table))
+
+
+_MERGE_CONFLICT = (" ON CONFLICT (feeder_id, channel, bucket_us) DO UPDATE SET min_value = "
+                   "min({t}.min_value, excluded.min_value), max_value = max({t}.max_value, "
+                   "excluded.max_value), sum_value = {t}.sum_value + excluded.sum_value, "
+                   "value_count = {t}.value_count + excluded.value_count")
+
+
+def _merge_postgres(raw: Any, per_level: list[Columns], levels: Levels) -> None:
+    """One round trip: the feeders' locks, then every level's rows in one statement."""
+    level_of = np.concatenate([np.full(len(columns[0]), i) for i, columns in
+                               enumerate(per_level)])
+    params = {"level": level_of.tolist(), **{name: np.concatenate(
+        [columns[k] for columns in per_level]).tolist() for k, name in enumerate(_MERGED)}}
+    feeders = sorted(set(per_level[-1][0].tolist()))
+    with closing(raw.cursor()) as cur, raw.pipeline():
+        cur.execute("SELECT pg_advisory_xact_lock(%s, f) FROM unnest(%s::integer[]) AS f",
+                    (ADVISORY_LOCK_CLASS, feeders))
+        cur.execute(_merge_postgres_sql(levels), params, prepare=True)
+
+
+_MERGED = ("f", "c", "b", "lo", "hi", "total", "n")
+
+
+@cache
+def _merge_postgres_sql(levels: Levels) -> str:
+    """PostgreSQL: every level's rows (arrays, a level index each) added into its buckets,
+    those before their feeder's raw horizon left out; one ``INSERT`` per level in a ``WITH``."""
+    rows = ("batch AS (SELECT q.* FROM unnest(%(level)b::smallint[], %(f)b::integer[], "
+            "%(c)b::smallint[], %(b)b::bigint[], %(lo)b::float8[], %(hi)b::float8[], "
+            "%(total)b::float8[], %(n)b::integer[]) AS q(level, f, c, b, lo, hi, total, n) "
+            "LEFT JOIN history_horizons h ON h.feeder_id = q.f AND h.level = 'raw' "
+            "WHERE q.b >= COALESCE(h.kept_from_us, q.b))")
+    upserts = [f"INSERT INTO {level.table} AS t (feeder_id, channel, bucket_us, min_value, "
+               f"max_value, sum_value, value_count) SELECT f, c, b, lo, hi, total, n FROM batch "
+               f"WHERE level = {i} ON CONFLICT (feeder_id, channel, bucket_us) DO UPDATE SET "
+               f"min_value = LEAST(t.min_value, excluded.min_value), max_value = GREATEST("
+               f"t.max_value, excluded.max_value), sum_value = t.sum_value + excluded.sum_value, "
+               f"value_count = t.value_count + excluded.value_count"
+               for i, level in enumerate(levels)]
+    return ("WITH " + ", ".join([rows, *(f"l{i} AS ({sql})" for i, sql in
+                                         enumerate(upserts[:-1]))]) + " " + upserts[-1])
 
 
 def touched_spans(readings: Sequence[Reading]) -> Spans:
@@ -125,15 +257,19 @@ def recompute(conn: Connection, spans: Spans, levels: Levels = LEVELS) -> None:
         _recompute_postgres(raw, spans, levels)
         return
     with closing(raw.cursor()) as cur:
-        cur.execute("SELECT feeder_id, kept_from_us FROM history_horizons WHERE level = ?",
-                    (RAW,))
-        per_level = _per_level(clipped(spans, dict(cur.fetchall())), levels)
+        per_level = _per_level(clipped(spans, _raw_horizons(cur)), levels)
         for index, level_spans in enumerate(per_level):
             buckets, long = _split(levels[index], level_spans)
             if buckets:
                 cur.executemany(_bucket_sql(levels, index), buckets)
             if long:
                 cur.executemany(_upsert_sql(levels, index, postgres=False), long)
+
+
+def _raw_horizons(cur: Any) -> dict[int, int]:
+    """SQLite: each feeder's raw horizon, where one was set (feeder → kept_from_us [µs])."""
+    cur.execute("SELECT feeder_id, kept_from_us FROM history_horizons WHERE level = ?", (RAW,))
+    return dict(cur.fetchall())
 
 
 def _per_level(spans: Spans, levels: Levels) -> list[Spans]:

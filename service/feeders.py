@@ -31,7 +31,13 @@ from service.schemas import (
     FeedstockPublic,
     FeedstockUpdate,
 )
-from service.tables import FeederRow, FeedstockAssignmentRow, FeedstockRow, ReadingRow
+from service.tables import (
+    ROLLUP_ROWS,
+    FeederRow,
+    FeedstockAssignmentRow,
+    FeedstockRow,
+    ReadingRow,
+)
 
 FEEDSTOCK_FIELDS = ("wall_friction_angle_deg", "internal_friction_angle_deg", "walker_case",
                     "walker_shaft")
@@ -257,8 +263,11 @@ def update_feeder(session: Session, feeder_id: int, data: FeederUpdate,
 
 
 def delete_feeder(session: Session, feeder_id: int) -> None:
+    """The feeder and everything of it; its readings and rollups by hand (they keep no foreign
+    key to cascade from), the rest by its keys' cascade."""
     row = get_feeder(session, feeder_id)
-    session.execute(delete(ReadingRow).where(ReadingRow.feeder_id == feeder_id))
+    for table in (ReadingRow, *ROLLUP_ROWS):
+        session.execute(delete(table).where(table.feeder_id == feeder_id))
     session.delete(row)
 
 

@@ -264,14 +264,14 @@ class DeliveryAttemptRow(Base):
 class _RollupColumns:
     """min, max, sum and count of one channel's readings in one bucket (service/history).
 
-    Keyed like ``readings``; the feeder key cascades, so deleting a feeder (or truncating the
-    feeders table) takes its rollups with it.
+    Keyed like ``readings``, but with no foreign key to ``feeders`` (migration 0009): a rollup
+    row is derived from stored readings, which carry the key, and checking it cost a query per
+    new bucket. The service never deletes a feeder; whoever does deletes its rollups too.
     """
 
     __table_args__ = {"sqlite_with_rowid": False}  # noqa: RUF012 - SQLAlchemy's own protocol
 
-    feeder_id: Mapped[int] = mapped_column(ForeignKey("feeders.id", ondelete="CASCADE"),
-                                           primary_key=True)
+    feeder_id: Mapped[int] = mapped_column(Integer, primary_key=True)
     channel: Mapped[int] = mapped_column(SmallInteger, primary_key=True)
     bucket_us: Mapped[int] = mapped_column(BigInteger, primary_key=True)
     """Start of the bucket, a multiple of the level's width [µs since the epoch]"""
@@ -299,6 +299,10 @@ class Rollup10mRow(_RollupColumns, Base):
 
 class Rollup1hRow(_RollupColumns, Base):
     __tablename__ = "readings_1h"
+
+
+ROLLUP_ROWS = (Rollup5sRow, Rollup10sRow, Rollup1mRow, Rollup10mRow, Rollup1hRow)
+"""The rollup levels' tables, finest first (``service.history.levels.LEVELS``)"""
 
 
 class HorizonRow(Base):

@@ -137,7 +137,9 @@ def migrated_url(request: pytest.FixtureRequest) -> str:
 
 TABLES = ("web_sessions", "delivery_attempts", "outbox", "webhook_subscriptions", "rule_state",
           "alarm_journal", "alarms", "calibrations", "readings", "feedstock_assignments", "feeders",
-          "feedstocks", "api_keys")
+          "feedstocks", "api_keys", "readings_5s", "readings_10s", "readings_1m", "readings_10m",
+          "readings_1h")
+"""Emptied after each test (the rollup tables have no key to ``feeders`` to cascade from)"""
 
 
 @pytest.fixture

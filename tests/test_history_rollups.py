@@ -24,12 +24,15 @@ from history_fixtures import (
     history,  # noqa: F401 - the fixture
     ingest,
 )
+from service.demo import demo_geometry_in
+from service.feeders import create_feeder, delete_feeder
 from service.history.levels import LEVELS
 from service.history.partitions import ensure_partitions, is_partitioned
 from service.history.planner import plan, straddling
 from service.history.rollups import rebuild
 from service.ingest import batch_all_new
 from service.runtime import Runtime
+from service.schemas import DriveIn, FeederCreate
 
 SECOND_US = 1_000_000
 GRIDS_US = [level.width_us for level in LEVELS]
@@ -292,3 +295,25 @@ def test_only_a_batch_of_readings_all_new_is_told_so(
     assert kept == rebuilt
     _, _, low, derived, total, n = kept["readings_5s"][0]  # 1, 2, 3, 4 and derived torque
     assert (low, n, total) == (1.0, 5, 1.0 + 2.0 + 3.0 + 4.0 + derived) and derived > 4.0
+
+
+def test_deleting_a_feeder_deletes_its_rollups(history: tuple[Runtime, int]) -> None:  # noqa: F811
+    """The rollup tables keep no foreign key to cascade from (migration 0009):
+    ``delete_feeder`` deletes the feeder's rows at every level itself, and no other's."""
+    runtime, fid = history
+    with runtime.sessions() as session:
+        other = create_feeder(session, FeederCreate(
+            name="other", geometry=demo_geometry_in(), drive=DriveIn(
+                motor_rated_torque_nm=95.0, gear_ratio=25.0, drive_efficiency=0.92,
+                rated_screw_speed_rad_s=6.0)))
+        session.commit()
+        other_id = other.id
+    for feeder in (fid, other_id):
+        ingest(runtime, feeder, [(BASE_US + i * SECOND_US, "screw_torque_nm", float(i))
+                                 for i in range(100)])
+    with runtime.sessions() as session:
+        delete_feeder(session, fid)
+        session.commit()
+    for level in LEVELS:
+        assert rollup(runtime, level.table, fid) == []
+        assert sum(r[5] for r in rollup(runtime, level.table, other_id)) == 100

@@ -123,21 +123,21 @@ def _grouped(feeder: Any, channel: Any, bucket: Any, low: Any, high: Any, total:
             np.add.reduceat(count, starts))
 
 
-def merge(conn: Connection, readings: Sequence[Reading], levels: Levels = LEVELS) -> None:
+def merge(conn: Connection, readings: Sequence[Reading]) -> None:
     """Add a batch of readings that were all new to every level's buckets: min and max of the
     two, sums and counts added. Exact as a recompute is (the rows held before are what the
     bucket held; the sum rounds in another order), for a fraction of its cost: no stored row
     is read. Buckets before a feeder's raw horizon stay final, as :func:`recompute` keeps
     them; on PostgreSQL under the same per-feeder lock, so a recompute of another batch of
     the feeder never runs between."""
-    per_level = batch_aggregates(readings, levels)
+    per_level = batch_aggregates(readings)
     raw: Any = conn.connection.dbapi_connection
     if conn.dialect.name == "postgresql":
-        _merge_postgres(raw, per_level, levels)
+        _merge_postgres(raw, per_level)
         return
     with closing(raw.cursor()) as cur:
         kept_from = _raw_horizons(cur)
-        for level, columns in zip(levels, per_level, strict=True):
+        for level, columns in zip(LEVELS, per_level, strict=True):
             cur.executemany(_merge_sql(level), _rows_after(columns, kept_from))
 
 
@@ -163,40 +163,34 @@ _MERGE_CONFLICT = (" ON CONFLICT (feeder_id, channel, bucket_us) DO UPDATE SET m
                    "value_count = {t}.value_count + excluded.value_count")
 
 
-def _merge_postgres(raw: Any, per_level: list[Columns], levels: Levels) -> None:
-    """One round trip: the feeders' locks, then every level's rows in one statement."""
+def _merge_postgres(raw: Any, per_level: list[Columns]) -> None:
+    """One call of ``plugwatch_merge_rollups`` (migration 0009): the feeders' locks, then every
+    level's rows in one statement, the levels told apart by an index per row."""
     level_of = np.concatenate([np.full(len(columns[0]), i) for i, columns in
                                enumerate(per_level)])
-    params = {"level": level_of.tolist(), **{name: np.concatenate(
-        [columns[k] for columns in per_level]).tolist() for k, name in enumerate(_MERGED)}}
+    arrays = [level_of, *(np.concatenate([columns[k] for columns in per_level])
+                          for k in range(len(per_level[0])))]
     feeders = sorted(set(per_level[-1][0].tolist()))
-    with closing(raw.cursor()) as cur, raw.pipeline():
-        cur.execute("SELECT pg_advisory_xact_lock(%s, f) FROM unnest(%s::integer[]) AS f",
-                    (ADVISORY_LOCK_CLASS, feeders))
-        cur.execute(_merge_postgres_sql(levels), params, prepare=True)
+    with closing(raw.cursor()) as cur:
+        cur.execute(_MERGE_CALL, [_array_literal(feeders),
+                                  *(_array_literal(array.tolist()) for array in arrays)],
+                    prepare=True)
 
 
-_MERGED = ("f", "c", "b", "lo", "hi", "total", "n")
+_MERGE_CALL = ("SELECT plugwatch_merge_rollups(%s::integer[], %s::smallint[], %s::integer[], "
+               "%s::smallint[], %s::bigint[], %s::float8[], %s::float8[], %s::float8[], "
+               "%s::integer[])")
 
 
-@cache
-def _merge_postgres_sql(levels: Levels) -> str:
-    """PostgreSQL: every level's rows (arrays, a level index each) added into its buckets,
-    those before their feeder's raw horizon left out; one ``INSERT`` per level in a ``WITH``."""
-    rows = ("batch AS (SELECT q.* FROM unnest(%(level)b::smallint[], %(f)b::integer[], "
-            "%(c)b::smallint[], %(b)b::bigint[], %(lo)b::float8[], %(hi)b::float8[], "
-            "%(total)b::float8[], %(n)b::integer[]) AS q(level, f, c, b, lo, hi, total, n) "
-            "LEFT JOIN history_horizons h ON h.feeder_id = q.f AND h.level = 'raw' "
-            "WHERE q.b >= COALESCE(h.kept_from_us, q.b))")
-    upserts = [f"INSERT INTO {level.table} AS t (feeder_id, channel, bucket_us, min_value, "
-               f"max_value, sum_value, value_count) SELECT f, c, b, lo, hi, total, n FROM batch "
-               f"WHERE level = {i} ON CONFLICT (feeder_id, channel, bucket_us) DO UPDATE SET "
-               f"min_value = LEAST(t.min_value, excluded.min_value), max_value = GREATEST("
-               f"t.max_value, excluded.max_value), sum_value = t.sum_value + excluded.sum_value, "
-               f"value_count = t.value_count + excluded.value_count"
-               for i, level in enumerate(levels)]
-    return ("WITH " + ", ".join([rows, *(f"l{i} AS ({sql})" for i, sql in
-                                         enumerate(upserts[:-1]))]) + " " + upserts[-1])
+def _array_literal(values: list[Any]) -> str:
+    """A PostgreSQL array literal of numbers, made at C speed (the driver dumps an array
+    element by element in Python). ``repr`` of a float is the shortest text that reads back
+    as the same double, so no value changes on the way.
+
+    >>> _array_literal([1, 2]), _array_literal([0.1, 1e300])
+    ('{1,2}', '{0.1,1e+300}')
+    """
+    return "{" + ",".join(map(repr, values)) + "}"
 
 
 def touched_spans(readings: Sequence[Reading]) -> Spans:

@@ -19,7 +19,7 @@ service running through them would have.
 2. Ingest: two of the service's pipelines (``build_runtime``: metered, the alarm engine, the
    rollup hook) on the same database, batch for batch alternately, the second with its rollup
    hook taken out; five channels at 10 Hz, batches of 5,000 readings and of 500 (the adapters'
-   default).
+   default): 60 and 600 of them each (the full run), after 2 warm-up batches each.
 3. Bytes per row: SQLite's ``dbstat`` pages per table; PostgreSQL's ``pg_total_relation_size``
    (heap, index, TOAST; every partition), over the rows each table holds.
 4. Export: ``plugwatch export`` of one day and of the whole history to ``/dev/null`` in a child
@@ -92,6 +92,8 @@ TARGET_P95_MS = 50.0
 TARGET_GROWTH = 1.5
 TARGET_INGEST_LOSS = 0.10
 MAX_BUCKETS = 2000
+INGEST_ROUNDS = {5000: 2, 500: 20}
+"""Ingest batches per path and size, times ``Config.ingest_batches`` (30 in the full run)"""
 INGEST_CHANNELS = ("screw_torque_nm", "reactor_pressure_pa", "screw_speed_rad_s",
                    "motor_current_a", "plug_pressure_pa")
 NOMINAL = (340.0, 273e3, 5.0, 60.0, 2.36e6)
@@ -571,7 +573,7 @@ def _run_on(engine_name: str, url: str, tmp: Path, cfg: Config) -> EngineResult:
         offset_us=123_457))
     print(f"  {cfg.days} days: p95 {long_all.p95:.1f} ms", flush=True)
     ingest = [time_ingest(url, tmp, (with_id, without_id), end_us + i * 3600 * S, batch,
-                          cfg.ingest_batches * (10 if batch == 500 else 1))
+                          cfg.ingest_batches * INGEST_ROUNDS[batch])
               for i, batch in enumerate((5000, 500))]
     print(f"  ingest: {[round(f.loss, 3) for f in ingest]}", flush=True)
     sizes = bytes_per_row(url, engine)
@@ -703,7 +705,7 @@ def ingest_only(engine_name: str, cfg: Config) -> list[IngestFigures]:
                     ensure_partitions(conn, end_us - DAY_US, ahead_days=7)
                 engine.dispose()
             return [time_ingest(url, tmp, (with_id, without_id), end_us + i * 3600 * S, batch,
-                                cfg.ingest_batches * (10 if batch == 500 else 1))
+                                cfg.ingest_batches * INGEST_ROUNDS[batch])
                     for i, batch in enumerate((5000, 500))]
 
 

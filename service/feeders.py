@@ -264,8 +264,12 @@ def update_feeder(session: Session, feeder_id: int, data: FeederUpdate,
 
 def delete_feeder(session: Session, feeder_id: int) -> None:
     """The feeder and everything of it; its readings and rollups by hand (they keep no foreign
-    key to cascade from), the rest by its keys' cascade."""
-    row = get_feeder(session, feeder_id)
+    key to cascade from), the rest by its keys' cascade. The feeder's row is locked first
+    (PostgreSQL ``FOR UPDATE``): an ingest batch holding it (``FOR KEY SHARE``) commits before
+    the deletes run, and one arriving meanwhile waits and finds no feeder."""
+    row = session.get(FeederRow, feeder_id, with_for_update=True, populate_existing=True)
+    if row is None:
+        raise NotFoundError("feeder", feeder_id)
     for table in (ReadingRow, *ROLLUP_ROWS):
         session.execute(delete(table).where(table.feeder_id == feeder_id))
     session.delete(row)

@@ -172,6 +172,8 @@ class IngestPipeline:
             readings = self._validate(items, drives, field)
             motor, derived = _derive(readings, drives)
             stored, held = self._store(conn, readings)
+            if not self._postgres:
+                self._refuse_deleted_feeders(conn, items, drives, field)
             conflicts = _conflicts(readings, held)
             stored_derived, held_derived = self._store(conn, derived) if derived else (0, {})
             not_derived = _not_derived(derived, motor, held_derived)
@@ -192,9 +194,31 @@ class IngestPipeline:
                             tuple(readings))
 
     def _drives(self, session: Session, feeder_ids: set[int]) -> dict[int, Drive]:
-        rows = list(session.scalars(select(FeederRow).where(FeederRow.id.in_(feeder_ids))))
+        """The batch's feeders; on PostgreSQL held ``FOR KEY SHARE`` to the commit, so
+        ``delete_feeder`` (which locks the row first) waits for a batch in flight, or the batch
+        for the delete and then finds no feeder: no reading or rollup outlives its feeder
+        (neither keeps a foreign key). SQLite checks again once the batch holds the write lock
+        (:meth:`_refuse_deleted_feeders`)."""
+        query = select(FeederRow).where(FeederRow.id.in_(feeder_ids))
+        if self._postgres:
+            query = query.with_for_update(read=True, key_share=True)
+        rows = list(session.scalars(query))
         session.info[_FEEDERS] = rows  # held: the identity map keeps only weak references
         return {row.id: drive_of(row) for row in rows}
+
+    def _refuse_deleted_feeders(self, conn: Connection, items: Sequence[RawReading],
+                                drives: dict[int, Drive], field: str) -> None:
+        """SQLite: the feeders read before the batch took the write lock (its first insert)
+        are all still there, or the batch is refused as naming unknown feeders (a feeder
+        deleted in between; one deleted after waits for this commit, and takes the batch's
+        readings with it)."""
+        ids = sorted(drives)
+        kept = set(conn.execute(select(FeederRow.id).where(FeederRow.id.in_(ids))).scalars())
+        if len(kept) == len(ids):
+            return
+        raise InvalidInputError([
+            FieldProblem(f"{field}[{i}].feeder_id", f"unknown feeder {item.feeder_id}", i)
+            for i, item in enumerate(items) if item.feeder_id not in kept])
 
     def _validate(self, items: Sequence[RawReading], drives: dict[int, Drive],
                   field: str) -> list[Reading]:

@@ -264,9 +264,9 @@ class DeliveryAttemptRow(Base):
 class _RollupColumns:
     """min, max, sum and count of one channel's readings in one bucket (service/history).
 
-    Keyed like ``readings``, but with no foreign key to ``feeders`` (migration 0009): a rollup
-    row is derived from stored readings, which carry the key, and checking it cost a query per
-    new bucket. The service never deletes a feeder; whoever does deletes its rollups too.
+    Keyed like ``readings``, and like it with no foreign key to ``feeders`` (migration 0009): a
+    rollup row is derived from stored readings, and checking the key cost a query per new
+    bucket. ``service.feeders.delete_feeder`` deletes a feeder's rollups with its readings.
     """
 
     __table_args__ = {"sqlite_with_rowid": False}  # noqa: RUF012 - SQLAlchemy's own protocol

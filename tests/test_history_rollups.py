@@ -25,6 +25,7 @@ from history_fixtures import (
     ingest,
 )
 from service.demo import demo_geometry_in
+from service.errors import InvalidInputError
 from service.feeders import create_feeder, delete_feeder
 from service.history.levels import LEVELS
 from service.history.partitions import ensure_partitions, is_partitioned
@@ -317,3 +318,46 @@ def test_deleting_a_feeder_deletes_its_rollups(history: tuple[Runtime, int]) -> 
     for level in LEVELS:
         assert rollup(runtime, level.table, fid) == []
         assert sum(r[5] for r in rollup(runtime, level.table, other_id)) == 100
+
+
+def test_a_batch_racing_the_deletion_of_its_feeder_leaves_nothing_behind(
+        history: tuple[Runtime, int]) -> None:  # noqa: F811
+    """A feeder deleted (not yet committed) while a batch of its readings arrives: the batch
+    waits (PostgreSQL: on the feeder row the deletion locked; SQLite: on the write lock) and
+    is then refused as naming an unknown feeder; no reading or rollup is left for an id the
+    next feeder may be given."""
+    runtime, fid = history
+    deleting, go_on = threading.Event(), threading.Event()
+    outcome: dict[str, Any] = {}
+
+    def delete() -> None:
+        with runtime.sessions() as session:
+            delete_feeder(session, fid)
+            session.flush()
+            deleting.set()
+            go_on.wait(10)
+            session.commit()
+
+    def send() -> None:
+        try:
+            ingest(runtime, fid, [(BASE_US + i * SECOND_US, "screw_torque_nm", 1.0)
+                                  for i in range(20)])
+            outcome["stored"] = True
+        except InvalidInputError as error:
+            outcome["refused"] = [p.field for p in error.problems]
+
+    deleter = threading.Thread(target=delete)
+    deleter.start()
+    assert deleting.wait(10)
+    sender = threading.Thread(target=send)
+    sender.start()
+    sender.join(1.0)
+    assert sender.is_alive()  # waiting for the deletion, not storing beside it
+    go_on.set()
+    deleter.join(10)
+    sender.join(10)
+    assert outcome == {"refused": [f"readings[{i}].feeder_id" for i in range(20)]}
+    with runtime.engine.connect() as conn:
+        for table in ("readings", *(level.table for level in LEVELS)):
+            assert conn.execute(text(f"SELECT COUNT(*) FROM {table} WHERE feeder_id = :f"),
+                                {"f": fid}).scalar_one() == 0, table

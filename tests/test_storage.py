@@ -203,3 +203,68 @@ def test_migration_0008_turns_the_1_s_level_into_5_s_rows_and_back(empty_url: st
     same(rows("readings_5s"), [(*k, *v) for k, v in sorted(five.items())])
     assert horizons() == {("raw", start - 86_400_000_000), ("5s", start - 3 * 86_400_000_000)}
     engine.dispose()
+
+
+def test_migration_0009_drops_the_rollup_keys_and_keeps_every_row(empty_url: str,
+                                                                   tmp_path: Path) -> None:
+    """Up to 0009 the rollup rows stay as they were (SQLite rebuilds the tables: still
+    ``WITHOUT ROWID``, keyed (feeder, channel, bucket)) and no longer need a feeder; down to
+    0008 rows of feeders that are gone are deleted and the key is back; up again the merge
+    function works."""
+    from core.channels import BY_NAME
+    from core.clock import from_us
+    from core.reading import Reading
+    from service.demo import seed_demo
+
+    upgrade(empty_url)
+    runtime = build_runtime(Settings(database_url=empty_url, data_dir=tmp_path), alarms=False)
+    seed_demo(runtime)  # feeder 1
+    runtime.close()
+    downgrade(empty_url, "0008")
+    engine = make_engine(empty_url)
+    start = 1_767_225_600_000_000  # 2026-01-01T00:00Z
+    torque = BY_NAME["screw_torque_nm"].code
+    with engine.begin() as conn:  # what 0008's hook left: rows of feeder 1
+        conn.execute(text("INSERT INTO readings_5s VALUES (1, :t, :b, 1.5, 2.5, 4.0, 2), "
+                          "(1, :t, :c, 3.0, 3.0, 3.0, 1)"),
+                     {"t": torque, "b": start, "c": start + 5_000_000})
+    sqlite = engine.dialect.name == "sqlite"
+
+    def rollup_rows() -> list[tuple[Any, ...]]:
+        with engine.connect() as conn:
+            return [tuple(r) for r in conn.execute(text(
+                "SELECT * FROM readings_5s ORDER BY feeder_id, channel, bucket_us"))]
+
+    def without_rowid() -> bool:
+        with engine.connect() as conn:
+            sql = conn.execute(text("SELECT sql FROM sqlite_master WHERE name = 'readings_5s'"
+                                    )).scalar_one()
+        return "WITHOUT ROWID" in sql.upper()
+
+    kept = rollup_rows()
+    engine.dispose()
+    upgrade(empty_url, "0009")
+    assert rollup_rows() == kept
+    assert not inspect(engine).get_foreign_keys("readings_5s")
+    assert inspect(engine).get_pk_constraint("readings_5s")["constrained_columns"] == [
+        "feeder_id", "channel", "bucket_us"]
+    if sqlite:
+        assert without_rowid()
+    with engine.begin() as conn:  # a feeder deleted by hand without its rollups
+        conn.execute(text("INSERT INTO readings_5s VALUES (999, 0, :b, 1.0, 1.0, 1.0, 1)"),
+                     {"b": start})
+    engine.dispose()
+    downgrade(empty_url, "0008")
+    assert rollup_rows() == kept
+    assert [k["referred_table"] for k in inspect(engine).get_foreign_keys("readings_5s")] == [
+        "feeders"]
+    if sqlite:
+        assert without_rowid()
+    engine.dispose()
+    upgrade(empty_url)
+    runtime = build_runtime(Settings(database_url=empty_url, data_dir=tmp_path), alarms=False)
+    runtime.pipeline.ingest([Reading(1, from_us(start + 6_000_000), "screw_torque_nm", 0.5,
+                                     "can")])
+    runtime.close()
+    assert rollup_rows()[1] == (1, torque, start + 5_000_000, 0.5, 3.0, 3.5, 2)  # merged
+    engine.dispose()

@@ -4,9 +4,8 @@ function call (``plugwatch_merge_rollups``).
 A batch of readings all new adds its own aggregates into every rollup level
 (``service.history.rollups.merge``). Each new bucket row fired the feeder key's referential
 check, a query per row (on PostgreSQL about a third of the merge of a batch of 5,000); a rollup
-row is derived from stored readings, which carry that key themselves, so the rollup tables keep
-none. The service never deletes a feeder; whoever does so by hand deletes its rollups with it
-(docs/storage.md).
+row is derived from stored readings (``readings`` has kept no such key since 0001), so the rollup
+tables keep none either: ``delete_feeder`` deletes a feeder's rollups with its readings.
 
 The function takes the feeders' advisory locks and then upserts the five levels: one round trip,
 and the upserts' statement starts after the locks are held, so it reads the raw horizons as

@@ -631,12 +631,17 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
         growth = r.long_same.p95 / r.short.p95
         worst = max(r.short.p95, r.long_all.p95)
         lines += [
-            f"- {r.engine}, any window of ≤ 2,000 buckets in ≤ 50 ms p95: "
+            f"- {r.engine}, any window of ≤ 2,000 buckets starting on its bucket grid in ≤ 50 "
+            f"ms p95: "
             f"{verdict(worst <= TARGET_P95_MS)} — p95 {r.short.p95:.1f} ms at 1 day, "
             f"{r.long_all.p95:.1f} ms at {cfg.days} days ({len(r.long_all.times_ms)} windows, "
             f"10 min to {max(r.long_all.per_span) // 86400} d); this process's CPU per query "
             f"p95 {percentile(r.short.cpu_ms, 0.95):.1f} / "
             f"{percentile(r.long_all.cpu_ms, 0.95):.1f} ms.",
+            f"- {r.engine}, the same for windows starting off the grid (123,457 µs past it, "
+            f"{cfg.days} days of history): {verdict(r.unaligned.p95 <= TARGET_P95_MS)} — p95 "
+            f"{r.unaligned.p95:.1f} ms ({len(r.unaligned.times_ms)} windows): each query "
+            f"boundary then splits a 5 s bucket, whose raw readings are read (docs/storage.md).",
             f"- {r.engine}, the same windows at {cfg.days} days / at 1 day ≤ 1.5: "
             f"{verdict(growth <= TARGET_GROWTH)} — {growth:.2f} (p95 {r.long_same.p95:.1f} / "
             f"{r.short.p95:.1f} ms).",

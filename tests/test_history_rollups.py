@@ -38,12 +38,13 @@ from service.schemas import DriveIn, FeederCreate
 SECOND_US = 1_000_000
 GRIDS_US = [level.width_us for level in LEVELS]
 
-# a time near some level's grid line (±1 µs, on it, or mid-bucket) or anywhere in 3 h
-near_grid = st.builds(lambda grid, k, jitter: k * grid + jitter,
-                      st.sampled_from(GRIDS_US), st.integers(0, 3 * 3600),
-                      st.sampled_from([-1, 0, 1, 499_999]))
-offsets = st.one_of(near_grid, st.integers(0, 3 * HOUR_US)).filter(
-    lambda t: 0 <= t < 3 * HOUR_US)
+# a time near some level's grid line (±1 µs, on it, or mid-bucket) or anywhere in 3 h; drawn
+# inside [0, 3 h) by construction (a filter rejected most draws: Hypothesis' health check
+# failed the test now and then)
+near_grid = st.sampled_from(GRIDS_US).flatmap(lambda grid: st.builds(
+    lambda k, jitter: (k * grid + jitter) % (3 * HOUR_US), st.integers(0, 3 * HOUR_US // grid),
+    st.sampled_from([-1, 0, 1, 499_999])))
+offsets = st.one_of(near_grid, st.integers(0, 3 * HOUR_US - 1))
 values = st.floats(-1e5, 1e6, allow_nan=False)
 channels = st.sampled_from(["screw_torque_nm", "reactor_pressure_pa"])
 buckets_us = st.one_of(

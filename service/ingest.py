@@ -212,13 +212,10 @@ class IngestPipeline:
         are all still there, or the batch is refused as naming unknown feeders (a feeder
         deleted in between; one deleted after waits for this commit, and takes the batch's
         readings with it)."""
-        ids = sorted(drives)
-        kept = set(conn.execute(select(FeederRow.id).where(FeederRow.id.in_(ids))).scalars())
-        if len(kept) == len(ids):
-            return
-        raise InvalidInputError([
-            FieldProblem(f"{field}[{i}].feeder_id", f"unknown feeder {item.feeder_id}", i)
-            for i, item in enumerate(items) if item.feeder_id not in kept])
+        query = select(FeederRow.id).where(FeederRow.id.in_(list(drives)))
+        kept = set(conn.execute(query).scalars())
+        if len(kept) < len(drives):  # validated again without them: the diagnosis names them
+            self._validate(items, {f: d for f, d in drives.items() if f in kept}, field)
 
     def _validate(self, items: Sequence[RawReading], drives: dict[int, Drive],
                   field: str) -> list[Reading]:

@@ -92,6 +92,18 @@ def rollup(runtime: Runtime, table: str, fid: int) -> list[Any]:
             f"{table} WHERE feeder_id = :f ORDER BY channel, bucket_us"), {"f": fid})]
 
 
+def levels_as_rebuilt(runtime: Runtime, fid: int) -> tuple[dict[str, list[Any]],
+                                                            dict[str, list[Any]]]:
+    """Every level as the hook left it, then as :func:`rebuild` computes it from raw rows."""
+    tables = [level.table for level in LEVELS]
+    kept = {table: rollup(runtime, table, fid) for table in tables}
+    with runtime.engine.begin() as conn:
+        for table in tables:
+            conn.execute(text(f"DELETE FROM {table} WHERE feeder_id = :f"), {"f": fid})
+        rebuild(conn, [fid])
+    return kept, {table: rollup(runtime, table, fid) for table in tables}
+
+
 def test_resends_and_late_readings_leave_every_level_exact(
         history: tuple[Runtime, int]) -> None:  # noqa: F811
     runtime, fid = history
@@ -187,14 +199,9 @@ def test_bucket_by_bucket_and_grouped_recomputes_agree(
     ingest(runtime, fid, [(t + i * 250_000, "reactor_pressure_pa", 2e5 + i) for i in range(30)])
     ingest(runtime, fid, [(t + 3_000_000, "screw_torque_nm", 55.5),  # one re-send, one late
                           (t + HOUR_US + 42, "screw_torque_nm", 1.25)])
-    tables = [level.table for level in LEVELS]
-    kept = {table: rollup(runtime, table, fid) for table in tables}
+    kept, rebuilt = levels_as_rebuilt(runtime, fid)
     assert sum(r[5] for r in kept["readings_5s"]) == 231
-    with runtime.engine.begin() as conn:
-        for table in tables:
-            conn.execute(text(f"DELETE FROM {table} WHERE feeder_id = :f"), {"f": fid})
-        rebuild(conn, [fid])
-    assert {table: rollup(runtime, table, fid) for table in tables} == kept
+    assert rebuilt == kept
 
 
 def test_a_batch_locks_only_the_readings_partition_it_reaches(
@@ -229,18 +236,6 @@ def test_a_batch_locks_only_the_readings_partition_it_reaches(
     finally:
         runtime.pipeline.hooks.remove(partitions_locked)
     assert held == [1, 1, 1, 1]
-
-
-def levels_as_rebuilt(runtime: Runtime, fid: int) -> tuple[dict[str, list[Any]],
-                                                            dict[str, list[Any]]]:
-    """Every level as the hook left it, then as :func:`rebuild` computes it from raw rows."""
-    tables = [level.table for level in LEVELS]
-    kept = {table: rollup(runtime, table, fid) for table in tables}
-    with runtime.engine.begin() as conn:
-        for table in tables:
-            conn.execute(text(f"DELETE FROM {table} WHERE feeder_id = :f"), {"f": fid})
-        rebuild(conn, [fid])
-    return kept, {table: rollup(runtime, table, fid) for table in tables}
 
 
 def assert_same_rows(merged: list[Any], rebuilt: list[Any]) -> None:

@@ -55,6 +55,8 @@ span per channel; a sparser one (late stragglers) second by second [µs]"""
 
 Levels = tuple[Level, ...]
 """A rollup level list, finest first (the service's :data:`LEVELS`; a migration its own)"""
+_COLUMNS = "feeder_id, channel, bucket_us, min_value, max_value, sum_value, value_count"
+"""A rollup table's columns, in the order every upsert writes them"""
 _RAW_SOURCE = ("readings", "ts_us", "MIN(s.value), MAX(s.value), SUM(s.value), COUNT(*)")
 _ROLLUP_AGGREGATES = ("MIN(s.min_value), MAX(s.max_value), SUM(s.sum_value), "
                       "SUM(s.value_count)")
@@ -152,8 +154,7 @@ def _rows_after(columns: Columns, kept_from: dict[int, int]) -> list[tuple[Any, 
 @cache
 def _merge_sql(level: Level) -> str:
     """SQLite: one row added into a level's bucket."""
-    return (f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, max_value, "
-            f"sum_value, value_count) VALUES (?, ?, ?, ?, ?, ?, ?)"
+    return (f"INSERT INTO {level.table} ({_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?)"
             + _MERGE_CONFLICT.format(t=level.table))
 
 
@@ -361,8 +362,8 @@ def _bucket_sql(levels: Levels, index: int) -> str:
     aggregate does not sort, and one bucket per row planned no faster there.)"""
     level = levels[index]
     source, column, aggregates = _source(levels, index)
-    return (f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, max_value, "
-            f"sum_value, value_count) SELECT ?1, ?2, ?3, {aggregates} FROM {source} s WHERE "
+    return (f"INSERT INTO {level.table} ({_COLUMNS}) SELECT ?1, ?2, ?3, {aggregates} FROM "
+            f"{source} s WHERE "
             f"s.feeder_id = ?1 AND s.channel = ?2 AND s.{column} >= ?3 AND s.{column} < ?3 + "
             f"{level.width_us} HAVING COUNT(*) > 0{_ON_CONFLICT}")
 
@@ -395,8 +396,7 @@ def _upsert_sql(levels: Levels, index: int, *, postgres: bool, source: int | Non
     else:
         select += (f"{table} s WHERE s.feeder_id = ? AND s.channel = ? AND "
                    f"s.{column} >= ? AND s.{column} < ?")
-    return (f"INSERT INTO {level.table} (feeder_id, channel, bucket_us, min_value, "
-            f"max_value, sum_value, value_count) {select} GROUP BY 1, 2, 3{_ON_CONFLICT}")
+    return f"INSERT INTO {level.table} ({_COLUMNS}) {select} GROUP BY 1, 2, 3{_ON_CONFLICT}"
 
 
 @cache

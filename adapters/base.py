@@ -19,7 +19,7 @@ from typing import Any, ClassVar, Protocol
 
 from core.channels import NAMES as CHANNELS
 from core.errors import PlugWatchError
-from core.reading import Reading
+from core.reading import Reading, ReadingColumns
 
 log = logging.getLogger("plugwatch.adapters")
 
@@ -88,6 +88,20 @@ _CHANNEL, _VALUE, _TZINFO = attrgetter("channel"), attrgetter("value"), attrgett
 _NUMBERS = frozenset({int, float})
 
 
+def _joined(buffer: Sequence[Reading], more: Sequence[Reading]) -> Sequence[Reading]:
+    """``buffer`` then ``more``: columns stay columns, anything else becomes (or grows) a list
+    of readings owned by the adapter."""
+    if isinstance(more, ReadingColumns):
+        if not buffer:
+            return more
+        if isinstance(buffer, ReadingColumns):
+            return ReadingColumns.joined([buffer, more])
+    if isinstance(buffer, list):
+        buffer += more
+        return buffer
+    return [*buffer, *more]
+
+
 class Adapter(ABC):
     """Base of every adapter; subclasses set ``name``/``source`` and implement the transport."""
 
@@ -98,7 +112,8 @@ class Adapter(ABC):
         self.sink = sink
         self.options = options or AdapterOptions()
         self.counters: Counter[str] = Counter()
-        self._buffer: list[Reading] = []
+        self._buffer: Sequence[Reading] = []
+        """A list, or while only columns arrived (a replay's decoding process), columns"""
         self._first_buffered = 0.0
 
     # -------------------------------------------------------------- configuration
@@ -184,21 +199,21 @@ class Adapter(ABC):
             return
         if not self._buffer:
             self._first_buffered = time.monotonic()
-        self._buffer.append(reading)
+        self._buffer = _joined(self._buffer, [reading])
 
     def accept_all(self, readings: Sequence[Reading]) -> None:
         """:meth:`accept` each of ``readings``, in one pass when all are valid (the usual
         case: a replay hands over ten thousand at a time)."""
         if not readings:
             return
-        if not _all_acceptable(readings):
-            for reading in readings:
+        if not isinstance(readings, ReadingColumns) and not _all_acceptable(readings):
+            for reading in readings:  # columns hold only acceptable readings
                 self.accept(reading)
             return
         self.counters["received"] += len(readings)
         if not self._buffer:
             self._first_buffered = time.monotonic()
-        self._buffer += readings
+        self._buffer = _joined(self._buffer, readings)
 
     def _maybe_flush(self) -> None:
         if len(self._buffer) >= self.options.batch_size or (
@@ -215,10 +230,10 @@ class Adapter(ABC):
         try:
             self.sink(batch)
         except AdapterConfigError:
-            self._buffer = batch + self._buffer
+            self._buffer = _joined(batch, self._buffer)
             raise
         except Exception:
-            self._buffer = batch + self._buffer
+            self._buffer = _joined(batch, self._buffer)
             self.counters["sink_errors"] += 1
             log.exception("sink failed; %d readings kept for the next try", len(batch))
             time.sleep(self.options.backoff_s[0])

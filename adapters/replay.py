@@ -11,7 +11,9 @@ from __future__ import annotations
 import gc
 import gzip
 import logging
+import multiprocessing
 import re
+import signal
 import struct
 import threading
 import time
@@ -28,10 +30,10 @@ from can.io.blf import BLFParseError
 from can.io.generic import BinaryIOMessageReader, MessageReader, TextIOMessageReader
 from tqdm import tqdm
 
-from adapters.base import Adapter, AdapterConfigError, AdapterOptions, Sink
+from adapters.base import Adapter, AdapterConfigError, AdapterError, AdapterOptions, Sink
 from adapters.can import CanConfig, Decoder
 from core.limits import MAX_BATCH_READINGS
-from core.reading import Reading
+from core.reading import Reading, ReadingColumns
 
 log = logging.getLogger("plugwatch.adapters.replay")
 
@@ -112,6 +114,8 @@ class ReplayAdapter(Adapter):
         """Frames the file's header counts (BLF), None when the format keeps no count"""
         self._position: Callable[[], int] | None = None
         """Bytes of the file read so far, for a progress bar without a frame count"""
+        self._worker: _DecodingProcess | None = None
+        """The process reading and decoding the log (``speed`` 0), once started"""
 
     def run(self, stop: threading.Event | None = None) -> Counter[str]:
         with _fewer_collections():
@@ -131,10 +135,13 @@ class ReplayAdapter(Adapter):
             if self._expected is None:
                 self._position = _file_position(self._reader)
         self._clock = _Pace(self.speed)
+        if self.speed == 0 and FORK in multiprocessing.get_all_start_methods():
+            self._worker = _DecodingProcess(self)
 
     def receive(self, timeout_s: float) -> Sequence[Reading] | None:
         before = self.counters["frames"]
-        readings = (self._receive_unpaced() if self.speed == 0
+        readings = (self._worker.receive(timeout_s) if self._worker is not None
+                    else self._receive_unpaced() if self.speed == 0
                     else self._receive_paced(timeout_s))
         if self._bar is not None:
             self._show_progress(self._bar, self.counters["frames"] - before)
@@ -226,12 +233,88 @@ class ReplayAdapter(Adapter):
         return True
 
     def close(self) -> None:
+        worker, self._worker = self._worker, None
+        if worker is not None:
+            worker.stop()
         reader, self._reader = self._reader, None
         if reader is not None:
             reader.stop()
         bar, self._bar = self._bar, None
         if bar is not None:
             bar.close()
+
+
+FORK = "fork"
+WORKER_STOP_TIMEOUT_S = 5.0
+"""How long closing waits for the decoding process to end before it is killed [s]"""
+
+
+class _DecodingProcess:
+    """The forked process that reads and decodes a replay's log (:meth:`run`), and this
+    process's end of its pipe (:meth:`receive`). Messages, in order: ``(kind, payload,
+    counters added, bytes of the file read)``, kind ``batch`` (columns, or readings that could
+    not be columns), ``end``, or ``failed`` (the error's text)."""
+
+    def __init__(self, adapter: ReplayAdapter) -> None:
+        context: Any = multiprocessing.get_context(FORK)
+        self._conn, child = context.Pipe(duplex=False)
+        self._adapter = adapter
+        self._position = 0
+        if adapter._position is not None:  # the file is read over there: its position too
+            adapter._position = lambda: self._position
+        self._process = context.Process(target=self.run, args=(adapter, child), daemon=True,
+                                        name=f"plugwatch replay decoder: {adapter.path.name}")
+        self._process.start()
+        child.close()
+
+    @staticmethod
+    def run(adapter: ReplayAdapter, conn: Any) -> None:
+        """In the forked process: decode batch after batch, as the one-process replay does."""
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the storing process stops us
+        tell = _file_position(adapter._reader) if adapter._reader is not None else None
+        sent = adapter.counters.copy()  # what the storing process counted before the fork
+        try:
+            while True:
+                readings = adapter._receive_unpaced()
+                added, sent = adapter.counters - sent, adapter.counters.copy()
+                try:
+                    where = tell() if tell is not None else 0
+                except (ValueError, OSError):  # the reader closes its file at the end
+                    where = adapter.path.stat().st_size
+                if readings is None:
+                    conn.send(("end", None, added, where))
+                    return
+                conn.send(("batch", ReadingColumns.of(readings) or readings, added, where))
+        except Exception as error:
+            conn.send(("failed", f"{type(error).__name__}: {error}", Counter(), 0))
+        finally:
+            conn.close()
+
+    def receive(self, timeout_s: float) -> Sequence[Reading] | None:
+        """The next batch ([] if none came within ``timeout_s``); None at the end of the log."""
+        try:
+            if not self._conn.poll(timeout_s):
+                return []
+            kind, payload, added, self._position = self._conn.recv()
+        except (EOFError, OSError):  # its end of the pipe closed without a word
+            self._process.join(WORKER_STOP_TIMEOUT_S)
+            raise AdapterError(f"replay: {self._adapter.path.name}: the decoding process "
+                               f"ended unexpectedly (exit code {self._process.exitcode})") \
+                from None
+        self._adapter.counters.update(added)
+        if kind == "failed":
+            raise AdapterError(f"replay: {self._adapter.path.name}: decoding failed: {payload}")
+        return None if kind == "end" else payload
+
+    def stop(self) -> None:
+        """End the process (at the end of the log it has ended by itself) and the pipe."""
+        if self._process.is_alive():
+            self._process.terminate()
+        self._process.join(WORKER_STOP_TIMEOUT_S)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join()
+        self._conn.close()
 
 
 GC_THRESHOLD = (50_000, 20, 100)

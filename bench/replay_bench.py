@@ -9,8 +9,11 @@ know), ``--frames`` frames in all (default 1,000,000: 125 s of bus; ``--quick``:
 Then, in one run on one file: python-can's ``BLFReader`` iterating it alone (the baseline);
 ``plugwatch replay``'s path (``ReplayAdapter`` at speed 0 with its progress bar, through
 ``PipelineSink`` into the service's one ingest pipeline on a fresh SQLite database) with the
-alarm engine off and on. Reported: frames/s, the ratio to the reader, readings stored against
-those expected, and the batch count.
+alarm engine off and on. At speed 0 the replay reads and decodes in a second process while
+this one stores (adapters/replay.py): it is judged on the wall clock, how long a plant waits,
+against the reader's wall clock in the same run; the CPU of both processes is reported beside
+it. Reported: frames/s, the ratio to the reader, readings stored against those expected, and
+the batch count.
 
 Writes ``replay_bench.csv`` and ``replay_bench.md`` to ``--out`` (default
 ``docs/benchmarks``)::
@@ -25,6 +28,7 @@ import cProfile
 import csv
 import datetime as dt
 import pstats
+import resource
 import struct
 import sys
 import tempfile
@@ -117,8 +121,7 @@ class Result:
     frames_per_s: float
     ratio_to_reader: float
     cpu_s: float
-    """CPU time of the process over the run (the machine is shared: wall time counts the
-    neighbours too) [s]"""
+    """CPU time over the run, the replay's decoding process included [s]"""
     frames_per_cpu_s: float
     cpu_ratio_to_reader: float
     readings_expected: int
@@ -130,8 +133,7 @@ class Result:
         if self.run == "BLFReader alone":
             return True
         return (self.readings_stored == self.readings_expected
-                and self.frames_per_cpu_s >= TARGET_FPS
-                and self.cpu_ratio_to_reader >= TARGET_RATIO)
+                and self.frames_per_s >= TARGET_FPS and self.ratio_to_reader >= TARGET_RATIO)
 
 
 def read_alone(path: Path) -> tuple[int, float, float]:
@@ -153,16 +155,22 @@ def replay(path: Path, alarms: bool, profile: cProfile.Profile | None,
         adapter = ReplayAdapter(runtime.sink(), options, path=path, speed=0, progress=True,
                                 can_config={"feeder_id": feeder_id, "interface": "virtual",
                                             "signals": DEMO_SIGNALS})
-        start, cpu = time.perf_counter(), time.process_time()
+        start, cpu = time.perf_counter(), cpu_seconds()
         if profile is not None:
             profile.enable()
-        counters = adapter.run()
+        counters = adapter.run()  # its decoding process has ended and been waited for
         if profile is not None:
             profile.disable()
-        seconds, cpu_s = time.perf_counter() - start, time.process_time() - cpu
+        seconds, cpu_s = time.perf_counter() - start, cpu_seconds() - cpu
         runtime.close()
         return (counters["frames"], seconds, cpu_s, stored(url, feeder_id, "replay"),
                 counters["readings_decoded"], counters["batches"])
+
+
+def cpu_seconds() -> float:
+    """CPU time of this process and of its children waited for (the decoding process) [s]."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
 
 
 def run(path: Path, frames: int, rounds: int) -> list[Result]:
@@ -188,7 +196,7 @@ def run(path: Path, frames: int, rounds: int) -> list[Result]:
 
 
 def keep(best: dict[str, Result], result: Result) -> None:
-    if result.run not in best or result.cpu_s < best[result.run].cpu_s:
+    if result.run not in best or result.seconds < best[result.run].seconds:
         best[result.run] = result
 
 
@@ -282,10 +290,13 @@ def markdown(results: list[Result], frames: int, quick: bool, started: dt.dateti
         "(TPDO1, TPDO2, reactor and plug pressure, 1 reading a frame on average), 2 unmapped "
         "(J1939 EEC1, in the DBC; a heartbeat, not in it). The reader alone is the baseline; "
         "each replay is `plugwatch replay --speed 0`'s path (progress bar included) into a "
-        "fresh SQLite database through the one ingest pipeline.", "",
+        "fresh SQLite database through the one ingest pipeline; it reads and decodes in a "
+        "second process while the first stores, so it is judged on the wall clock against the "
+        "reader's, with the CPU of both its processes beside it (one core does the reading "
+        "and decoding, the other the storing).", "",
         "| run | frames | wall [s] | CPU [s] | frames/s (wall) | frames per CPU s | × the "
         "reader (wall) | × the reader (CPU) | readings stored / expected | batches | target "
-        "(≥ 150k frames per CPU s and ≥ 1/3 of the reader's) |",
+        "(≥ 150k frames/s and ≥ 1/3 of the reader's, wall clock) |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
     for r in results:
         target = "baseline" if r.run == "BLFReader alone" else "met" if r.passed else "missed"
@@ -302,9 +313,11 @@ def markdown(results: list[Result], frames: int, quick: bool, started: dt.dateti
         lines += [f"| {size:,} | {sweep[(False, size)]:,.0f} | {sweep[(True, size)]:,.0f} |"
                   for size in BATCH_SIZES]
     if shares:
-        lines += ["", f"Where the time goes (cProfile of one more replay each, of the first "
-                  f"{min(frames, PROFILED_FRAMES):,} frames; share of the replay's time; "
-                  "cProfile weighs Python code more than C code):", "",
+        lines += ["", f"Where the storing process's time goes (cProfile of one more replay "
+                  f"each, of the first {min(frames, PROFILED_FRAMES):,} frames; share of its "
+                  "time, waiting for the decoding process included; reading and decoding run "
+                  "in that process, unprofiled; cProfile weighs Python code more than C "
+                  "code):", "",
                   "| part | alarms off [%] | alarms on [%] |", "| --- | ---: | ---: |"]
         lines += [f"| {label} | {shares[False][label]:.0f} | {shares[True][label]:.0f} |"
                   for label in shares[False]]

@@ -40,6 +40,7 @@ from core.channels import (
 from core.clock import EARLIEST_US, EPOCH, now_us, to_us
 from core.drive import Drive
 from core.limits import FUTURE_TOLERANCE_S, MAX_BATCH_READINGS
+from core.reading import ReadingColumns
 from service.db import write_gate
 from service.errors import FieldProblem, InvalidInputError
 from service.feeders import drive_of
@@ -223,6 +224,8 @@ class IngestPipeline:
         try:
             if isinstance(items, Records):
                 return _all_valid_records(items.rows, drives, latest)
+            if isinstance(items, ReadingColumns):
+                return _all_valid_columns(items, drives, latest)
             return _all_valid(items, drives, latest)
         except _Invalid:
             return self._diagnose(items, drives, field, latest)
@@ -405,6 +408,8 @@ def _all_valid(items: Sequence[RawReading], drives: dict[int, Drive], latest: in
 def _feeder_ids(items: Sequence[RawReading]) -> set[int]:
     if isinstance(items, Records):
         return {row["feeder_id"] for row in items.rows}
+    if isinstance(items, ReadingColumns):
+        return set(np.unique(items.feeder_id).tolist())
     return {item.feeder_id for item in items}
 
 
@@ -432,6 +437,26 @@ def _all_valid_records(rows: list[Mapping[str, Any]], drives: dict[int, Drive],
                     zip(feeder_ids, codes, times, values, sources, strict=True)))
 
 
+def _all_valid_columns(items: ReadingColumns, drives: dict[int, Drive],
+                       latest: int) -> list[Reading]:
+    """:func:`_all_valid` over a batch of columns (a replay's): the same checks, over arrays;
+    the times are already µs, so no ``datetime`` is taken apart."""
+    source = SOURCE_CODE.get(items.source)
+    if not len(items):
+        return []
+    feeder_ids, codes, times, values = (column.tolist() for column in (
+        items.feeder_id, items.channel, items.ts_us, items.value))
+    if source is None or source == DRIVE_SOURCE or not drives.keys() >= set(feeder_ids) \
+            or min(times) < EARLIEST_US or max(times) > latest \
+            or not set(codes) <= _CODES:
+        raise _Invalid
+    code = items.channel
+    if not bool(((_LOW[code] <= items.value) & (items.value <= _HIGH[code])).all()):
+        raise _Invalid
+    return list(map(tuple.__new__, repeat(Reading),
+                    zip(feeder_ids, codes, times, values, repeat(source))))
+
+
 def _epoch_us(moments: list[datetime]) -> list[int]:
     """Microseconds since the epoch of aware datetimes [µs].
 
@@ -456,6 +481,7 @@ _FEEDER_ID, _CHANNEL, _TIME, _VALUE = (itemgetter(k) for k in ("feeder_id", "cha
                                                                "value"))
 _SOURCE = methodcaller("get", "source", "http")
 _CODE = {name: channel.code for name, channel in BY_NAME.items()}
+_CODES = frozenset(BY_CODE)
 _ONE_US = timedelta(microseconds=1)
 _LOW = np.full(max(BY_CODE) + 1, np.nan)
 _HIGH = np.full(max(BY_CODE) + 1, np.nan)

@@ -9,7 +9,10 @@ import gzip
 import json
 import logging
 import math
+import multiprocessing
+import os
 import shutil
+import signal
 import struct
 import threading
 import time
@@ -25,10 +28,11 @@ import pytest
 from sqlalchemy import func, select
 from test_can import random_frames
 
-from adapters import AdapterConfigError, AdapterOptions, Reading, adapter_class
+from adapters import AdapterConfigError, AdapterError, AdapterOptions, Reading, adapter_class
 from adapters.can import DEMO_SIGNALS, CanAdapter, CanConfig, Decoder
 from adapters.replay import MAX_GAP_S, ReplayAdapter, open_log
 from core.channels import SOURCE_CODE
+from core.reading import ReadingColumns
 from served import run_cli
 from service.db import make_engine
 from service.demo import seed_demo
@@ -482,3 +486,117 @@ def test_the_collector_is_as_it_was_after_a_replay(full_bus: Path) -> None:
     with pytest.raises(AdapterConfigError):
         replay(full_bus.with_name("missing.blf"), speed=0)
     assert (gc.get_threshold(), gc.get_freeze_count()) == (thresholds, frozen)
+
+
+# ------------------------------------------------------------ the decoding process (speed 0)
+
+
+DECODER = "plugwatch replay decoder"
+"""The name the decoding process goes by (``multiprocessing.active_children``)"""
+
+
+def decoders() -> list[Any]:
+    return [p for p in multiprocessing.active_children() if p.name.startswith(DECODER)]
+
+
+@pytest.fixture(scope="module")
+def long_bus(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A BLF far longer than the pipe between the processes holds, in batches of 100: the
+    decoding process is still at work when the first batch is stored."""
+    path = tmp_path_factory.mktemp("long") / "long-bus.blf"
+    with can.BLFWriter(path) as writer:
+        for msg in random_frames(60_000, seed=5, ts=T0):
+            writer.on_message_received(msg)
+    return path
+
+
+SMALL = AdapterOptions(batch_size=100)
+
+
+class Watching(ListSink):
+    """Keeps the readings, and what each batch arrived as and which decoders were running."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.kinds: list[type] = []
+        self.running: list[int] = []
+
+    def __call__(self, readings: Sequence[Reading]) -> None:
+        self.kinds.append(type(readings))
+        self.running.append(len(decoders()))
+        super().__call__(readings)
+
+
+def test_an_unpaced_replay_decodes_in_a_second_process(long_bus: Path) -> None:
+    """Batches arrive as columns from a decoding process running beside this one; the
+    readings and counters are those of decoding here, frame by frame; none is left running."""
+    want, reference = by_cantools(long_bus)
+    got = Watching()
+    counters = ReplayAdapter(got, SMALL, path=long_bus, can_config=config(), speed=0).run()
+    assert list(got) == want and len(got.kinds) > 100
+    assert set(got.kinds) == {ReadingColumns} and got.running[0] == 1
+    assert [counters[k] for k in BAD_KINDS] == [reference[k] for k in BAD_KINDS]
+    assert counters["emitted"] == counters["received"] == len(want)
+    assert not decoders()
+
+
+class Killing(ListSink):
+    """Kills the decoding process once the first batch is in."""
+
+    def __call__(self, readings: Sequence[Reading]) -> None:
+        if not self:
+            for process in decoders():
+                assert process.pid is not None
+                os.kill(process.pid, signal.SIGKILL)
+        super().__call__(readings)
+
+
+def test_a_decoding_process_that_dies_ends_the_replay_with_an_error(long_bus: Path) -> None:
+    """No hang and no silent end: an error naming the file and the exit code, and every
+    batch the process sent before it died is stored, in order."""
+    want, _ = by_cantools(long_bus)
+    got = Killing()
+    adapter = ReplayAdapter(got, SMALL, path=long_bus, can_config=config(), speed=0)
+    with pytest.raises(AdapterError, match=r"^replay: long-bus\.blf: the decoding process "
+                                           r"ended unexpectedly \(exit code -9\)$"):
+        adapter.run()
+    assert 0 < len(got) < len(want) and list(got) == want[:len(got)]
+    assert adapter.counters["emitted"] == len(got)
+    assert not decoders()
+
+
+class BreaksOnItsSecondBatch(ReplayAdapter):
+    """A replay whose decoding fails on the second batch (in the decoding process)."""
+
+    def _receive_unpaced(self) -> list[Reading] | None:
+        self.calls = getattr(self, "calls", 0) + 1
+        if self.calls == 2:
+            raise RuntimeError("the DBC said no")
+        return super()._receive_unpaced()
+
+
+def test_a_decoding_failure_ends_the_replay_naming_it(long_bus: Path) -> None:
+    want, _ = by_cantools(long_bus)
+    got = ListSink()
+    adapter = BreaksOnItsSecondBatch(got, SMALL, path=long_bus, can_config=config(), speed=0)
+    with pytest.raises(AdapterError, match=r"^replay: long-bus\.blf: decoding failed: "
+                                           r"RuntimeError: the DBC said no$"):
+        adapter.run()
+    assert len(got) in (100, 101) and list(got) == want[:len(got)]  # the first batch: 100
+    assert not decoders()  # readings, or 101 when its last frame carried two
+
+
+def test_stopping_an_unpaced_replay_stops_its_decoding_process(long_bus: Path) -> None:
+    stop = threading.Event()
+
+    class Stopping(ListSink):
+        def __call__(self, readings: Sequence[Reading]) -> None:
+            stop.set()
+            super().__call__(readings)
+
+    want, _ = by_cantools(long_bus)
+    got = Stopping()
+    counters = ReplayAdapter(got, SMALL, path=long_bus, can_config=config(), speed=0).run(stop)
+    assert 0 < len(got) < len(want) and list(got) == want[:len(got)]
+    assert counters["emitted"] == len(got) and counters["frames"] < 60_000
+    assert not decoders()

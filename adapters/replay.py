@@ -15,12 +15,13 @@ import multiprocessing
 import re
 import signal
 import struct
+import sys
 import threading
 import time
 import zlib
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from itertools import islice
 from pathlib import Path
 from typing import Any, ClassVar
@@ -262,14 +263,18 @@ class _DecodingProcess:
         self._position = 0
         if adapter._position is not None:  # the file is read over there: its position too
             adapter._position = lambda: self._position
-        self._process = context.Process(target=self.run, args=(adapter, child), daemon=True,
+        self._process = context.Process(target=self.run, args=(adapter, child, self._conn),
+                                        daemon=True,
                                         name=f"plugwatch replay decoder: {adapter.path.name}")
+        for stream in (sys.stdout, sys.stderr):  # or the child would write their buffers too
+            stream.flush()
         self._process.start()
         child.close()
 
     @staticmethod
-    def run(adapter: ReplayAdapter, conn: Any) -> None:
+    def run(adapter: ReplayAdapter, conn: Any, other_end: Any) -> None:
         """In the forked process: decode batch after batch, as the one-process replay does."""
+        other_end.close()  # held here, it would keep the pipe open after the storer died
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the storing process stops us
         tell = _file_position(adapter._reader) if adapter._reader is not None else None
         sent = adapter.counters.copy()  # what the storing process counted before the fork
@@ -286,7 +291,8 @@ class _DecodingProcess:
                     return
                 conn.send(("batch", ReadingColumns.of(readings) or readings, added, where))
         except Exception as error:
-            conn.send(("failed", f"{type(error).__name__}: {error}", Counter(), 0))
+            with suppress(OSError):  # the storing process is gone: nobody to tell
+                conn.send(("failed", f"{type(error).__name__}: {error}", Counter(), 0))
         finally:
             conn.close()
 

@@ -14,6 +14,8 @@ import os
 import shutil
 import signal
 import struct
+import subprocess
+import sys
 import threading
 import time
 from collections import Counter
@@ -600,3 +602,42 @@ def test_stopping_an_unpaced_replay_stops_its_decoding_process(long_bus: Path) -
     assert 0 < len(got) < len(want) and list(got) == want[:len(got)]
     assert counters["emitted"] == len(got) and counters["frames"] < 60_000
     assert not decoders()
+
+
+ORPHAN_SCRIPT = """
+import os, signal, sys
+from adapters.replay import ReplayAdapter
+from adapters.base import AdapterOptions
+from adapters.can import DEMO_SIGNALS
+
+def sink(readings):
+    import multiprocessing
+    (decoder,) = [p for p in multiprocessing.active_children() if p.name.startswith({name!r})]
+    print(decoder.pid, flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+ReplayAdapter(sink, AdapterOptions(batch_size=100), path=sys.argv[1], speed=0,
+              can_config={{"feeder_id": 3, "interface": "virtual", "signals": DEMO_SIGNALS}}).run()
+"""
+
+
+def ended(pid: int) -> bool:
+    """Gone, or a zombie nobody has reaped yet (it runs no more either way)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] in "ZX"
+    except (FileNotFoundError, IndexError):
+        return True
+
+
+def test_a_decoding_process_ends_when_the_storing_process_is_killed(long_bus: Path) -> None:
+    """SIGKILL of the replaying process leaves no decoder reading on: its next send finds
+    the pipe closed and it ends."""
+    script = ORPHAN_SCRIPT.format(name=DECODER)
+    done = subprocess.run([sys.executable, "-c", script, str(long_bus)], capture_output=True,
+                          text=True, timeout=60, cwd=Path(__file__).resolve().parents[1])
+    assert done.returncode == -signal.SIGKILL, done.stderr
+    pid = int(done.stdout.split()[0])
+    deadline = time.monotonic() + 10
+    while not ended(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert ended(pid)

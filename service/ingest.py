@@ -180,11 +180,13 @@ class IngestPipeline:
             not_derived = _not_derived(derived, motor, held_derived)
             accepted = _accepted(readings, conflicts, derived, motor, not_derived)
             conn.info[_ALL_NEW] = stored == len(readings) and stored_derived == len(derived)
+            conn.info[_HOOKED] = accepted
             try:
                 for hook in self.hooks:
                     hook(conn, accepted)
             finally:
-                del conn.info[_ALL_NEW]
+                for key in (_ALL_NEW, _HOOKED, _ARRAYS):
+                    conn.info.pop(key, None)
         for listener in self.after_commit:
             try:
                 listener(accepted)
@@ -293,6 +295,10 @@ _SESSION = "plugwatch.batch_session"
 _FEEDERS = "plugwatch.batch_feeders"
 _ALL_NEW = "plugwatch.batch_all_new"
 """``Connection.info`` key: whether the hooks' readings were all stored by this batch"""
+_HOOKED = "plugwatch.batch_hooked"
+"""``Connection.info`` key: the readings the hooks are handed"""
+_ARRAYS = "plugwatch.batch_arrays"
+"""``Connection.info`` key: (those readings, their :class:`BatchArrays`) once made"""
 
 
 @contextmanager
@@ -317,6 +323,47 @@ def batch_session(conn: Connection) -> Iterator[Session]:
         return
     with Session(bind=conn) as session:
         yield session
+
+
+@dataclass(frozen=True, slots=True)
+class BatchArrays:
+    """Readings as arrays (the alarm engine and the rollups each work over them).
+
+    >>> arrays = BatchArrays.of([Reading(1, 3, 5_000_000, 2.5, 0), Reading(2, 1, 0, -1.0, 4)])
+    >>> arrays.feeder_id.tolist(), arrays.channel.tolist(), arrays.ts_us.tolist()
+    ([1, 2], [3, 1], [5000000, 0])
+    >>> arrays.value.tolist()
+    [2.5, -1.0]
+    """
+
+    feeder_id: Any
+    """Feeder ids (int64)"""
+    channel: Any
+    """Channel codes (int64)"""
+    ts_us: Any
+    """Measurement times (int64) [µs since the epoch]"""
+    value: Any
+    """Values (float64), each in its channel's unit"""
+
+    @classmethod
+    def of(cls, readings: Sequence[Reading]) -> BatchArrays:
+        n = len(readings)
+        feeder_id, channel, ts_us = (np.fromiter(map(itemgetter(k), readings), np.int64, n)
+                                     for k in range(3))
+        return cls(feeder_id, channel, ts_us,
+                   np.fromiter(map(itemgetter(3), readings), np.float64, n))
+
+
+def batch_arrays(conn: Connection, readings: Sequence[Reading]) -> BatchArrays:
+    """:meth:`BatchArrays.of` ``readings``; made once for all the hooks when they are what the
+    pipeline hands its hooks on ``conn``."""
+    held: tuple[Sequence[Reading], BatchArrays] | None = conn.info.get(_ARRAYS)
+    if held is not None and held[0] is readings:
+        return held[1]
+    arrays = BatchArrays.of(readings)
+    if conn.info.get(_HOOKED) is readings:
+        conn.info[_ARRAYS] = (readings, arrays)
+    return arrays
 
 
 def batch_all_new(conn: Connection) -> bool:

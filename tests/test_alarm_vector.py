@@ -22,11 +22,14 @@ from sqlalchemy.orm import Session
 from adapters.simulator import PlantConfig, simulate
 from alarm_fixtures import T0
 from core.channels import BY_CODE, BY_NAME
+from core.clock import from_us, to_us
+from core.reading import Reading as PipelineReading
 from service.alarms.engine import AlarmEngine
 from service.alarms.evaluator import Calibration, Evaluator
 from service.alarms.rules import RULESET, FeederContext
-from service.alarms.vector import by_feeder, evaluate_batch, fast_forward
-from service.ingest import Reading
+from service.alarms.vector import FeederBatch, by_feeder, evaluate_batch, fast_forward
+from service.demo import seed_demo
+from service.ingest import BatchArrays, Reading, batch_arrays
 from service.runtime import Runtime, build_runtime
 from service.settings import Settings
 from service.tables import JournalRow, RuleStateRow
@@ -213,3 +216,50 @@ def test_engine_journal_is_the_same(client: TestClient, admin: dict[str, str],
     assert journal(fast, ids[0]) == journal(reference, ids[1])
     assert len(journal(reference, ids[1])) > 0
     assert rule_state(fast, ids[0]) == rule_state(reference, ids[1])
+
+
+# ------------------------------------------------------- one set of arrays for every hook
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([4, 1, 7]), st.sampled_from(sorted(BY_CODE)),
+                          st.integers(0, 50), st.floats(-1e3, 1e3)), min_size=1, max_size=60))
+def test_a_batch_of_several_feeders_splits_as_each_feeder_alone(
+        rows: list[tuple[int, int, int, float]]) -> None:
+    """Split from the whole batch's arrays, each feeder gets what its readings alone give:
+    the same readings in time order (equal times in batch order), the same columns."""
+    readings = [Reading(f, c, t * S, v, 0) for f, c, t, v in rows]
+    split = by_feeder(readings, BatchArrays.of(readings))
+    firsts = list(dict.fromkeys(r.feeder_id for r in readings))
+    assert list(split) == firsts
+    for feeder, batch in split.items():
+        alone = FeederBatch([r for r in readings if r.feeder_id == feeder])
+        assert batch.readings == alone.readings == sorted(alone.readings, key=lambda r: r.ts_us)
+        assert batch.ts == alone.ts
+        for name in ("ts", "value", "code"):
+            got, want = getattr(batch.columns, name), getattr(alone.columns, name)
+            assert got.dtype == want.dtype and got.tolist() == want.tolist()
+
+
+def test_the_hooks_of_a_batch_share_one_set_of_arrays(db_url: str, tmp_path: Any) -> None:
+    """Made once, by the first hook asking, for the readings the hooks are handed; other
+    readings get arrays of their own; none is kept after the batch."""
+    runtime = build_runtime(Settings(database_url=db_url, data_dir=tmp_path))
+    seen: list[tuple[object, BatchArrays, BatchArrays]] = []
+
+    def hook(conn: Any, readings: Any) -> None:
+        other = list(readings)
+        seen.append((readings, batch_arrays(conn, readings), batch_arrays(conn, other)))
+
+    runtime.pipeline.hooks[:0] = [hook]
+    runtime.pipeline.hooks.append(hook)
+    seed_demo(runtime)
+    start = to_us(T0) + 3_600 * S
+    runtime.pipeline.ingest([PipelineReading(1, from_us(start + i * 100_000),
+                                             "screw_torque_nm", 300.0 + i, "http")
+                             for i in range(50)])
+    runtime.close()
+    (first, a1, o1), (second, a2, o2) = seen
+    assert first is second and a1 is a2  # the alarm engine and the rollups between them too
+    assert o1 is not a1 and o2 is not o1 and o1.ts_us.tolist() == a1.ts_us.tolist()
+    assert a1.value.tolist() == [300.0 + i for i in range(50)]

@@ -38,7 +38,7 @@ from service.alarms.rules import (
     RuleSet,
 )
 from service.feeders import drive_of, model_feedstock, model_geometry
-from service.ingest import Reading, batch_session
+from service.ingest import Reading, batch_arrays, batch_session
 from service.predictions import unit_result
 from service.read_cache import LOCK_ONLY
 from service.tables import (
@@ -337,8 +337,8 @@ class AlarmEngine:
         with batch_session(conn) as session:
             # feeders in id order, as the tick and the rollup hook take them: two batches naming
             # the same feeders in other orders must not deadlock on their rule-state locks
-            for feeder_id, batch in sorted(vector.by_feeder(readings).items(),
-                                           key=lambda fb: fb[0]):
+            batches = vector.by_feeder(readings, batch_arrays(conn, readings))
+            for feeder_id, batch in sorted(batches.items(), key=lambda fb: fb[0]):
                 self._guarded(session, feeder_id, batch)
 
     def _guarded(self, session: Session, feeder_id: int, batch: vector.FeederBatch) -> None:

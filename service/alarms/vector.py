@@ -19,11 +19,9 @@ exactly as Python converts them), the bucket's running sums by sequential accumu
 
 from __future__ import annotations
 
-from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
-from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -52,7 +50,7 @@ from service.alarms.rules import (
     torque_below_model,
     torque_high,
 )
-from service.ingest import Reading
+from service.ingest import BatchArrays, Reading
 
 Floats = npt.NDArray[np.float64]
 Ints = npt.NDArray[np.int64]
@@ -116,12 +114,11 @@ class FeederBatch:
     """One feeder's readings of a batch in the order they are evaluated (by time, stable),
     as tuples for the reference path and as arrays for the vectorised one."""
 
-    def __init__(self, readings: list[Reading]) -> None:
-        n = len(readings)
-        ts = np.fromiter(map(itemgetter(2), readings), dtype=np.int64, count=n)
-        values = np.fromiter(map(itemgetter(3), readings), dtype=np.float64, count=n)
-        codes = np.fromiter(map(itemgetter(1), readings), dtype=np.int16, count=n)
-        if n > 1 and bool((ts[1:] < ts[:-1]).any()):
+    def __init__(self, readings: list[Reading], arrays: BatchArrays | None = None) -> None:
+        """``arrays``: those of ``readings`` when already made (made here otherwise)."""
+        arrays = arrays or BatchArrays.of(readings)
+        ts, values, codes = arrays.ts_us, arrays.value, arrays.channel.astype(np.int16)
+        if len(ts) > 1 and bool((ts[1:] < ts[:-1]).any()):
             order = np.argsort(ts, kind="stable")
             readings = [readings[k] for k in order.tolist()]
             ts, values, codes = ts[order], values[order], codes[order]
@@ -133,17 +130,23 @@ class FeederBatch:
         return len(self.readings)
 
 
-def by_feeder(readings: Sequence[Reading]) -> dict[int, FeederBatch]:
-    """The batch split by feeder, in the order feeders first appear."""
+def by_feeder(readings: Sequence[Reading],
+              arrays: BatchArrays | None = None) -> dict[int, FeederBatch]:
+    """The batch split by feeder, in the order feeders first appear; ``arrays``: those of
+    ``readings`` when already made."""
     if not readings:
         return {}
-    feeders = set(map(itemgetter(0), readings))
+    arrays = arrays or BatchArrays.of(readings)
+    feeders, first = np.unique(arrays.feeder_id, return_index=True)
     if len(feeders) == 1:
-        return {feeders.pop(): FeederBatch(list(readings))}
-    by_feeder: dict[int, list[Reading]] = defaultdict(list)
-    for r in readings:
-        by_feeder[r.feeder_id].append(r)
-    return {f: FeederBatch(batch) for f, batch in by_feeder.items()}
+        return {int(feeders[0]): FeederBatch(list(readings), arrays)}
+    out: dict[int, FeederBatch] = {}
+    for feeder in feeders[np.argsort(first)].tolist():
+        rows = np.flatnonzero(arrays.feeder_id == feeder)
+        out[feeder] = FeederBatch([readings[i] for i in rows.tolist()], BatchArrays(
+            arrays.feeder_id[rows], arrays.channel[rows], arrays.ts_us[rows],
+            arrays.value[rows]))
+    return out
 
 
 def evaluate_batch(ev: Evaluator, timeline: Sequence[tuple[int, FeederContext]],

@@ -40,7 +40,7 @@ from sqlalchemy import Connection
 from core.channels import BY_CODE
 from core.clock import US_PER_S
 from service.history.levels import LEVELS, RAW, Level, ceil_to, floor_to
-from service.ingest import Reading, batch_all_new
+from service.ingest import BatchArrays, Reading, batch_all_new, batch_arrays
 
 Pair = tuple[int, int]
 """(feeder_id, channel code)"""
@@ -87,20 +87,20 @@ Columns = tuple[Any, ...]
 """One level's aggregates, as arrays: feeder_id, channel, bucket_us, min, max, sum, count"""
 
 
-def batch_aggregates(readings: Sequence[Reading], levels: Levels = LEVELS) -> list[Columns]:
+def batch_aggregates(readings: Sequence[Reading], levels: Levels = LEVELS,
+                     arrays: BatchArrays | None = None) -> list[Columns]:
     """Each level's min, max, sum and count of ``readings`` alone, per (feeder, channel,
     bucket), sorted by them; every level grouped from the one below, as the tables are.
 
-    >>> from service.ingest import Reading, batch_all_new
+    >>> from service.ingest import Reading
     >>> five_s = batch_aggregates([Reading(1, 0, 0, 2.0, 0), Reading(1, 0, 6_000_000, 5.0, 0),
     ...                            Reading(1, 0, 1_000_000, 1.0, 0)])[0]
     >>> [column.tolist() for column in five_s]
     [[1, 1], [0, 0], [0, 5000000], [1.0, 5.0], [2.0, 5.0], [3.0, 5.0], [2, 1]]
     """
-    n = len(readings)
-    feeder, channel, ts_us = (np.fromiter(map(itemgetter(k), readings), np.int64, n)
-                              for k in range(3))
-    value = np.fromiter(map(itemgetter(3), readings), np.float64, n)
+    arrays = arrays or BatchArrays.of(readings)
+    feeder, channel, ts_us, value = arrays.feeder_id, arrays.channel, arrays.ts_us, arrays.value
+    n = len(ts_us)
     bucket = ts_us - ts_us % levels[0].width_us
     order = np.lexsort((bucket, channel, feeder))
     feeder, channel, bucket, value = feeder[order], channel[order], bucket[order], value[order]
@@ -132,7 +132,7 @@ def merge(conn: Connection, readings: Sequence[Reading]) -> None:
     is read. Buckets before a feeder's raw horizon stay final, as :func:`recompute` keeps
     them; on PostgreSQL under the same per-feeder lock, so a recompute of another batch of
     the feeder never runs between."""
-    per_level = batch_aggregates(readings)
+    per_level = batch_aggregates(readings, arrays=batch_arrays(conn, readings))
     raw: Any = conn.connection.dbapi_connection
     if conn.dialect.name == "postgresql":
         _merge_postgres(raw, per_level)

@@ -91,10 +91,12 @@ _NUMBERS = frozenset({int, float})
 def _joined(buffer: Sequence[Reading], more: Sequence[Reading]) -> Sequence[Reading]:
     """``buffer`` then ``more``: columns stay columns, anything else becomes (or grows) a list
     of readings owned by the adapter."""
+    if not more:
+        return buffer
     if isinstance(more, ReadingColumns):
         if not buffer:
             return more
-        if isinstance(buffer, ReadingColumns):
+        if isinstance(buffer, ReadingColumns) and buffer.source == more.source:
             return ReadingColumns.joined([buffer, more])
     if isinstance(buffer, list):
         buffer += more
@@ -171,8 +173,10 @@ class Adapter(ABC):
                     attempt += 1
                     stop.wait(wait)
         finally:
-            self.flush()
-            self._safe_close()
+            try:
+                self.flush()
+            finally:  # a sink that refuses the last batch must not keep the transport open
+                self._safe_close()
         return self.counters
 
     def _pump(self, stop: threading.Event) -> bool:

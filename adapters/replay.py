@@ -267,15 +267,19 @@ class _DecodingProcess:
                                         daemon=True,
                                         name=f"plugwatch replay decoder: {adapter.path.name}")
         for stream in (sys.stdout, sys.stderr):  # or the child would write their buffers too
-            stream.flush()
+            if stream is not None:  # None: closed when the process started
+                stream.flush()
         self._process.start()
         child.close()
+        adapter._end_of_log()  # the log is read over there: never here, not on a second run
 
     @staticmethod
     def run(adapter: ReplayAdapter, conn: Any, other_end: Any) -> None:
         """In the forked process: decode batch after batch, as the one-process replay does."""
         other_end.close()  # held here, it would keep the pipe open after the storer died
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the storing process stops us
+        sys.setprofile(None)  # a profiler of the storing process would only slow us down
+        threading.setprofile(None)
         tell = _file_position(adapter._reader) if adapter._reader is not None else None
         sent = adapter.counters.copy()  # what the storing process counted before the fork
         try:
@@ -292,7 +296,8 @@ class _DecodingProcess:
                 conn.send(("batch", ReadingColumns.of(readings) or readings, added, where))
         except Exception as error:
             with suppress(OSError):  # the storing process is gone: nobody to tell
-                conn.send(("failed", f"{type(error).__name__}: {error}", Counter(), 0))
+                conn.send(("failed", f"{type(error).__name__}: {error}",
+                           adapter.counters - sent, 0))
         finally:
             conn.close()
 

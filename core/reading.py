@@ -39,8 +39,8 @@ class ReadingColumns(Sequence[Reading]):
     pipeline checks the columns, :func:`service.ingest._all_valid_columns`); read as a sequence,
     it makes each :class:`Reading` when asked, so any sink takes it.
 
-    Only acceptable readings become columns (:meth:`of`): a known channel, a finite int or
-    float value, a timezone-aware time.
+    Only acceptable readings become columns (:meth:`of`): an int feeder id, a known channel, a
+    finite int or float value, a timezone-aware time.
 
     >>> from datetime import UTC
     >>> batch = [Reading(1, datetime(2026, 1, 1, tzinfo=UTC), "screw_torque_nm", 340.0, "replay"),
@@ -72,23 +72,26 @@ class ReadingColumns(Sequence[Reading]):
     def of(cls, readings: Sequence[Reading]) -> ReadingColumns | None:
         """The columns of ``readings`` (at least one, all of one source), or None if one of
         them is not acceptable as it stands (it then goes to the sink as a reading)."""
-        values = list(map(_VALUE, readings))
+        values, feeder_ids = list(map(_VALUE, readings)), list(map(_FEEDER, readings))
         sources = set(map(_SOURCE, readings))
         if not readings or len(sources) != 1 or not _NUMBERS.issuperset(map(type, values)) \
-                or not all(map(math.isfinite, values)) or None in map(_TZINFO, readings):
+                or not all(map(math.isfinite, values)) or None in map(_TZINFO, readings) \
+                or not _INTS.issuperset(map(type, feeder_ids)):
             return None
         try:
             codes = [BY_NAME[name].code for name in map(_CHANNEL, readings)]
         except KeyError:
             return None
         n = len(readings)
-        return cls(np.fromiter(map(_FEEDER, readings), np.int64, n),
+        return cls(np.array(feeder_ids, np.int64),
                    np.fromiter(map(to_us, map(_TIME, readings)), np.int64, n),
                    np.array(codes, np.int64), np.array(values, np.float64), sources.pop())
 
     @classmethod
     def joined(cls, parts: Sequence[ReadingColumns]) -> ReadingColumns:
-        """One batch of ``parts`` (all of one source), in their order."""
+        """One batch of ``parts`` (all of one source, or ValueError), in their order."""
+        if len({p.source for p in parts}) != 1:
+            raise ValueError("columns of different sources cannot be joined")
         feeder_id, ts_us, channel, value = (np.concatenate([getattr(p, name) for p in parts])
                                             for name in ("feeder_id", "ts_us", "channel",
                                                          "value"))
@@ -120,3 +123,4 @@ class ReadingColumns(Sequence[Reading]):
 _FEEDER, _TIME, _CHANNEL = attrgetter("feeder_id"), attrgetter("time"), attrgetter("channel")
 _VALUE, _SOURCE, _TZINFO = attrgetter("value"), attrgetter("source"), attrgetter("time.tzinfo")
 _NUMBERS = frozenset({int, float})
+_INTS = frozenset({int})

@@ -129,7 +129,9 @@ NOW = datetime(2026, 1, 1, tzinfo=UTC)
     Reading(1, NOW.replace(tzinfo=None), "screw_torque_nm", 1.0, "replay"),
     Reading(1, NOW, "screw_torque_furlongs", 1.0, "replay"),
     Reading(1, NOW, "screw_torque_nm", 1.0, "can"),  # a second source in the batch
-], ids=["nan", "inf", "bool", "naive", "channel", "sources"])
+    Reading(1.5, NOW, "screw_torque_nm", 1.0, "replay"),  # type: ignore[arg-type]
+    Reading("1", NOW, "screw_torque_nm", 1.0, "replay"),  # type: ignore[arg-type]
+], ids=["nan", "inf", "bool", "naive", "channel", "sources", "float id", "text id"])
 def test_a_batch_with_a_reading_the_adapter_would_refuse_is_not_made_columns(
         bad: Reading) -> None:
     """Those go to the adapter base as readings, which counts and drops each one."""
@@ -229,3 +231,15 @@ def test_columns_a_sink_failed_to_take_are_handed_over_again() -> None:
     counters = adapter.run()
     assert [list(batch) for batch in adapter.taken] == [some(3)]
     assert counters["sink_errors"] == 1 and counters["emitted"] == 3
+
+
+def test_columns_of_different_sources_are_not_joined_as_one() -> None:
+    """The adapter base keeps both, as readings, each with its own source."""
+    can = ReadingColumns.of([r._replace(source="can") for r in some(2)])
+    replayed = ReadingColumns.of(some(2, first=2))
+    assert can is not None and replayed is not None
+    with pytest.raises(ValueError, match="different sources"):
+        ReadingColumns.joined([can, replayed])
+    adapter = Handed([can, replayed])
+    adapter.run()
+    assert [r.source for batch in adapter.taken for r in batch] == ["can"] * 2 + ["replay"] * 2

@@ -641,3 +641,52 @@ def test_a_decoding_process_ends_when_the_storing_process_is_killed(long_bus: Pa
     while not ended(pid) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert ended(pid)
+
+
+def test_a_sink_refusing_a_batch_leaves_no_decoding_process(long_bus: Path) -> None:
+    """The sink refusing a batch (a feeder that does not exist) ends the replay, and the
+    flush on the way out refuses it again: the transport is closed all the same, and the
+    decoding process ended, not left blocked on the pipe."""
+
+    def refusing(readings: Sequence[Reading]) -> None:
+        raise AdapterConfigError("feeder_id: unknown feeder 3")
+
+    adapter = ReplayAdapter(refusing, SMALL, path=long_bus, can_config=config(), speed=0)
+    with pytest.raises(AdapterConfigError, match="unknown feeder 3"):
+        adapter.run()
+    assert not decoders()
+
+
+def test_running_a_finished_replay_again_reads_nothing_and_counts_no_error(
+        long_bus: Path) -> None:
+    got = ListSink()
+    adapter = ReplayAdapter(got, SMALL, path=long_bus, can_config=config(), speed=0)
+    first = dict(adapter.run())
+    assert dict(adapter.run()) == first and first["frames"] == 60_000
+    assert not first.get("log_read_errors")
+
+
+class BreaksAfterItsSecondBatch(ReplayAdapter):
+    """A replay whose decoding fails once its second batch is decoded, not yet sent."""
+
+    def _receive_unpaced(self) -> list[Reading] | None:
+        got = super()._receive_unpaced()
+        self.calls = getattr(self, "calls", 0) + 1
+        if self.calls == 2:
+            raise RuntimeError("the DBC said no")
+        return got
+
+
+def test_a_decoding_failure_keeps_the_counts_of_its_batch(long_bus: Path) -> None:
+    """What the failing batch counted (frames read, readings decoded) reaches the storing
+    process, as it would in one process; only the first batch was stored."""
+    got = ListSink()
+    adapter = BreaksAfterItsSecondBatch(got, SMALL, path=long_bus, can_config=config(),
+                                        speed=0)
+    with pytest.raises(AdapterError, match="decoding failed: RuntimeError: the DBC said no"):
+        adapter.run()
+    counters = adapter.counters
+    assert counters["emitted"] == len(got) in (100, 101)
+    assert 200 <= counters["readings_decoded"] <= 202
+    want, _ = by_cantools(long_bus)
+    assert list(got) == want[:len(got)]

@@ -131,13 +131,13 @@ class ReplayAdapter(Adapter):
         self._messages = self._frames_of(self._reader)
         if isinstance(self._reader, can.BLFReader):
             self._check_blf(self._reader)
-        if self.progress:
-            self._bar = tqdm(total=self._expected, unit="frame", desc=self.path.name)
-            if self._expected is None:
-                self._position = _file_position(self._reader)
+        if self.progress and self._expected is None:
+            self._position = _file_position(self._reader)
         self._clock = _Pace(self.speed)
         if self.speed == 0 and FORK in multiprocessing.get_all_start_methods():
             self._worker = _DecodingProcess(self)
+        if self.progress:  # after the fork: the bar's monitor thread never runs at a fork
+            self._bar = tqdm(total=self._expected, unit="frame", desc=self.path.name)
 
     def receive(self, timeout_s: float) -> Sequence[Reading] | None:
         before = self.counters["frames"]

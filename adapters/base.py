@@ -13,13 +13,12 @@ from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from operator import attrgetter
 from pathlib import Path
 from typing import Any, ClassVar, Protocol
 
 from core.channels import NAMES as CHANNELS
 from core.errors import PlugWatchError
-from core.reading import Reading, ReadingColumns
+from core.reading import Reading, ReadingColumns, all_acceptable
 
 log = logging.getLogger("plugwatch.adapters")
 
@@ -72,20 +71,6 @@ class AdapterOptions:
     """How long one ``receive`` may block [s]"""
     backoff_s: tuple[float, ...] = (0.1, 0.5, 1.0, 2.0, 5.0)
     """Waits between reconnect attempts; the last repeats [s]"""
-
-
-def _all_acceptable(readings: Sequence[Reading]) -> bool:
-    """:meth:`Adapter.accept`'s checks over a whole batch, each a builtin mapped over it (no
-    Python code per reading). A value of another type than int or float (a bool, a numpy
-    float) fails here and is judged by ``accept`` one at a time."""
-    values = list(map(_VALUE, readings))
-    return (CHANNELS.issuperset(map(_CHANNEL, readings))
-            and _NUMBERS.issuperset(map(type, values)) and all(map(math.isfinite, values))
-            and None not in map(_TZINFO, readings))
-
-
-_CHANNEL, _VALUE, _TZINFO = attrgetter("channel"), attrgetter("value"), attrgetter("time.tzinfo")
-_NUMBERS = frozenset({int, float})
 
 
 def _joined(buffer: Sequence[Reading], more: Sequence[Reading]) -> Sequence[Reading]:
@@ -210,7 +195,7 @@ class Adapter(ABC):
         case: a replay hands over ten thousand at a time)."""
         if not readings:
             return
-        if not isinstance(readings, ReadingColumns) and not _all_acceptable(readings):
+        if not isinstance(readings, ReadingColumns) and not all_acceptable(readings):
             for reading in readings:  # columns hold only acceptable readings
                 self.accept(reading)
             return

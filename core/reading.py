@@ -12,7 +12,7 @@ from typing import Any, NamedTuple, overload
 
 import numpy as np
 
-from core.channels import BY_CODE, BY_NAME
+from core.channels import BY_CODE, BY_NAME, NAMES
 from core.clock import from_us, to_us
 
 
@@ -31,6 +31,22 @@ class Reading(NamedTuple):
     """Value in the channel's unit"""
     source: str
     """http, can, replay or simulator"""
+
+
+def all_acceptable(readings: Sequence[Reading]) -> bool:
+    """Whether every reading has a known channel, a finite int or float value and a
+    timezone-aware time (the adapters' checks), each a builtin mapped over the batch (no
+    Python code per reading). A value of another type (a bool, a numpy float) fails here.
+
+    >>> from datetime import UTC
+    >>> good = Reading(1, datetime(2026, 1, 1, tzinfo=UTC), "screw_torque_nm", 340.0, "can")
+    >>> all_acceptable([good]), all_acceptable([good, good._replace(value=True)])
+    (True, False)
+    """
+    values = list(map(_VALUE, readings))
+    return (NAMES.issuperset(map(_CHANNEL, readings))
+            and _NUMBERS.issuperset(map(type, values)) and all(map(math.isfinite, values))
+            and None not in map(_TZINFO, readings))
 
 
 class ReadingColumns(Sequence[Reading]):
@@ -72,20 +88,15 @@ class ReadingColumns(Sequence[Reading]):
     def of(cls, readings: Sequence[Reading]) -> ReadingColumns | None:
         """The columns of ``readings`` (at least one, all of one source), or None if one of
         them is not acceptable as it stands (it then goes to the sink as a reading)."""
-        values, feeder_ids = list(map(_VALUE, readings)), list(map(_FEEDER, readings))
-        sources = set(map(_SOURCE, readings))
-        if not readings or len(sources) != 1 or not _NUMBERS.issuperset(map(type, values)) \
-                or not all(map(math.isfinite, values)) or None in map(_TZINFO, readings) \
-                or not _INTS.issuperset(map(type, feeder_ids)):
-            return None
-        try:
-            codes = [BY_NAME[name].code for name in map(_CHANNEL, readings)]
-        except KeyError:
+        feeder_ids, sources = list(map(_FEEDER, readings)), set(map(_SOURCE, readings))
+        if not readings or len(sources) != 1 or not _INTS.issuperset(map(type, feeder_ids)) \
+                or not all_acceptable(readings):
             return None
         n = len(readings)
         return cls(np.array(feeder_ids, np.int64),
                    np.fromiter(map(to_us, map(_TIME, readings)), np.int64, n),
-                   np.array(codes, np.int64), np.array(values, np.float64), sources.pop())
+                   np.array([BY_NAME[name].code for name in map(_CHANNEL, readings)], np.int64),
+                   np.array(list(map(_VALUE, readings)), np.float64), sources.pop())
 
     @classmethod
     def joined(cls, parts: Sequence[ReadingColumns]) -> ReadingColumns:

@@ -568,13 +568,18 @@ def test_a_decoding_process_that_dies_ends_the_replay_with_an_error(long_bus: Pa
 
 
 class BreaksOnItsSecondBatch(ReplayAdapter):
-    """A replay whose decoding fails on the second batch (in the decoding process)."""
+    """A replay whose decoding fails on the second batch (in the decoding process), before
+    decoding it (``decodes_first``: once it is decoded, not yet sent)."""
+
+    decodes_first = False
 
     def _receive_unpaced(self) -> list[Reading] | None:
         self.calls = getattr(self, "calls", 0) + 1
-        if self.calls == 2:
+        breaks = self.calls == 2
+        got = super()._receive_unpaced() if self.decodes_first or not breaks else None
+        if breaks:
             raise RuntimeError("the DBC said no")
-        return super()._receive_unpaced()
+        return got
 
 
 def test_a_decoding_failure_ends_the_replay_naming_it(long_bus: Path) -> None:
@@ -666,15 +671,8 @@ def test_running_a_finished_replay_again_reads_nothing_and_counts_no_error(
     assert not first.get("log_read_errors")
 
 
-class BreaksAfterItsSecondBatch(ReplayAdapter):
-    """A replay whose decoding fails once its second batch is decoded, not yet sent."""
-
-    def _receive_unpaced(self) -> list[Reading] | None:
-        got = super()._receive_unpaced()
-        self.calls = getattr(self, "calls", 0) + 1
-        if self.calls == 2:
-            raise RuntimeError("the DBC said no")
-        return got
+class BreaksAfterItsSecondBatch(BreaksOnItsSecondBatch):
+    decodes_first = True
 
 
 def test_a_decoding_failure_keeps_the_counts_of_its_batch(long_bus: Path) -> None:

@@ -116,7 +116,8 @@ class FeederBatch:
 
     def __init__(self, readings: list[Reading], arrays: BatchArrays | None = None) -> None:
         """``arrays``: those of ``readings`` when already made (made here otherwise)."""
-        arrays = arrays or BatchArrays.of(readings)
+        if arrays is None:
+            arrays = BatchArrays.of(readings)
         ts, values, codes = arrays.ts_us, arrays.value, arrays.channel.astype(np.int16)
         if len(ts) > 1 and bool((ts[1:] < ts[:-1]).any()):
             order = np.argsort(ts, kind="stable")
@@ -136,7 +137,8 @@ def by_feeder(readings: Sequence[Reading],
     ``readings`` when already made."""
     if not readings:
         return {}
-    arrays = arrays or BatchArrays.of(readings)
+    if arrays is None:
+        arrays = BatchArrays.of(readings)
     feeders, first = np.unique(arrays.feeder_id, return_index=True)
     if len(feeders) == 1:
         return {int(feeders[0]): FeederBatch(list(readings), arrays)}

@@ -98,7 +98,8 @@ def batch_aggregates(readings: Sequence[Reading], levels: Levels = LEVELS,
     >>> [column.tolist() for column in five_s]
     [[1, 1], [0, 0], [0, 5000000], [1.0, 5.0], [2.0, 5.0], [3.0, 5.0], [2, 1]]
     """
-    arrays = arrays or BatchArrays.of(readings)
+    if arrays is None:
+        arrays = BatchArrays.of(readings)
     feeder, channel, ts_us, value = arrays.feeder_id, arrays.channel, arrays.ts_us, arrays.value
     n = len(ts_us)
     bucket = ts_us - ts_us % levels[0].width_us

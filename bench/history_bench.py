@@ -14,8 +14,9 @@ service running through them would have.
    places in the history; each answer is ``service.readings.query_readings`` (what the route
    calls) serialised to JSON. Then the history grows to ``--days`` (30) and the same windows are
    asked again, plus 7 d and 30 d windows. p95 against the 50 ms target; the ratio of the p95 of
-   the same windows at the long history to the short one against 1.5. Starts off the grid are
-   timed too (for information).
+   the same windows at the long history to the short one against 1.5. Windows starting off the
+   grid (123,457 µs past it) are timed twice: with their buckets anchored at the start (the
+   API's default, ``align=start``) and on the epoch grid (``align=epoch``), both against 50 ms.
 2. Ingest: two of the service's pipelines (``build_runtime``: metered, the alarm engine, the
    rollup hook) on the same database, batch for batch alternately, the second with its rollup
    hook taken out; five channels at 10 Hz, batches of 5,000 readings and of 500 (the adapters'
@@ -243,19 +244,19 @@ def windows(spans_s: tuple[int, ...], history_end_us: int, history_us: int, posi
 
 
 def time_queries(engine: Engine, feeder: int, label: str,
-                 asked: list[tuple[int, int, int]]) -> QuerySet:
+                 asked: list[tuple[int, int, int]], align: str = "start") -> QuerySet:
     result = QuerySet(label)
     runtime_sessions = sqlalchemy.orm.sessionmaker(engine)
     for start, end, bucket in asked:  # a warm-up round: page cache, prepared plans
         with runtime_sessions() as session:
-            query_readings(session, feeder, "screw_torque_nm", start, end, bucket, 10_000)
+            query_readings(session, feeder, "screw_torque_nm", start, end, bucket, 10_000, align)
     gc.collect()
     gc.freeze()  # as plugwatch serve does: start-up objects out of the collector's way
     for start, end, bucket in asked:
         with runtime_sessions() as session:
             t0, c0 = time.perf_counter(), time.process_time()
             answer = query_readings(session, feeder, "screw_torque_nm", start, end, bucket,
-                                    10_000)
+                                    10_000, align)
             answer.model_dump_json()
             elapsed = (time.perf_counter() - t0) * 1e3
             result.cpu_ms.append((time.process_time() - c0) * 1e3)
@@ -526,6 +527,7 @@ class EngineResult:
     long_same: QuerySet
     long_all: QuerySet
     unaligned: QuerySet
+    epoch: QuerySet
     ingest: list[IngestFigures]
     sizes: dict[str, tuple[int, int]]
     rebuild_s_per_million: float
@@ -571,7 +573,11 @@ def _run_on(engine_name: str, url: str, tmp: Path, cfg: Config) -> EngineResult:
     unaligned = time_queries(engine, demo, f"{cfg.days} days, starts off the grid", windows(
         spans, end_us - S, cfg.days * DAY_US - S, max(2, cfg.positions // 4), seed=3,
         offset_us=123_457))
-    print(f"  {cfg.days} days: p95 {long_all.p95:.1f} ms", flush=True)
+    epoch = time_queries(engine, demo, f"{cfg.days} days, off the grid, align=epoch", windows(
+        spans, end_us - S, cfg.days * DAY_US - S, cfg.positions, seed=4, offset_us=123_457),
+        align="epoch")
+    print(f"  {cfg.days} days: p95 {long_all.p95:.1f} ms; off the grid {unaligned.p95:.1f} ms, "
+          f"align=epoch {epoch.p95:.1f} ms", flush=True)
     ingest = [time_ingest(url, tmp, (with_id, without_id), end_us + i * 3600 * S, batch,
                           cfg.ingest_batches * INGEST_ROUNDS[batch])
               for i, batch in enumerate((5000, 500))]
@@ -583,7 +589,7 @@ def _run_on(engine_name: str, url: str, tmp: Path, cfg: Config) -> EngineResult:
     retention = time_retention(url, tmp, engine, demo, with_id, end_us)
     engine.dispose()
     migration = time_migration(engine_name, tmp)
-    return EngineResult(engine_name, short, long_same, long_all, unaligned, ingest, sizes,
+    return EngineResult(engine_name, short, long_same, long_all, unaligned, epoch, ingest, sizes,
                         rebuild_rate, (rows + more) / (seconds + more_s), exports, retention,
                         migration)
 
@@ -613,7 +619,7 @@ def write_csv(results: list[EngineResult], path: Path) -> None:
         w = csv.writer(f)
         w.writerow(["engine", "series", "span_s", "queries", "p50_ms", "p95_ms", "max_ms"])
         for r in results:
-            for qs in (r.short, r.long_same, r.long_all, r.unaligned):
+            for qs in (r.short, r.long_same, r.long_all, r.unaligned, r.epoch):
                 for span, times in sorted(qs.per_span.items()):
                     w.writerow([r.engine, qs.label, span, len(times),
                                 f"{percentile(times, 0.5):.2f}", f"{percentile(times, 0.95):.2f}",
@@ -639,7 +645,12 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
             f"p95 {percentile(r.short.cpu_ms, 0.95):.1f} / "
             f"{percentile(r.long_all.cpu_ms, 0.95):.1f} ms.",
             f"- {r.engine}, the same for windows starting off the grid (123,457 µs past it, "
-            f"{cfg.days} days of history): {verdict(r.unaligned.p95 <= TARGET_P95_MS)} — p95 "
+            f"{cfg.days} days of history), buckets on the epoch grid (`align=epoch`): "
+            f"{verdict(r.epoch.p95 <= TARGET_P95_MS)} — p95 {r.epoch.p95:.1f} ms "
+            f"({len(r.epoch.times_ms)} windows): raw readings only in the 5 s buckets holding "
+            f"the window's start and end.",
+            f"- {r.engine}, the same windows with buckets anchored at their start (`align=start`, "
+            f"the default): {verdict(r.unaligned.p95 <= TARGET_P95_MS)} — p95 "
             f"{r.unaligned.p95:.1f} ms ({len(r.unaligned.times_ms)} windows): each query "
             f"boundary then splits a 5 s bucket, whose raw readings are read (docs/storage.md).",
             f"- {r.engine}, the same windows at {cfg.days} days / at 1 day ≤ 1.5: "
@@ -648,11 +659,11 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
             *(f"- {r.engine}, ingest with rollups within 10 % of without, batches of "
               f"{f.batch:,}: {verdict(f.loss <= TARGET_INGEST_LOSS)} — {f.with_rollups_per_s:,.0f}"
               f" against {f.without_per_s:,.0f} readings/s ({f.loss:+.1%})." for f in r.ingest)]
-    lines += ["", "## Query time per window span (starts on the bucket grid)", "",
+    lines += ["", "## Query time per window span", "",
               "| engine | history | span | bucket | queries | p50 [ms] | p95 [ms] | max [ms] |",
               "| --- | --- | --- | --- | ---: | ---: | ---: | ---: |"]
     for r in results:
-        for qs in (r.short, r.long_all, r.unaligned):
+        for qs in (r.short, r.long_all, r.unaligned, r.epoch):
             for span, times in sorted(qs.per_span.items()):
                 lines.append(f"| {r.engine} | {qs.label} | {span_label(span)} | "
                              f"{bucket_for(span * S) / S:g} s | {len(times)} | "

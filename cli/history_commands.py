@@ -20,11 +20,13 @@ def run(args: argparse.Namespace) -> int:
     runtime = build_runtime(load_settings(), alarms=False)
     try:
         start_us, end_us = time_window(args.start, args.end, timedelta(hours=1))
-        width_us = (bucket_us(args.bucket, end_us - start_us, EXPORT_MAX_BUCKETS)
+        epoch_start_us = start_us if args.align == "epoch" else None
+        width_us = (bucket_us(args.bucket, end_us - start_us, EXPORT_MAX_BUCKETS, epoch_start_us)
                     if args.bucket is not None else None)
         with runtime.sessions() as session:
             body = readings_export(session, runtime.engine, args.feeder_id, args.channel,
-                                   start_us, end_us, width_us, channel_field="--channel")
+                                   start_us, end_us, width_us, channel_field="--channel",
+                                   align=args.align)
         out = open(args.output, "wb") if args.output else sys.stdout.buffer  # noqa: SIM115
         try:
             for chunk in body:

@@ -12,7 +12,7 @@ from core.channels import BY_CODE, BY_NAME, SOURCES
 from core.clock import from_us
 from service.errors import FieldProblem, InvalidInputError
 from service.feeders import get_feeder
-from service.history.planner import bucket_aggregates
+from service.history.planner import bucket_aggregates, origin_of
 from service.ingest import IngestResult
 from service.schemas import (
     ConflictPublic,
@@ -52,23 +52,27 @@ def raw_points(conn: Connection, feeder_id: int, channel: int, start_us: int, en
 
 
 def bucketed(conn: Connection, feeder_id: int, channel: int, start_us: int, end_us: int,
-             bucket_us: int) -> list[BucketRow]:
-    """min, max, mean and count per bucket of ``bucket_us`` from ``start_us`` [µs], read from
-    the coarsest rollups that fit and raw rows only where none does (service/history)."""
-    found = bucket_aggregates(conn, feeder_id, channel, start_us, end_us, bucket_us)
-    return [BucketRow(start_us + k * bucket_us, lo, hi, total / count, int(count))
+             bucket_us: int, origin_us: int | None = None) -> list[BucketRow]:
+    """min, max, mean and count of the readings in [start, end) per bucket of ``bucket_us``
+    from ``origin_us`` (``start_us`` if None; at most one bucket before it) [µs], read from the
+    coarsest rollups that fit and raw rows only where none does (service/history)."""
+    origin = start_us if origin_us is None else origin_us
+    found = bucket_aggregates(conn, feeder_id, channel, start_us, end_us, bucket_us, origin)
+    return [BucketRow(origin + k * bucket_us, lo, hi, total / count, int(count))
             for k, (lo, hi, total, count) in sorted(found.items())]
 
 
 def bucketed_from_raw(conn: Connection, feeder_id: int, channel: int, start_us: int,
-                      end_us: int, bucket_us: int) -> list[BucketRow]:
+                      end_us: int, bucket_us: int, origin_us: int | None = None
+                      ) -> list[BucketRow]:
     """The same buckets computed from raw rows alone (the reference the rollups must match)."""
+    origin = start_us if origin_us is None else origin_us
     rows = conn.execute(text(
-        "SELECT (ts_us - :s) / :b AS k, MIN(value) AS lo, MAX(value) AS hi, AVG(value) AS mean, "
+        "SELECT (ts_us - :o) / :b AS k, MIN(value) AS lo, MAX(value) AS hi, AVG(value) AS mean, "
         "COUNT(*) AS n FROM readings WHERE feeder_id = :f AND channel = :c AND ts_us >= :s "
         "AND ts_us < :e GROUP BY k ORDER BY k"),
-        {"f": feeder_id, "c": channel, "s": start_us, "e": end_us, "b": bucket_us})
-    return [BucketRow(start_us + int(r.k) * bucket_us, float(r.lo), float(r.hi), float(r.mean),
+        {"f": feeder_id, "c": channel, "s": start_us, "e": end_us, "b": bucket_us, "o": origin})
+    return [BucketRow(origin + int(r.k) * bucket_us, float(r.lo), float(r.hi), float(r.mean),
                       int(r.n)) for r in rows]
 
 
@@ -117,8 +121,9 @@ def channel_code(name: str, field: str = "query.channel") -> int:
 
 
 def query_readings(session: Session, feeder_id: int, channel: str, start_us: int, end_us: int,
-                   bucket_us: int | None, limit: int) -> ReadingsPublic:
-    """A channel's raw points over [start, end), or its buckets of ``bucket_us`` [µs]."""
+                   bucket_us: int | None, limit: int, align: str = "start") -> ReadingsPublic:
+    """A channel's raw points over [start, end), or its buckets of ``bucket_us`` [µs] anchored
+    as ``align`` says (``service.history.planner.origin_of``)."""
     get_feeder(session, feeder_id)
     code = channel_code(channel)
     conn = session.connection()
@@ -126,13 +131,15 @@ def query_readings(session: Session, feeder_id: int, channel: str, start_us: int
         points = [Point(time=from_us(p.ts_us), value=p.value, source=SOURCES[p.source])
                   for p in raw_points(conn, feeder_id, code, start_us, end_us, limit)]
         return ReadingsPublic(feeder_id=feeder_id, channel=channel, points=points)
-    first, width = from_us(start_us), timedelta(microseconds=bucket_us)
-    buckets = [{"start": first + (b.start_us - start_us) // bucket_us * width, "min": b.min,
+    origin = origin_of(start_us, bucket_us, align)
+    first, width = from_us(origin), timedelta(microseconds=bucket_us)
+    buckets = [{"start": first + (b.start_us - origin) // bucket_us * width, "min": b.min,
                 "max": b.max, "mean": b.mean, "count": b.count}
-               for b in bucketed(conn, feeder_id, code, start_us, end_us, bucket_us)]
+               for b in bucketed(conn, feeder_id, code, start_us, end_us, bucket_us, origin)]
     # one validation of the whole list: thousands of buckets per answer
     return ReadingsPublic.model_validate({"feeder_id": feeder_id, "channel": channel,
-                                          "buckets": buckets, "bucket_s": bucket_us / 1e6})
+                                          "buckets": buckets, "bucket_s": bucket_us / 1e6,
+                                          "align": align})
 
 
 def ingest_public(result: IngestResult) -> IngestPublic:

@@ -247,11 +247,12 @@ class Point(BaseModel):
 
 
 class Bucket(BaseModel):
-    start: datetime
+    start: datetime = Field(description="The bucket's start on its grid (with align=epoch the "
+                            "first bucket's may lie before the window's start)")
     min: float
     max: float
     mean: float
-    count: int
+    count: int = Field(description="Readings of the window in the bucket")
 
 
 class ReadingsPublic(BaseModel):
@@ -259,7 +260,10 @@ class ReadingsPublic(BaseModel):
     channel: str
     points: list[Point] | None = None
     buckets: list[Bucket] | None = None
-    bucket_s: float | None = None
+    bucket_s: float | None = Field(None, description="Bucket width [s]")
+    align: Literal["start", "epoch"] | None = Field(
+        None, description="Where the buckets are anchored: at the window's start, or at "
+        "multiples of the bucket since 1970-01-01T00:00Z")
 
 
 class ErrorItem(BaseModel):

@@ -58,11 +58,13 @@ def ingest(runtime: Runtime, feeder_id: int, rows: Sequence[tuple[int, str, floa
 
 
 def answers(runtime: Runtime, feeder_id: int, channel: int, start_us: int, end_us: int,
-            bucket_us: int) -> tuple[list[BucketRow], list[BucketRow]]:
+            bucket_us: int, origin_us: int | None = None
+            ) -> tuple[list[BucketRow], list[BucketRow]]:
     """(from the rollups as planned, from raw rows alone) for one query."""
     with runtime.engine.connect() as conn:
-        return (bucketed(conn, feeder_id, channel, start_us, end_us, bucket_us),
-                bucketed_from_raw(conn, feeder_id, channel, start_us, end_us, bucket_us))
+        return (bucketed(conn, feeder_id, channel, start_us, end_us, bucket_us, origin_us),
+                bucketed_from_raw(conn, feeder_id, channel, start_us, end_us, bucket_us,
+                                  origin_us))
 
 
 def assert_same_buckets(planned: list[BucketRow], raw: list[BucketRow]) -> None:

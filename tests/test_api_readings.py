@@ -134,6 +134,58 @@ def test_downsampling_matches_a_direct_computation(client: TestClient, ingester:
     assert bad.status_code == 422 and bad.json()["detail"][0]["field"] == "query.bucket"
 
 
+def test_epoch_buckets_sit_on_whole_minutes_and_hold_only_the_window(
+        client: TestClient, ingester: dict[str, str], reader: dict[str, str],
+        feeder: dict[str, Any]) -> None:
+    """A window from 08:00:20 to 08:03:10 in 1 min buckets on the epoch grid: 08:00 (holding
+    only 08:00:20 on), 08:01, 08:02 and 08:03 (to 08:03:10), each equal to a direct computation
+    over the readings in the window; anchored at the start instead, they begin at 08:00:20."""
+    fid = feeder["id"]
+    values = [((i * 37) % 101) * 1.5 for i in range(600)]
+    post(client, ingester, [reading(fid, i * 0.5, "screw_torque_nm", v)
+                            for i, v in enumerate(values)])
+    start, end = T0 + timedelta(seconds=20), T0 + timedelta(seconds=190)
+    query = {"channel": "screw_torque_nm", "start": start.isoformat(), "end": end.isoformat(),
+             "bucket": "1m"}
+    epoch = client.get(f"/v1/feeders/{fid}/readings", params={**query, "align": "epoch"},
+                       headers=reader).json()
+    assert epoch["align"] == "epoch" and epoch["bucket_s"] == 60.0
+    times = [i * 0.5 for i in range(600)]
+    for k, b in enumerate(epoch["buckets"]):
+        chunk = [v for t, v in zip(times, values, strict=True)
+                 if max(20, 60 * k) <= t < min(190, 60 * (k + 1))]
+        assert datetime.fromisoformat(b["start"]) == T0 + timedelta(minutes=k)
+        assert (b["min"], b["max"], b["count"]) == (min(chunk), max(chunk), len(chunk))
+        assert b["mean"] == pytest.approx(statistics.fmean(chunk), rel=1e-12)
+    assert [b["count"] for b in epoch["buckets"]] == [80, 120, 120, 20]
+    anchored = client.get(f"/v1/feeders/{fid}/readings", params=query, headers=reader).json()
+    assert anchored["align"] == "start"
+    assert [datetime.fromisoformat(b["start"]) - start for b in anchored["buckets"]] == [
+        timedelta(minutes=k) for k in range(3)]
+    assert [b["count"] for b in anchored["buckets"]] == [120, 120, 100]
+    bad = client.get(f"/v1/feeders/{fid}/readings", params={**query, "align": "clock"},
+                     headers=reader)
+    assert bad.status_code == 422 and bad.json()["detail"][0]["field"] == "query.align"
+
+
+def test_epoch_buckets_are_counted_from_their_grid_line(
+        client: TestClient, reader: dict[str, str], feeder: dict[str, Any]) -> None:
+    """100,000 buckets of 1 s fit a window starting on a whole second; starting half a second
+    later they need one more on the epoch grid, and are refused naming the bucket."""
+    query = {"channel": "screw_torque_nm", "start": T0.isoformat(),
+             "end": (T0 + timedelta(seconds=100_000)).isoformat(), "bucket": "1s",
+             "align": "epoch"}
+    url = f"/v1/feeders/{feeder['id']}/readings"
+    assert client.get(url, params=query, headers=reader).status_code == 200
+    shifted = {**query, "start": (T0 + timedelta(seconds=0.5)).isoformat(),
+               "end": (T0 + timedelta(seconds=100_000.5)).isoformat()}
+    assert client.get(url, params={**shifted, "align": "start"}, headers=reader
+                      ).status_code == 200
+    refused = client.get(url, params=shifted, headers=reader)
+    assert refused.status_code == 422
+    assert refused.json()["detail"][0]["field"] == "query.bucket"
+
+
 junk = st.one_of(st.none(), st.booleans(), st.text(max_size=5), st.floats(allow_nan=True),
                  st.integers(-10**20, 10**20), st.lists(st.integers(), max_size=2))
 

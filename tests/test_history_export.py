@@ -8,6 +8,7 @@ import io
 import sqlite3
 import threading
 import tracemalloc
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import text
 
 from cli import main
-from core.clock import iso_z
+from core.clock import iso_z, to_us
 from history_fixtures import (
     BASE_US,
     HOUR_US,
@@ -25,6 +26,7 @@ from history_fixtures import (
 )
 from service.history.export import export_csv, unit
 from service.history.levels import DAY_US
+from service.history.planner import origin_of
 from service.readings import bucketed
 from service.runtime import Runtime
 
@@ -54,18 +56,23 @@ def test_raw_export_is_exact_time_ordered_and_names_units(
     assert unit(4) == "rad/s"
 
 
-def test_bucketed_export_equals_the_bucketed_query(history: tuple[Runtime, int]) -> None:  # noqa: F811
+@pytest.mark.parametrize("align", ["start", "epoch"])
+def test_bucketed_export_equals_the_bucketed_query(history: tuple[Runtime, int],  # noqa: F811
+                                                   align: str) -> None:
     runtime, fid = history
     ingest(runtime, fid, [(BASE_US + i * 700_000, "screw_torque_nm", float(i % 13))
                           for i in range(6000)])
     window = (BASE_US + 5, BASE_US + 4200_000_000, 2_000_000)
-    body = b"".join(export_csv(runtime.engine, fid, [1], *window))
+    body = b"".join(export_csv(runtime.engine, fid, [1], *window, align=align))
     with runtime.engine.connect() as conn:
-        expected = bucketed(conn, fid, 1, *window)
+        expected = bucketed(conn, fid, 1, *window, origin_of(window[0], window[2], align))
+    assert [b.start_us % window[2] for b in expected[:2]] == (
+        [5, 5] if align == "start" else [0, 0])
     got = rows_of(body)
     assert len(got) == len(expected) > 2000  # more than one page of buckets
     for row, b in zip(got, expected, strict=True):
-        assert row["start"] == iso_z(b.start_us) and row["unit"] == "N·m"
+        assert to_us(datetime.fromisoformat(row["start"])) == b.start_us
+        assert row["unit"] == "N·m"
         assert (float(row["min"]), float(row["max"]), float(row["mean"]), int(row["count"])) \
             == (b.min, b.max, b.mean, b.count)
 
@@ -100,6 +107,12 @@ def test_export_endpoint_streams_csv_and_names_bad_input(
     assert [(x["start"], x["count"], x["max"]) for x in rows_of(r.content)] == [
         ("2026-01-01T00:00:00.000000Z", "60", "159.0"),
         ("2026-01-01T00:01:00.000000Z", "30", "189.0")]
+    epoch = client.get(url, params={"start": iso_z(BASE_US + 30_000_000), "end": END,
+                                    "channel": "screw_torque_nm", "bucket": "1m",
+                                    "align": "epoch"}, headers=reader)
+    assert [(x["start"], x["count"], x["min"]) for x in rows_of(epoch.content)] == [
+        ("2026-01-01T00:00:00.000000Z", "30", "130.0"),
+        ("2026-01-01T00:01:00.000000Z", "30", "160.0")]
     raw = client.get(url, params={"start": START, "end": END}, headers=reader)
     assert len(rows_of(raw.content)) == 90
     bad = client.get(url, params={"channel": "torque"}, headers=reader)
@@ -132,6 +145,12 @@ def test_cli_export_prune_and_backup(history: tuple[Runtime, int], db_url: str, 
                iso_z(BASE_US), "--end", iso_z(BASE_US + 3 * DAY_US), "--bucket", "1d",
                "-o", str(out)) == 0
     assert [r["count"] for r in rows_of(out.read_bytes())] == ["1440"] * 3
+    assert cli(monkeypatch, db_url, tmp_path, "export", "--feeder-id", str(fid), "--start",
+               iso_z(BASE_US + 12 * HOUR_US), "--end", iso_z(BASE_US + 3 * DAY_US),
+               "--bucket", "1d", "--align", "epoch", "-o", str(out)) == 0
+    assert [(r["start"], r["count"]) for r in rows_of(out.read_bytes())] == [
+        ("2026-01-01T00:00:00.000000Z", "720"), ("2026-01-02T00:00:00.000000Z", "1440"),
+        ("2026-01-03T00:00:00.000000Z", "1440")]
     assert cli(monkeypatch, db_url, tmp_path, "export", "--feeder-id", str(fid), "--channel",
                "speed") == 2
     assert "--channel[0]: unknown channel 'speed'" in capsys.readouterr().err

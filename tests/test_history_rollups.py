@@ -29,7 +29,7 @@ from service.errors import InvalidInputError
 from service.feeders import create_feeder, delete_feeder
 from service.history.levels import LEVELS
 from service.history.partitions import ensure_partitions, is_partitioned
-from service.history.planner import plan, straddling
+from service.history.planner import origin_of, plan, straddling
 from service.history.rollups import rebuild
 from service.ingest import batch_all_new
 from service.runtime import Runtime
@@ -80,9 +80,34 @@ def test_bucketed_answers_equal_raw_answers(history: tuple[Runtime, int],  # noq
     for batch in stream:
         ingest(runtime, fid, batch)
     for start, end, bucket in asked:
-        for channel in (TORQUE, PRESSURE):
-            planned, raw = answers(runtime, fid, channel, start, end, bucket)
+        for channel, align in [(TORQUE, "start"), (PRESSURE, "start"), (TORQUE, "epoch")]:
+            origin = origin_of(start, bucket, align)
+            planned, raw = answers(runtime, fid, channel, start, end, bucket, origin)
             assert_same_buckets(planned, raw)
+
+
+def test_dense_history_answers_equal_raw_answers_on_either_anchor(
+        history: tuple[Runtime, int]) -> None:  # noqa: F811
+    """Every rollup level densely filled (3 h at about 2 Hz, irregular times): each query's
+    buckets, anchored at its start or on the epoch grid, equal those computed from raw rows.
+    The sparse streams above rarely fill a level bucket lying wholly inside a query bucket,
+    which is where an anchor mix-up would show."""
+    runtime, fid = history
+    ingest(runtime, fid, [(BASE_US + i * 500_000 + i * 7919 % 499_000, "screw_torque_nm",
+                           ((i * 37) % 101) * 1.5) for i in range(3 * 3600 * 2)])
+    ladder = st.sampled_from([s * SECOND_US for s in (5, 10, 30, 60, 90, 300, 600, 900, 3600,
+                                                      7200)])
+
+    @settings(max_examples=40, deadline=None, database=None)
+    @given(start=offsets, span=st.integers(1, 3 * HOUR_US), bucket=st.one_of(ladder, buckets_us),
+           align=st.sampled_from(["start", "epoch"]))
+    def same_as_raw(start: int, span: int, bucket: int, align: str) -> None:
+        origin = origin_of(BASE_US + start, bucket, align)
+        planned, raw = answers(runtime, fid, TORQUE, BASE_US + start, BASE_US + start + span,
+                               bucket, origin)
+        assert_same_buckets(planned, raw)
+
+    same_as_raw()
 
 
 def rollup(runtime: Runtime, table: str, fid: int) -> list[Any]:
@@ -175,6 +200,25 @@ def test_an_unaligned_grid_costs_a_few_finer_rows_per_boundary() -> None:
     assert raw.level is None
     assert raw.ranges == straddling(start, start + 3 * HOUR_US, HOUR_US, 5 * SECOND_US)
     assert len(raw.ranges) == 4 and all(hi - lo <= 5 * SECOND_US for lo, hi in raw.ranges)
+
+
+def test_epoch_buckets_off_the_grid_cost_finer_rows_at_the_two_edges_only() -> None:
+    """The same window as above with its buckets on whole hours: raw rows are read in the
+    5 s buckets holding the window's start and end, not around each of its boundaries."""
+    start = BASE_US + 250_000
+    end = start + 3 * HOUR_US
+    steps = plan(start, end, HOUR_US, {}, origin_us=BASE_US)
+    assert steps[0].level is not None and steps[0].level.name == "1h"
+    assert steps[-1].level is None
+    assert steps[-1].ranges == [(start, BASE_US + 5 * SECOND_US),
+                                (end - 250_000, end)]
+
+
+def test_an_origin_outside_the_first_bucket_is_refused() -> None:
+    with pytest.raises(ValueError, match="within one bucket"):
+        plan(BASE_US, BASE_US + HOUR_US, 60 * SECOND_US, {}, origin_us=BASE_US - 60 * SECOND_US)
+    with pytest.raises(ValueError, match="align must be one of"):
+        origin_of(BASE_US, 60 * SECOND_US, "clock")
 
 
 @pytest.mark.parametrize("bucket_us", [500_000, SECOND_US, 2 * SECOND_US])

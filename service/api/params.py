@@ -6,7 +6,7 @@ import math
 import re
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Annotated, Any, get_args
+from typing import Annotated, Any, Literal, get_args
 
 from fastapi import Path, Query, Request, params
 from fastapi.dependencies.utils import get_flat_params
@@ -96,18 +96,29 @@ _UNIT_S = {"ms": 1e-3, "s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0, None: 1.0
 _BUCKET_FORMS = "a positive duration like 500ms, 10s, 5m, 1h"
 
 
+Align = Annotated[Literal["start", "epoch"], Query(
+    description="Where buckets are anchored: `start`, the window's start (the default); "
+    "`epoch`, multiples of the bucket since 1970-01-01T00:00Z (whole minutes, hours, UTC days), "
+    "the first and last buckets holding only the window's part. Epoch-anchored buckets are "
+    "answered from the rollups alone but for the window's two edges: the fast way for long "
+    "windows")]
+
+
 EXPORT_MAX_BUCKETS = 10_000_000
 """Most buckets an export may stream (it holds none in memory: the limit only bounds the work)"""
 
 
-def bucket_us(text: str, window_us: int, max_buckets: int = MAX_BUCKETS) -> int:
+def bucket_us(text: str, window_us: int, max_buckets: int = MAX_BUCKETS,
+              epoch_start_us: int | None = None) -> int:
     """A bucket width [µs] from ``10s``, ``5m`` ...: at least 1 ms, at most 366 days, and
-    splitting ``window_us`` into at most ``max_buckets`` buckets."""
+    splitting ``window_us`` into at most ``max_buckets`` buckets (for epoch-anchored buckets,
+    counted from the grid line at or below the window's start ``epoch_start_us`` [µs])."""
     width_us = round(parse_bucket_s(text) * 1e6)
     if not 1_000 <= width_us <= 366 * 86_400_000_000:
         raise InvalidInputError([FieldProblem("query.bucket", f"{text!r} must lie between "
                                               "1ms and 366d")])
-    if math.ceil(window_us / width_us) > max_buckets:
+    before_us = epoch_start_us % width_us if epoch_start_us is not None else 0
+    if math.ceil((window_us + before_us) / width_us) > max_buckets:
         raise InvalidInputError([FieldProblem("query.bucket", f"{text!r} splits the window "
                                               f"into more than {max_buckets:,} buckets; widen "
                                               "the bucket or shorten the window")])

@@ -8,7 +8,9 @@ SQLite's checkpoints) for longer than one page.
 
 Columns (the header row): raw ``time,channel,unit,value,source``; bucketed
 ``start,channel,unit,min,max,mean,count``. ``time`` / ``start`` are ISO 8601 UTC with a ``Z``,
-``unit`` is the channel's unit, values are written exactly (shortest round-trip form).
+``unit`` is the channel's unit, values are written exactly (shortest round-trip form). A
+bucket's ``start`` is its grid line: the window's start and multiples of the bucket after it,
+or (``align="epoch"``) multiples of the bucket since the epoch.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from sqlalchemy.orm import Session
 
 from core.channels import BY_CODE, SOURCES
 from service.feeders import get_feeder
-from service.history.planner import bucket_aggregates
+from service.history.planner import bucket_aggregates, origin_of
 from service.readings import channel_code
 
 PAGE_ROWS = 5_000
@@ -43,14 +45,16 @@ def unit(channel: int) -> str:
 
 
 def export_csv(engine: Engine, feeder_id: int, channels: Iterable[int], start_us: int,
-               end_us: int, bucket_us: int | None) -> Iterator[bytes]:
-    """The CSV of a feeder's channels over [start, end): raw, or bucketed by ``bucket_us``."""
+               end_us: int, bucket_us: int | None, align: str = "start") -> Iterator[bytes]:
+    """The CSV of a feeder's channels over [start, end): raw, or bucketed by ``bucket_us``
+    anchored as ``align`` says (``service.history.planner.origin_of``)."""
     codes = sorted(set(channels))
     if bucket_us is None:
         lines = _raw_lines(engine, feeder_id, codes, start_us, end_us)
         header = RAW_HEADER
     else:
-        lines = _bucket_lines(engine, feeder_id, codes, start_us, end_us, bucket_us)
+        origin = origin_of(start_us, bucket_us, align)
+        lines = _bucket_lines(engine, feeder_id, codes, start_us, end_us, bucket_us, origin)
         header = BUCKET_HEADER
     return _chunks(header, lines)
 
@@ -110,29 +114,33 @@ def _raw_lines(engine: Engine, feeder_id: int, codes: list[int], start_us: int,
 
 
 def _bucket_pages(engine: Engine, feeder_id: int, channel: int, start_us: int, end_us: int,
-                  bucket_us: int) -> Iterator[tuple[int, int, list[float]]]:
+                  bucket_us: int, origin_us: int) -> Iterator[tuple[int, int, list[float]]]:
     page_us = PAGE_BUCKETS * bucket_us
-    for page_start in range(start_us, end_us, page_us):
+    for page_origin in range(origin_us, end_us, page_us):
         with engine.connect() as conn:
-            found = bucket_aggregates(conn, feeder_id, channel, page_start,
-                                      min(page_start + page_us, end_us), bucket_us)
+            found = bucket_aggregates(conn, feeder_id, channel, max(page_origin, start_us),
+                                      min(page_origin + page_us, end_us), bucket_us,
+                                      page_origin)
         for k, aggregate in sorted(found.items()):
-            yield page_start + k * bucket_us, channel, aggregate
+            yield page_origin + k * bucket_us, channel, aggregate
 
 
 def _bucket_lines(engine: Engine, feeder_id: int, codes: list[int], start_us: int,
-                  end_us: int, bucket_us: int) -> Iterator[str]:
+                  end_us: int, bucket_us: int, origin_us: int) -> Iterator[str]:
     clock = _Clock()
     names = {c: f"{BY_CODE[c].name},{unit(c)}" for c in codes}
-    streams = [_bucket_pages(engine, feeder_id, c, start_us, end_us, bucket_us) for c in codes]
+    streams = [_bucket_pages(engine, feeder_id, c, start_us, end_us, bucket_us, origin_us)
+               for c in codes]
     for ts, channel, (lo, hi, total, count) in heapq.merge(*streams, key=lambda r: r[:2]):
         yield f"{clock.iso(ts)},{names[channel]},{lo!r},{hi!r},{total / count!r},{int(count)}\n"
 
 
 def readings_export(session: Session, engine: Engine, feeder_id: int, channels: list[str],
                     start_us: int, end_us: int, bucket_us: int | None,
-                    channel_field: str = "query.channel") -> Iterator[bytes]:
+                    channel_field: str = "query.channel", align: str = "start"
+                    ) -> Iterator[bytes]:
     """Check the feeder and channel names (every channel if none), then stream the CSV."""
     get_feeder(session, feeder_id)
     codes = [channel_code(name, f"{channel_field}[{i}]") for i, name in enumerate(channels)]
-    return export_csv(engine, feeder_id, codes or list(BY_CODE), start_us, end_us, bucket_us)
+    return export_csv(engine, feeder_id, codes or list(BY_CODE), start_us, end_us, bucket_us,
+                      align)

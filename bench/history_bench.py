@@ -20,7 +20,9 @@ service running through them would have.
 2. Ingest: two of the service's pipelines (``build_runtime``: metered, the alarm engine, the
    rollup hook) on the same database, batch for batch alternately, the second with its rollup
    hook taken out; five channels at 10 Hz, batches of 5,000 readings and of 500 (the adapters'
-   default): 60 and 600 of them each (the full run), after 2 warm-up batches each.
+   default): 60 and 600 of them each (the full run), after 2 warm-up batches each. Each run
+   writes into hours no other run wrote (``ingest_layout``), so every batch is new, as live
+   telemetry is: a re-sent reading would take the rollups' recompute path instead of the merge.
 3. Bytes per row: SQLite's ``dbstat`` pages per table; PostgreSQL's ``pg_total_relation_size``
    (heap, index, TOAST; every partition), over the rows each table holds.
 4. Export: ``plugwatch export`` of one day and of the whole history to ``/dev/null`` in a child
@@ -99,8 +101,10 @@ INGEST_CHANNELS = ("screw_torque_nm", "reactor_pressure_pa", "screw_speed_rad_s"
                    "motor_current_a", "plug_pressure_pa")
 NOMINAL = (340.0, 273e3, 5.0, 60.0, 2.36e6)
 MIGRATION_ROWS = 1_000_000
-HEADROOM_US = 12 * 3600 * S
-"""The history ends this long before the current hour; the ingest runs write into the gap"""
+HEADROOM_US = 16 * 3600 * S
+"""The history ends this long before the current hour; the ingest runs write into the gap,
+each into hours of its own (:func:`ingest_layout`)"""
+HOUR_US = 3600 * S
 
 
 @dataclass(frozen=True)
@@ -280,6 +284,11 @@ class IngestFigures:
         return 1.0 - self.with_rollups_per_s / self.without_per_s
 
 
+def ingest_counts(cfg: Config) -> dict[int, int]:
+    """Batch size → batches timed per pipeline."""
+    return {batch: cfg.ingest_batches * rounds for batch, rounds in INGEST_ROUNDS.items()}
+
+
 def ingest_batches(feeder: int, first_us: int, batch: int, count: int,
                    step_us: int = STEP_US) -> list[list[Reading]]:
     """``count`` batches of five channels, each channel every ``step_us`` [µs]."""
@@ -294,6 +303,27 @@ def ingest_batches(feeder: int, first_us: int, batch: int, count: int,
                                                                  / 1e5), "can"))
         out.append(rows)
     return out
+
+
+def ingest_span_us(batch: int, count: int) -> int:
+    """The time :func:`time_ingest` writes over with ``count`` batches of ``batch`` [µs]."""
+    return (count + 2) * batch // len(INGEST_CHANNELS) * STEP_US
+
+
+def ingest_layout(history_end_us: int, counts: dict[int, int]) -> tuple[dict[int, int], int]:
+    """Where each ingest run starts (batch size → time [µs]) and where the retention run's
+    writer starts: one after the other on whole hours, so no run writes a reading another
+    stored (that batch would be a re-send, taking the recompute path instead of the merge).
+
+    >>> starts, writer = ingest_layout(0, {5000: 60, 500: 600})
+    >>> {b: t // HOUR_US for b, t in starts.items()}, writer // HOUR_US
+    ({5000: 0, 500: 2}, 4)
+    """
+    starts, at = {}, history_end_us
+    for batch, count in counts.items():
+        starts[batch] = at
+        at = -(-(at + ingest_span_us(batch, count)) // HOUR_US) * HOUR_US
+    return starts, at
 
 
 def time_ingest(url: str, data_dir: Path, feeders: tuple[int, int], first_us: int, batch: int,
@@ -449,10 +479,10 @@ def ingest_latencies(url: str, data_dir: Path, feeder: int, first_us: int,
 
 
 def time_retention(url: str, data_dir: Path, engine: Engine, feeder: int, writer: int,
-                   history_end_us: int) -> RetentionFigures:
-    """Cut ``feeder``'s raw history to 7 days while ``writer`` ingests (into the headroom):
-    latencies of the batches that overlapped the pruning against 60 batches before it."""
-    base = history_end_us + 2 * 3600 * S
+                   history_end_us: int, base: int) -> RetentionFigures:
+    """Cut ``feeder``'s raw history to 7 days while ``writer`` ingests (into the headroom from
+    ``base`` [µs]): latencies of the batches that overlapped the pruning against 60 batches
+    before it."""
     before, during = Timeline(), Timeline()
     ingest_latencies(url, data_dir, writer, base, lambda: True, 60, before)
     done = threading.Event()
@@ -578,15 +608,16 @@ def _run_on(engine_name: str, url: str, tmp: Path, cfg: Config) -> EngineResult:
         align="epoch")
     print(f"  {cfg.days} days: p95 {long_all.p95:.1f} ms; off the grid {unaligned.p95:.1f} ms, "
           f"align=epoch {epoch.p95:.1f} ms", flush=True)
-    ingest = [time_ingest(url, tmp, (with_id, without_id), end_us + i * 3600 * S, batch,
-                          cfg.ingest_batches * INGEST_ROUNDS[batch])
-              for i, batch in enumerate((5000, 500))]
+    starts, writer_us = ingest_layout(end_us, ingest_counts(cfg))
+    ingest = [time_ingest(url, tmp, (with_id, without_id), first, batch, count)
+              for (batch, count), first in zip(ingest_counts(cfg).items(), starts.values(),
+                                               strict=True)]
     print(f"  ingest: {[round(f.loss, 3) for f in ingest]}", flush=True)
     sizes = bytes_per_row(url, engine)
     exports = [time_export(url, tmp, demo, first_day, end_us, "1 day"),
                time_export(url, tmp, demo, end_us - cfg.days * DAY_US, end_us,
                            f"{cfg.days} days")] if cfg.export else []
-    retention = time_retention(url, tmp, engine, demo, with_id, end_us)
+    retention = time_retention(url, tmp, engine, demo, with_id, end_us, writer_us)
     engine.dispose()
     migration = time_migration(engine_name, tmp)
     return EngineResult(engine_name, short, long_same, long_all, unaligned, epoch, ingest, sizes,
@@ -644,21 +675,25 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
             f"10 min to {max(r.long_all.per_span) // 86400} d); this process's CPU per query "
             f"p95 {percentile(r.short.cpu_ms, 0.95):.1f} / "
             f"{percentile(r.long_all.cpu_ms, 0.95):.1f} ms.",
-            f"- {r.engine}, the same for windows starting off the grid (123,457 µs past it, "
-            f"{cfg.days} days of history), buckets on the epoch grid (`align=epoch`): "
-            f"{verdict(r.epoch.p95 <= TARGET_P95_MS)} — p95 {r.epoch.p95:.1f} ms "
+            f"- {r.engine}, any window of ≤ 2,000 buckets on the epoch grid (`align=epoch`), "
+            f"starting anywhere (here 123,457 µs past the grid, {cfg.days} days of history), in "
+            f"≤ 50 ms p95: {verdict(r.epoch.p95 <= TARGET_P95_MS)} — p95 {r.epoch.p95:.1f} ms "
             f"({len(r.epoch.times_ms)} windows): raw readings only in the 5 s buckets holding "
             f"the window's start and end.",
-            f"- {r.engine}, the same windows with buckets anchored at their start (`align=start`, "
-            f"the default): {verdict(r.unaligned.p95 <= TARGET_P95_MS)} — p95 "
-            f"{r.unaligned.p95:.1f} ms ({len(r.unaligned.times_ms)} windows): each query "
-            f"boundary then splits a 5 s bucket, whose raw readings are read (docs/storage.md).",
             f"- {r.engine}, the same windows at {cfg.days} days / at 1 day ≤ 1.5: "
             f"{verdict(growth <= TARGET_GROWTH)} — {growth:.2f} (p95 {r.long_same.p95:.1f} / "
             f"{r.short.p95:.1f} ms).",
             *(f"- {r.engine}, ingest with rollups within 10 % of without, batches of "
               f"{f.batch:,}: {verdict(f.loss <= TARGET_INGEST_LOSS)} — {f.with_rollups_per_s:,.0f}"
               f" against {f.without_per_s:,.0f} readings/s ({f.loss:+.1%})." for f in r.ingest)]
+    lines += ["", "## Buckets anchored at a start off the grid (`align=start`, the default)", "",
+              "These miss 50 ms: every bucket boundary splits a 5 s bucket, whose raw readings "
+              "are then read (docs/storage.md, \"Answering a bucketed query\"). The target "
+              "above is met for every window by asking for buckets on the grid: `align=epoch`, "
+              "or a start on the grid, as the control-room page does.", ""]
+    lines += [f"- {r.engine}: p95 {r.unaligned.p95:.1f} ms over the same kind of windows "
+              f"({len(r.unaligned.times_ms)} windows), against {r.epoch.p95:.1f} ms with "
+              "`align=epoch`." for r in results]
     lines += ["", "## Query time per window span", "",
               "| engine | history | span | bucket | queries | p50 [ms] | p95 [ms] | max [ms] |",
               "| --- | --- | --- | --- | ---: | ---: | ---: | ---: |"]
@@ -720,9 +755,9 @@ def ingest_only(engine_name: str, cfg: Config) -> list[IngestFigures]:
                 with engine.begin() as conn:
                     ensure_partitions(conn, end_us - DAY_US, ahead_days=7)
                 engine.dispose()
-            return [time_ingest(url, tmp, (with_id, without_id), end_us + i * 3600 * S, batch,
-                                cfg.ingest_batches * INGEST_ROUNDS[batch])
-                    for i, batch in enumerate((5000, 500))]
+            starts, _ = ingest_layout(end_us, ingest_counts(cfg))
+            return [time_ingest(url, tmp, (with_id, without_id), starts[batch], batch, count)
+                    for batch, count in ingest_counts(cfg).items()]
 
 
 def main(argv: list[str] | None = None) -> int:

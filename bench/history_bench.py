@@ -678,8 +678,9 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
             f"- {r.engine}, any window of ≤ 2,000 buckets on the epoch grid (`align=epoch`), "
             f"starting anywhere (here 123,457 µs past the grid, {cfg.days} days of history), in "
             f"≤ 50 ms p95: {verdict(r.epoch.p95 <= TARGET_P95_MS)} — p95 {r.epoch.p95:.1f} ms "
-            f"({len(r.epoch.times_ms)} windows): raw readings only in the 5 s buckets holding "
-            f"the window's start and end.",
+            f"({len(r.epoch.times_ms)} windows): with buckets of a multiple of 5 s, raw "
+            f"readings only in the 5 s buckets holding the window's start and end (the 10 min "
+            f"and 1 h windows' 0.5 s and 2 s buckets come from raw rows on either anchor).",
             f"- {r.engine}, the same windows at {cfg.days} days / at 1 day ≤ 1.5: "
             f"{verdict(growth <= TARGET_GROWTH)} — {growth:.2f} (p95 {r.long_same.p95:.1f} / "
             f"{r.short.p95:.1f} ms).",
@@ -687,13 +688,14 @@ def write_markdown(results: list[EngineResult], cfg: Config, started: dt.datetim
               f"{f.batch:,}: {verdict(f.loss <= TARGET_INGEST_LOSS)} — {f.with_rollups_per_s:,.0f}"
               f" against {f.without_per_s:,.0f} readings/s ({f.loss:+.1%})." for f in r.ingest)]
     lines += ["", "## Buckets anchored at a start off the grid (`align=start`, the default)", "",
-              "These miss 50 ms: every bucket boundary splits a 5 s bucket, whose raw readings "
-              "are then read (docs/storage.md, \"Answering a bucketed query\"). The target "
-              "above is met for every window by asking for buckets on the grid: `align=epoch`, "
-              "or a start on the grid, as the control-room page does.", ""]
+              "Every bucket boundary then splits a 5 s bucket, whose raw readings are read "
+              "(docs/storage.md, \"Answering a bucketed query\"); a chart asks for buckets on "
+              "the grid: `align=epoch`, or a start on the grid, as the control-room page does.",
+              ""]
     lines += [f"- {r.engine}: p95 {r.unaligned.p95:.1f} ms over the same kind of windows "
-              f"({len(r.unaligned.times_ms)} windows), against {r.epoch.p95:.1f} ms with "
-              "`align=epoch`." for r in results]
+              f"({len(r.unaligned.times_ms)} windows), "
+              f"{'within' if r.unaligned.p95 <= TARGET_P95_MS else 'over'} 50 ms, against "
+              f"{r.epoch.p95:.1f} ms with `align=epoch`." for r in results]
     lines += ["", "## Query time per window span", "",
               "| engine | history | span | bucket | queries | p50 [ms] | p95 [ms] | max [ms] |",
               "| --- | --- | --- | --- | ---: | ---: | ---: | ---: |"]

@@ -252,7 +252,8 @@ class Bucket(BaseModel):
     min: float
     max: float
     mean: float
-    count: int = Field(description="Readings of the window in the bucket")
+    count: int = Field(description="Readings of the window in the bucket (before a retention "
+                       "horizon, whole rollup buckets counted in the bucket holding their start)")
 
 
 class ReadingsPublic(BaseModel):

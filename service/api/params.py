@@ -99,9 +99,9 @@ _BUCKET_FORMS = "a positive duration like 500ms, 10s, 5m, 1h"
 Align = Annotated[Literal["start", "epoch"], Query(
     description="Where buckets are anchored: `start`, the window's start (the default); "
     "`epoch`, multiples of the bucket since 1970-01-01T00:00Z (whole minutes, hours, UTC days), "
-    "the first and last buckets holding only the window's part. Epoch-anchored buckets are "
-    "answered from the rollups alone but for the window's two edges: the fast way for long "
-    "windows")]
+    "the first and last buckets holding only the window's part. Epoch-anchored buckets of a "
+    "multiple of 5 s are answered from the rollups alone but for the window's two edges: the "
+    "fast way for long windows")]
 
 
 EXPORT_MAX_BUCKETS = 10_000_000

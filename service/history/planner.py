@@ -4,9 +4,9 @@ The query's buckets are [origin + k·bucket, origin + (k+1)·bucket) cut to [sta
 origin is ``start`` itself (buckets anchored to the window) or, for ``align="epoch"``, the
 multiple of the bucket at or below ``start`` (buckets on the clock: whole minutes, hours, UTC
 days), when only the first and last buckets are cut.
-Every stored reading lies in one bucket of each level (1 s ⊂ 10 s ⊂ 1 min ⊂ 10 min ⊂ 1 h),
+Every stored reading lies in one bucket of each level (5 s ⊂ 10 s ⊂ 1 min ⊂ 10 min ⊂ 1 h),
 and is counted through the coarsest of those buckets that lies wholly inside one query bucket
-(or through the raw row, if even its 1 s bucket straddles a query boundary). So:
+(or through the raw row, if even its 5 s bucket straddles a query boundary). So:
 
 - a level-L row is used when it fits in one query bucket and its parent (the level above) does
   not; the coarsest level used reads the whole window, filtered by "fits";

@@ -7,7 +7,7 @@ import sys
 from datetime import timedelta
 
 from core.clock import iso_z, now_us
-from service.api.params import EXPORT_MAX_BUCKETS, bucket_us, time_window
+from service.api.params import EXPORT_MAX_BUCKETS, bucketing, time_window
 from service.history.backup import backup_sqlite
 from service.history.export import readings_export
 from service.history.retention import LevelReport, maintain
@@ -20,13 +20,12 @@ def run(args: argparse.Namespace) -> int:
     runtime = build_runtime(load_settings(), alarms=False)
     try:
         start_us, end_us = time_window(args.start, args.end, timedelta(hours=1))
-        epoch_start_us = start_us if args.align == "epoch" else None
-        width_us = (bucket_us(args.bucket, end_us - start_us, EXPORT_MAX_BUCKETS, epoch_start_us)
-                    if args.bucket is not None else None)
+        width_us, anchor = bucketing(args.bucket, args.align, start_us, end_us,
+                                     EXPORT_MAX_BUCKETS, field="--align")
         with runtime.sessions() as session:
             body = readings_export(session, runtime.engine, args.feeder_id, args.channel,
                                    start_us, end_us, width_us, channel_field="--channel",
-                                   align=args.align)
+                                   align=anchor)
         out = open(args.output, "wb") if args.output else sys.stdout.buffer  # noqa: SIM115
         try:
             for chunk in body:

@@ -154,9 +154,9 @@ def _export_parser(commands: Any) -> None:
     export.add_argument("--end", type=_aware_time, help="ISO 8601 with a zone (default: now)")
     export.add_argument("--bucket", help="min/max/mean/count per bucket (1s, 1m, 1h); "
                         "raw readings if absent")
-    export.add_argument("--align", choices=ALIGNMENTS, default="start",
-                        help="buckets from --start (default) or on multiples of the bucket "
-                        "since 1970-01-01T00:00Z (whole minutes, hours, UTC days)")
+    export.add_argument("--align", choices=ALIGNMENTS,
+                        help="with --bucket: buckets from --start (default) or on multiples of "
+                        "the bucket since 1970-01-01T00:00Z (whole minutes, hours, UTC days)")
     export.add_argument("--format", choices=("csv",), default="csv")
     export.add_argument("-o", "--output", type=Path, help="file to write (default: stdout)")
 

@@ -166,6 +166,14 @@ def test_epoch_buckets_sit_on_whole_minutes_and_hold_only_the_window(
     bad = client.get(f"/v1/feeders/{fid}/readings", params={**query, "align": "clock"},
                      headers=reader)
     assert bad.status_code == 422 and bad.json()["detail"][0]["field"] == "query.align"
+    raw_query = {k: v for k, v in query.items() if k != "bucket"}
+    ignored = client.get(f"/v1/feeders/{fid}/readings", params={**raw_query, "align": "epoch"},
+                         headers=reader)  # raw readings have no buckets to anchor
+    assert ignored.status_code == 422
+    assert ignored.json()["detail"] == [{"field": "query.align", "reason": "applies to buckets "
+                                         "only: give a bucket too, or leave it out"}]
+    plain = client.get(f"/v1/feeders/{fid}/readings", params=raw_query, headers=reader).json()
+    assert len(plain["points"]) == 340 and plain["align"] is None
 
 
 def test_epoch_buckets_are_counted_from_their_grid_line(

@@ -113,6 +113,9 @@ def test_export_endpoint_streams_csv_and_names_bad_input(
     assert [(x["start"], x["count"], x["min"]) for x in rows_of(epoch.content)] == [
         ("2026-01-01T00:00:00.000000Z", "30", "130.0"),
         ("2026-01-01T00:01:00.000000Z", "30", "160.0")]
+    ignored = client.get(url, params={"start": START, "end": END, "align": "epoch"},
+                         headers=reader)
+    assert ignored.status_code == 422 and ignored.json()["detail"][0]["field"] == "query.align"
     raw = client.get(url, params={"start": START, "end": END}, headers=reader)
     assert len(rows_of(raw.content)) == 90
     bad = client.get(url, params={"channel": "torque"}, headers=reader)
@@ -151,6 +154,9 @@ def test_cli_export_prune_and_backup(history: tuple[Runtime, int], db_url: str, 
     assert [(r["start"], r["count"]) for r in rows_of(out.read_bytes())] == [
         ("2026-01-01T00:00:00.000000Z", "720"), ("2026-01-02T00:00:00.000000Z", "1440"),
         ("2026-01-03T00:00:00.000000Z", "1440")]
+    assert cli(monkeypatch, db_url, tmp_path, "export", "--feeder-id", str(fid), "--align",
+               "epoch") == 2
+    assert "--align: applies to buckets only" in capsys.readouterr().err
     assert cli(monkeypatch, db_url, tmp_path, "export", "--feeder-id", str(fid), "--channel",
                "speed") == 2
     assert "--channel[0]: unknown channel 'speed'" in capsys.readouterr().err

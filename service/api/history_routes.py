@@ -10,7 +10,7 @@ from fastapi.responses import StreamingResponse
 from pydantic import AwareDatetime
 
 from service.api.deps import ReadScope, SessionDep, State
-from service.api.params import EXPORT_MAX_BUCKETS, Align, PathId, bucket_us, time_window
+from service.api.params import EXPORT_MAX_BUCKETS, Align, PathId, bucketing, time_window
 from service.history.export import readings_export
 
 router = APIRouter(prefix="/v1")
@@ -33,14 +33,12 @@ def readings_export_csv(
     bucket: Annotated[str | None, Query(description="min/max/mean/count per bucket: 1s, 1m, "
                                         "1h; raw readings if absent")] = None,
     format: Annotated[Literal["csv"], Query(description="Only csv")] = "csv",
-    align: Align = "start",
+    align: Align = None,
 ) -> StreamingResponse:
     """A feeder's readings (or buckets) over a window as CSV, streamed in constant memory."""
     start_us, end_us = time_window(start, end, timedelta(hours=1))
-    epoch_start_us = start_us if align == "epoch" else None
-    width_us = (bucket_us(bucket, end_us - start_us, EXPORT_MAX_BUCKETS, epoch_start_us)
-                if bucket is not None else None)
+    width_us, anchor = bucketing(bucket, align, start_us, end_us, EXPORT_MAX_BUCKETS)
     body = readings_export(session, state.engine, feeder_id, channel or [], start_us, end_us,
-                           width_us, align=align)
+                           width_us, align=anchor)
     return StreamingResponse(body, media_type="text/csv; charset=utf-8", headers={
         "content-disposition": f'attachment; filename="feeder-{feeder_id}-readings.csv"'})

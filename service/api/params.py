@@ -96,12 +96,26 @@ _UNIT_S = {"ms": 1e-3, "s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0, None: 1.0
 _BUCKET_FORMS = "a positive duration like 500ms, 10s, 5m, 1h"
 
 
-Align = Annotated[Literal["start", "epoch"], Query(
-    description="Where buckets are anchored: `start`, the window's start (the default); "
-    "`epoch`, multiples of the bucket since 1970-01-01T00:00Z (whole minutes, hours, UTC days), "
-    "the first and last buckets holding only the window's part. Epoch-anchored buckets of a "
-    "multiple of 5 s are answered from the rollups alone but for the window's two edges: the "
-    "fast way for long windows")]
+Align = Annotated[Literal["start", "epoch"] | None, Query(
+    description="Where buckets are anchored (only with `bucket`): `start`, the window's start "
+    "(the default); `epoch`, multiples of the bucket since 1970-01-01T00:00Z (whole minutes, "
+    "hours, UTC days), the first and last buckets holding only the window's part. "
+    "Epoch-anchored buckets of a multiple of 5 s are answered from the rollups alone but for "
+    "the window's two edges: the fast way for long windows")]
+
+
+def bucketing(bucket: str | None, align: str | None, start_us: int, end_us: int,
+              max_buckets: int = MAX_BUCKETS, field: str = "query.align") -> tuple[int | None, str]:
+    """(bucket width [µs] or None for raw readings, anchoring) of a window [start, end) [µs];
+    ``align`` without ``bucket`` is refused, naming ``field`` (it would be silently ignored)."""
+    if bucket is None:
+        if align is not None:
+            raise InvalidInputError([FieldProblem(field, "applies to buckets only: give a "
+                                                  "bucket too, or leave it out")])
+        return None, "start"
+    align = align or "start"
+    epoch_start_us = start_us if align == "epoch" else None
+    return bucket_us(bucket, end_us - start_us, max_buckets, epoch_start_us), align
 
 
 EXPORT_MAX_BUCKETS = 10_000_000

@@ -20,7 +20,7 @@ from service.api.deps import (
     State,
 )
 from service.api.docs import message
-from service.api.params import Align, PathId, bucket_us, query_time, time_window
+from service.api.params import Align, PathId, bucket_us, bucketing, query_time, time_window
 from service.api.readings_body import BODY_SCHEMA, readings_body
 from service.feeders import (
     assign_feedstock,
@@ -194,15 +194,13 @@ def readings_query(
     start: Start = None, end: End = None,
     bucket: Annotated[str | None, Query(description="Downsample: 500ms, 10s, 5m, 1h")] = None,
     limit: Annotated[int, Query(ge=1, le=100_000, description="Most raw points")] = 10_000,
-    align: Align = "start",
+    align: Align = None,
 ) -> ReadingsPublic:
     """Raw readings, or min/max/mean/count per bucket computed in the database (from exact
     rollups where they fit)."""
     start_us, end_us = _window(start, end)
-    epoch_start_us = start_us if align == "epoch" else None
-    width_us = (bucket_us(bucket, end_us - start_us, epoch_start_us=epoch_start_us)
-                if bucket is not None else None)
-    return query_readings(session, feeder_id, channel, start_us, end_us, width_us, limit, align)
+    width_us, anchor = bucketing(bucket, align, start_us, end_us)
+    return query_readings(session, feeder_id, channel, start_us, end_us, width_us, limit, anchor)
 
 
 # -------------------------------------------------------------------------- predictions

@@ -26,6 +26,7 @@ from core.drive import Drive
 from core.limits import MAX_BATCH_READINGS, MAX_ID
 from model.scene_io import GeometryIn
 from service.alarms.rules import RULESET
+from service.history.planner import Alignment
 
 TIME_MIN = datetime(1970, 1, 1, tzinfo=UTC)
 """The earliest time a request may name (a query window, a feedstock change, an expiry)"""
@@ -262,7 +263,7 @@ class ReadingsPublic(BaseModel):
     points: list[Point] | None = None
     buckets: list[Bucket] | None = None
     bucket_s: float | None = Field(None, description="Bucket width [s]")
-    align: Literal["start", "epoch"] | None = Field(
+    align: Alignment | None = Field(
         None, description="Where the buckets are anchored: at the window's start, or at "
         "multiples of the bucket since 1970-01-01T00:00Z")
 

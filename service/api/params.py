@@ -6,7 +6,7 @@ import math
 import re
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, get_args
 
 from fastapi import Path, Query, Request, params
 from fastapi.dependencies.utils import get_flat_params
@@ -15,6 +15,7 @@ from pydantic import AwareDatetime
 from core.clock import to_us
 from core.limits import MAX_ID
 from service.errors import FieldProblem, InvalidInputError
+from service.history.planner import Alignment
 from service.schemas import TIME_MAX, TIME_MIN, TIME_RANGE
 
 PathId = Annotated[int, Path(ge=1, le=MAX_ID, description="Row id")]
@@ -96,7 +97,7 @@ _UNIT_S = {"ms": 1e-3, "s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0, None: 1.0
 _BUCKET_FORMS = "a positive duration like 500ms, 10s, 5m, 1h"
 
 
-Align = Annotated[Literal["start", "epoch"] | None, Query(
+Align = Annotated[Alignment | None, Query(
     description="Where buckets are anchored (only with `bucket`): `start`, the window's start "
     "(the default); `epoch`, multiples of the bucket since 1970-01-01T00:00Z (whole minutes, "
     "hours, UTC days), the first and last buckets holding only the window's part. "

@@ -29,7 +29,7 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal, get_args
 
 from sqlalchemy import Connection, text
 
@@ -53,9 +53,10 @@ class Step:
     count by their start; raw ranges are cut to start there [µs]"""
 
 
-ALIGNMENTS = ("start", "epoch")
+Alignment = Literal["start", "epoch"]
 """Where buckets are anchored: at the window's start, or at multiples of the bucket since the
 epoch (1970-01-01T00:00Z)"""
+ALIGNMENTS: tuple[str, ...] = get_args(Alignment)
 
 
 def origin_of(start_us: int, bucket_us: int, align: str = "start") -> int:

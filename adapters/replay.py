@@ -8,7 +8,6 @@ as possible. Readings keep their recorded times and have source ``replay``.
 
 from __future__ import annotations
 
-import gc
 import gzip
 import logging
 import multiprocessing
@@ -21,7 +20,7 @@ import time
 import zlib
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager, suppress
+from contextlib import suppress
 from itertools import islice
 from pathlib import Path
 from typing import Any, ClassVar
@@ -33,6 +32,7 @@ from tqdm import tqdm
 
 from adapters.base import Adapter, AdapterConfigError, AdapterError, AdapterOptions, Sink
 from adapters.can import CanConfig, Decoder
+from core.collector import fewer_collections
 from core.limits import MAX_BATCH_READINGS
 from core.reading import Reading, ReadingColumns
 
@@ -119,7 +119,7 @@ class ReplayAdapter(Adapter):
         """The process reading and decoding the log (``speed`` 0), once started"""
 
     def run(self, stop: threading.Event | None = None) -> Counter[str]:
-        with _fewer_collections():
+        with fewer_collections():
             return super().run(stop)
 
     def open(self) -> None:
@@ -328,24 +328,6 @@ class _DecodingProcess:
         self._conn.close()
 
 
-GC_THRESHOLD = (50_000, 20, 100)
-"""The collector's thresholds while a replay runs (CPython's default: 700, 10, 10)"""
-
-
-@contextmanager
-def _fewer_collections() -> Iterator[None]:
-    """A replay allocates and frees millions of tuples a minute, none in a cycle; at
-    CPython's thresholds the collector ran every 700 of them and took a seventh of the time.
-    Frozen, the objects already alive (the DBC, the database engine, the alarm state) are no
-    longer traversed either. Process-wide, so only for the replay's duration."""
-    thresholds = gc.get_threshold()
-    gc.freeze()
-    gc.set_threshold(*GC_THRESHOLD)
-    try:
-        yield
-    finally:
-        gc.set_threshold(*thresholds)
-        gc.unfreeze()
 
 
 def _file_position(reader: MessageReader) -> Callable[[], int] | None:

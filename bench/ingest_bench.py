@@ -85,7 +85,7 @@ STEM = "ingest_bench"
 BATCH = 5_000
 """Readings per HTTP request and rows per raw transaction"""
 WARMUP_BATCHES = 2
-BATCHES = 30
+BATCHES = 100
 QUICK_BATCHES = 4
 PREDICTIONS = 1_000
 QUICK_PREDICTIONS = 100

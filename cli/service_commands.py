@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
-import gc
 import json
 import os
 import signal
@@ -24,6 +23,7 @@ from adapters.simulator import PlantConfig, SimulatorAdapter, scenario_named
 from cli.errors import CliError
 from cli.history_commands import database as history_database
 from core.clock import now_us
+from core.collector import tune_for_batches
 from service.api.app import create_app
 from service.auth import create_key, find_key, list_keys, revoke
 from service.background import Background
@@ -196,8 +196,7 @@ def start_background(runtime: Runtime, simulate: str) -> Background:
     background = Background(runtime)
     background.start(cluster=lambda: cluster_jobs(runtime, simulate),
                      per_process=per_process_workers(runtime))
-    gc.collect()
-    gc.freeze()  # long-lived start-up objects out of the collector: shorter ingest pauses
+    tune_for_batches()  # start-up objects frozen, fewer collections: shorter ingest pauses
     return background
 
 

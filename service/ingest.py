@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
-from itertools import repeat
+from itertools import chain, repeat
 from operator import attrgetter, floordiv, itemgetter, methodcaller, sub
 from typing import Any, NamedTuple, Protocol, overload
 
@@ -170,8 +170,8 @@ class IngestPipeline:
         with write_gate(self.engine), self.engine.begin() as conn, \
                 _shared_session(conn) as session:
             drives = self._drives(session, _feeder_ids(items))
-            readings = self._validate(items, drives, field)
-            motor, derived = _derive(readings, drives)
+            readings, arrays = self._validated(items, drives, field)
+            motor, derived = _derive(readings, drives, arrays)
             stored, held = self._store(conn, readings)
             if not self._postgres:
                 self._refuse_deleted_feeders(conn, items, drives, field)
@@ -181,6 +181,8 @@ class IngestPipeline:
             accepted = _accepted(readings, conflicts, derived, motor, not_derived)
             conn.info[_ALL_NEW] = stored == len(readings) and stored_derived == len(derived)
             conn.info[_HOOKED] = accepted
+            if arrays is not None and accepted is readings:
+                conn.info[_ARRAYS] = (accepted, arrays)
             try:
                 for hook in self.hooks:
                     hook(conn, accepted)
@@ -222,15 +224,20 @@ class IngestPipeline:
 
     def _validate(self, items: Sequence[RawReading], drives: dict[int, Drive],
                   field: str) -> list[Reading]:
+        return self._validated(items, drives, field)[0]
+
+    def _validated(self, items: Sequence[RawReading], drives: dict[int, Drive],
+                   field: str) -> tuple[list[Reading], BatchArrays | None]:
+        """The batch's readings, and their arrays where the fast path made them on its way."""
         latest = now_us() + self.future_tolerance_us
         try:
             if isinstance(items, Records):
                 return _all_valid_records(items.rows, drives, latest)
             if isinstance(items, ReadingColumns):
                 return _all_valid_columns(items, drives, latest)
-            return _all_valid(items, drives, latest)
+            return _all_valid(items, drives, latest), None
         except _Invalid:
-            return self._diagnose(items, drives, field, latest)
+            return self._diagnose(items, drives, field, latest), None
 
     def _diagnose(self, items: Sequence[RawReading], drives: dict[int, Drive], field: str,
                   latest: int) -> list[Reading]:
@@ -280,8 +287,7 @@ class IngestPipeline:
         if self._postgres:
             return _store_postgres(raw, rows)
         before = raw.total_changes
-        raw.executemany("INSERT INTO readings (feeder_id, channel, ts_us, value, source) "
-                        "VALUES (?, ?, ?, ?, ?) ON CONFLICT DO NOTHING", rows)
+        _insert_sqlite(raw, rows)
         stored = int(raw.total_changes - before)
         return stored, _held_sqlite(raw, rows) if stored < len(rows) else {}
 
@@ -374,10 +380,12 @@ def batch_all_new(conn: Connection) -> bool:
     return bool(conn.info.get(_ALL_NEW, False))
 
 
-def _derive(readings: list[Reading], drives: dict[int, Drive]) -> tuple[list[int],
-                                                                        list[Reading]]:
-    """screw_torque_nm from every motor_torque_pct reading, with the batch indices of those."""
-    motor = [i for i, r in enumerate(readings) if r.channel == MOTOR_TORQUE.code]
+def _derive(readings: list[Reading], drives: dict[int, Drive],
+            arrays: BatchArrays | None = None) -> tuple[list[int], list[Reading]]:
+    """screw_torque_nm from every motor_torque_pct reading, with the batch indices of those
+    (``arrays``: the readings' own, when made)."""
+    motor = (np.flatnonzero(arrays.channel == MOTOR_TORQUE.code).tolist() if arrays is not None
+             else [i for i, r in enumerate(readings) if r.channel == MOTOR_TORQUE.code])
     return motor, [Reading(r.feeder_id, SCREW_TORQUE.code, r.ts_us,
                            r.value * drives[r.feeder_id].screw_torque_per_pct_nm, DRIVE_SOURCE)
                    for r in (readings[i] for i in motor)]
@@ -386,8 +394,10 @@ def _derive(readings: list[Reading], drives: dict[int, Drive]) -> tuple[list[int
 def _conflicts(readings: list[Reading], held: Held) -> list[Conflict]:
     """Readings whose key holds another value (only the slow path finds any: ``held`` is
     empty when every reading was new)."""
+    if not held:
+        return []
     return [Conflict(i, r, held[key][0]) for i, r in enumerate(readings)
-            if held and (key := (r.feeder_id, r.channel, r.ts_us)) in held
+            if (key := (r.feeder_id, r.channel, r.ts_us)) in held
             and held[key][0] != r.value]
 
 
@@ -406,6 +416,29 @@ def _not_derived(derived: list[Reading], motor: list[int], held: Held) -> list[N
     return out
 
 
+SQLITE_ROWS_PER_INSERT = 500
+"""Rows one SQLite ``INSERT`` carries (2,500 parameters, under SQLite's 32,766)"""
+_SQLITE_INSERT = ("INSERT INTO readings (feeder_id, channel, ts_us, value, source) VALUES {} "
+                  "ON CONFLICT DO NOTHING")
+_INSERT_ONE = _SQLITE_INSERT.format("(?, ?, ?, ?, ?)")
+_INSERT_MANY = _SQLITE_INSERT.format(", ".join(["(?, ?, ?, ?, ?)"] * SQLITE_ROWS_PER_INSERT))
+
+
+def _insert_sqlite(raw: Any, rows: list[Reading]) -> None:
+    """Insert ``rows`` in their order, ignoring keys already stored (a key twice in a batch:
+    the first stands), :data:`SQLITE_ROWS_PER_INSERT` to a statement and the rest through
+    ``executemany``: a fifth less than ``executemany`` alone, whose per-row step through the
+    driver is what a multi-row statement saves (docs/benchmarks/ingest_profile.md)."""
+    whole = len(rows) - len(rows) % SQLITE_ROWS_PER_INSERT
+    if whole:
+        flat = list(chain.from_iterable(rows[:whole]))
+        step = 5 * SQLITE_ROWS_PER_INSERT
+        for start in range(0, len(flat), step):
+            raw.execute(_INSERT_MANY, flat[start:start + step])
+    if whole < len(rows):
+        raw.executemany(_INSERT_ONE, rows[whole:])
+
+
 def _held_sqlite(raw: Any, rows: list[Reading]) -> Held:
     """What SQLite holds for the batch's keys (one query; compared in Python, since a value
     passed through JSON text might not come back to the bit)."""
@@ -422,7 +455,7 @@ def _accepted(readings: list[Reading], conflicts: list[Conflict], derived: list[
     """What the hooks see: the batch as it stands in the database (no value that was not
     stored, whether sent or derived)."""
     if not conflicts and not not_derived:
-        return readings + derived
+        return readings + derived if derived else readings
     refused = {c.index for c in conflicts}
     underived = {n.index for n in not_derived}
     return ([r for i, r in enumerate(readings) if i not in refused]
@@ -461,9 +494,9 @@ def _feeder_ids(items: Sequence[RawReading]) -> set[int]:
 
 
 def _all_valid_records(rows: list[Mapping[str, Any]], drives: dict[int, Drive],
-                       latest: int) -> list[Reading]:
+                       latest: int) -> tuple[list[Reading], BatchArrays]:
     """:func:`_all_valid` over JSON records, column by column (the same checks; every step a
-    builtin mapped over the batch, no Python code per reading)."""
+    builtin mapped over the batch, no Python code per reading), and the readings' arrays."""
     try:
         feeder_ids = list(map(_FEEDER_ID, rows))
         codes = list(map(_CODE.__getitem__, map(_CHANNEL, rows)))
@@ -473,24 +506,26 @@ def _all_valid_records(rows: list[Mapping[str, Any]], drives: dict[int, Drive],
     except (KeyError, TypeError, ValueError, AttributeError):
         raise _Invalid from None
     if not rows:
-        return []
+        return [], BatchArrays.of([])
     if DRIVE_SOURCE in sources or not drives.keys() >= set(feeder_ids) \
             or min(times) < EARLIEST_US or max(times) > latest:
         raise _Invalid
-    code, value = np.array(codes, dtype=np.intp), np.array(values, dtype=np.float64)
+    code, value = np.array(codes, dtype=np.int64), np.array(values, dtype=np.float64)
     if not bool(((_LOW[code] <= value) & (value <= _HIGH[code])).all()):
         raise _Invalid
+    arrays = BatchArrays(np.array(feeder_ids, dtype=np.int64), code,
+                         np.array(times, dtype=np.int64), value)
     return list(map(tuple.__new__, repeat(Reading),
-                    zip(feeder_ids, codes, times, values, sources, strict=True)))
+                    zip(feeder_ids, codes, times, values, sources, strict=True))), arrays
 
 
 def _all_valid_columns(items: ReadingColumns, drives: dict[int, Drive],
-                       latest: int) -> list[Reading]:
+                       latest: int) -> tuple[list[Reading], BatchArrays]:
     """:func:`_all_valid` over a batch of columns (a replay's): the same checks, over arrays;
-    the times are already µs, so no ``datetime`` is taken apart."""
+    the times are already µs, so no ``datetime`` is taken apart. The readings' arrays too."""
     source = SOURCE_CODE.get(items.source)
     if not len(items):
-        return []
+        return [], BatchArrays.of([])
     feeder_ids, codes, times, values = (column.tolist() for column in (
         items.feeder_id, items.channel, items.ts_us, items.value))
     if source is None or source == DRIVE_SOURCE or not drives.keys() >= set(feeder_ids) \
@@ -500,8 +535,10 @@ def _all_valid_columns(items: ReadingColumns, drives: dict[int, Drive],
     code = items.channel
     if not bool(((_LOW[code] <= items.value) & (items.value <= _HIGH[code])).all()):
         raise _Invalid
+    arrays = BatchArrays(np.asarray(items.feeder_id, np.int64), np.asarray(code, np.int64),
+                         np.asarray(items.ts_us, np.int64), np.asarray(items.value, np.float64))
     return list(map(tuple.__new__, repeat(Reading),
-                    zip(feeder_ids, codes, times, values, repeat(source))))
+                    zip(feeder_ids, codes, times, values, repeat(source)))), arrays
 
 
 def _epoch_us(moments: list[datetime]) -> list[int]:

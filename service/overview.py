@@ -23,6 +23,7 @@ from service.alarms.engine import base_context, feedstock_context, load_evaluato
 from service.alarms.evaluator import Evaluator
 from service.alarms.queries import alarm_public
 from service.alarms.rules import PRESSURE, PRIORITIES, SPEED, TORQUE, FeederContext, Snapshot
+from service.feeders import model_feedstock
 from service.readings import StoredPoint
 from service.schemas import (
     AlarmCountsPublic,
@@ -103,7 +104,7 @@ def current_contexts(session: Session, feeders: Sequence[FeederRow],
     for feeder in feeders:
         base, held = base_context(feeder), holding.get(feeder.id)
         stock = stocks.get(held.feedstock_id) if held is not None else None
-        out[feeder.id] = (feedstock_context(base, feeder, held, stock)
+        out[feeder.id] = (feedstock_context(base, feeder, held.start_us, model_feedstock(stock))
                           if held is not None and stock is not None else base)
     return out
 

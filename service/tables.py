@@ -211,6 +211,10 @@ class RuleStateRow(Base):
     updated_us: Mapped[int] = mapped_column(BigInteger)
     learner: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True, deferred=True)
     """The band learner's history, written only when it changes (at most once per minute)"""
+    context_version: Mapped[int] = mapped_column(BigInteger, server_default="0")
+    """A stamp the database's triggers change whenever the feeder's feedstock assignments,
+    calibrations or alarm rows, the feeder or one of its feedstocks change (migration 0010):
+    what the alarm engine keeps of them is good while it has not moved"""
 
 
 class SubscriptionRow(Base):

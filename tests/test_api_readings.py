@@ -328,3 +328,24 @@ def test_a_key_twice_in_one_batch_is_stored_once(client: TestClient, ingester: d
     again = post(client, ingester, [*items[10:], reading(fid, 5.0, "reactor_pressure_pa", 7.0)])
     assert {k: again.json()[k] for k in ("stored", "duplicates", "conflicts")} == {
         "stored": 1, "duplicates": 10, "conflicts": 0}
+
+
+def test_a_key_twice_in_a_large_batch_is_stored_once_wherever_the_repeat_falls(
+        client: TestClient, ingester: dict[str, str], reader: dict[str, str],
+        feeder: dict[str, Any]) -> None:
+    """SQLite stores a batch 500 rows to a statement, the rest row by row: a repeat within one
+    statement, in a later statement and among the rest gives what a small batch gives (the
+    first value stands; the same value a duplicate, another a conflict)."""
+    fid = feeder["id"]
+    items = [reading(fid, i * 0.01, "reactor_pressure_pa", 2e5 + i) for i in range(1200)]
+    batch = [*items]
+    batch[250] = items[3]  # the same statement as its first, the same value
+    batch[700] = {**items[5], "value": 1.0}  # a later statement, another value
+    batch += [items[260], {**items[1100], "value": 2.0}]  # among the rest
+    body = post(client, ingester, batch).json()
+    assert {k: body[k] for k in ("received", "stored", "duplicates", "conflicts")} == {
+        "received": 1202, "stored": 1198, "duplicates": 2, "conflicts": 2}
+    assert [(c["index"], c["stored_value"]) for c in body["conflict_items"]] == [
+        (700, 2e5 + 5), (1201, 2e5 + 1100)]
+    points = raw(client, reader, fid, "reactor_pressure_pa")
+    assert [p["value"] for p in points] == [2e5 + i for i in range(1200) if i not in (250, 700)]

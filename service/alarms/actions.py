@@ -8,7 +8,7 @@ from sqlalchemy.orm import Session
 
 from core.clock import now_us
 from service.alarms import lifecycle
-from service.alarms.engine import FeederAlarms
+from service.alarms.engine import FeederAlarms, locked_state
 from service.alarms.queries import journal_public
 from service.alarms.rules import RULESET
 from service.errors import ConflictError, FieldProblem, InvalidInputError, NotFoundError
@@ -20,9 +20,14 @@ ONE_SHOT_MAX_S = 7 * 86400.0
 
 
 def _alarms(session: Session, feeder_id: int, rule: str) -> FeederAlarms:
+    """The feeder's alarms, under its rule-state lock: an action and a batch changing the same
+    alarm take turns (and an action's write of an alarm row, which moves the feeder's
+    ``context_version``, never waits on a batch that waits on it)."""
     if rule not in RULESET.rules:
         raise NotFoundError("alarm rule", rule)
-    return FeederAlarms.load(session, get_feeder(session, feeder_id))
+    feeder = get_feeder(session, feeder_id)
+    locked_state(session, feeder_id, now_us())
+    return FeederAlarms.load(session, feeder)
 
 
 def acknowledge(session: Session, feeder_id: int, rule: str, actor: str, comment: str) -> None:

@@ -5,27 +5,34 @@ insert-if-absent, then lock), steps the evaluator through the readings in event 
 feedstock and the calibration holding at each reading's own time, turns condition changes into
 ISA-18.2 transitions, and writes the alarm rows, the journal, the webhook outbox, and what was
 learned (a calibration from the first healthy seconds, the band's history) in the batch's own
-transaction.
+transaction. What it reads besides the rule state it keeps between batches (:class:`Known`),
+good while the rule state's ``context_version`` has not moved.
 
-No alarm failure costs a reading: each feeder is evaluated inside a SAVEPOINT; if that raises,
-its alarm writes are rolled back, the readings stay stored and acknowledged, the failure is
-logged with the feeder and the rule, and the feeder gets ``dq_alarms_not_evaluated`` until an
-evaluation succeeds again.
+No alarm failure costs a reading: a feeder's first alarm write of a batch opens a SAVEPOINT; if
+the evaluation then raises, its alarm writes are rolled back, the readings stay stored and
+acknowledged, the failure is logged with the feeder and the rule, and the feeder gets
+``dq_alarms_not_evaluated`` until an evaluation succeeds again. A batch that writes no alarm
+(the usual one) writes only its rule state, after everything that could fail.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import secrets
 import uuid
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, replace
 from typing import Any
+from weakref import WeakKeyDictionary
 
-from sqlalchemy import Connection, select, update
+from sqlalchemy import Connection, Engine, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, undefer
 
 from core.clock import iso_z, now_us
+from model import Feedstock
 from service.alarms import lifecycle, vector
 from service.alarms.band import Limits
 from service.alarms.evaluator import Calibration, Evaluator, Learned, RuleError
@@ -78,29 +85,58 @@ def contexts(session: Session, feeder: FeederRow, start_us: int, end_us: int,
     """(from [µs], context) for every feedstock holding within [start, end], in time order:
     each reading is judged with the model of the feedstock loaded at its own time."""
     base = base_context(feeder, ruleset)
-    query = (select(FeedstockAssignmentRow, FeedstockRow)  # with its feedstock: one query
+    return timeline(base, assignments(session, feeder.id, end_us), start_us, end_us,
+                    lambda row, feedstock: feedstock_context(base, feeder, row.start_us,
+                                                             model_feedstock(feedstock)))
+
+
+@dataclass(frozen=True, slots=True)
+class AssignmentSeen:
+    """A feedstock assignment as the engine keeps it between batches."""
+
+    start_us: int
+    """When it took effect [µs since the epoch]"""
+
+
+Assignment = tuple[FeedstockAssignmentRow | AssignmentSeen, FeedstockRow | Feedstock | None]
+"""A feedstock assignment (anything with its ``start_us``) and what it loads (None: nothing)"""
+
+
+def assignments(session: Session, feeder_id: int, until_us: int | None = None
+                ) -> list[tuple[FeedstockAssignmentRow, FeedstockRow | None]]:
+    """The feeder's feedstock assignments starting at or before ``until_us`` [µs] (all when
+    None), each with its feedstock (one query), in (start, id) order."""
+    query = (select(FeedstockAssignmentRow, FeedstockRow)
              .outerjoin(FeedstockRow, FeedstockRow.id == FeedstockAssignmentRow.feedstock_id)
-             .where(FeedstockAssignmentRow.feeder_id == feeder.id,
-                    FeedstockAssignmentRow.start_us <= end_us)
+             .where(FeedstockAssignmentRow.feeder_id == feeder_id)
              .order_by(FeedstockAssignmentRow.start_us, FeedstockAssignmentRow.id))
-    rows: list[tuple[FeedstockAssignmentRow, FeedstockRow | None]] = [
-        (row, feedstock) for row, feedstock in session.execute(query)]
+    if until_us is not None:
+        query = query.where(FeedstockAssignmentRow.start_us <= until_us)
+    return [(row, feedstock) for row, feedstock in session.execute(query)]
+
+
+def timeline(base: FeederContext, rows: Sequence[Assignment], start_us: int, end_us: int,
+             context_of: Callable[[Any, Any], FeederContext]) -> list[tuple[int, FeederContext]]:
+    """:func:`contexts` from the feeder's assignments in (start, id) order: the one holding at
+    ``start_us`` and those starting up to ``end_us``, each made by ``context_of(row,
+    feedstock)``; ``base`` where none holds."""
     holding = [r for r in rows if r[0].start_us <= start_us][-1:]
-    later = [r for r in rows if r[0].start_us > start_us]
+    later = [r for r in rows if start_us < r[0].start_us <= end_us]
     out: list[tuple[int, FeederContext]] = [] if holding else [(start_us, base)]
     for row, feedstock in holding + later:
         if feedstock is None:
             continue
-        out.append((row.start_us, feedstock_context(base, feeder, row, feedstock)))
+        out.append((row.start_us, context_of(row, feedstock)))
     return out or [(start_us, base)]
 
 
-def feedstock_context(base: FeederContext, feeder: FeederRow, row: FeedstockAssignmentRow,
-                      feedstock: FeedstockRow) -> FeederContext:
-    """The feeder's context while ``row`` (loading ``feedstock``) holds: the model per Pa."""
-    unit = unit_result(model_geometry(feeder), model_feedstock(feedstock), feeder.trailing_flight)
+def feedstock_context(base: FeederContext, feeder: FeederRow, since_us: int,
+                      feedstock: Feedstock) -> FeederContext:
+    """The feeder's context while ``feedstock`` is loaded (since ``since_us`` [µs]): the model
+    per Pa."""
+    unit = unit_result(model_geometry(feeder), feedstock, feeder.trailing_flight)
     return replace(base, torque_per_pa=unit.torque.total_nm, peak_ratio=unit.peak_pressure_pa,
-                   feedstock_since_us=row.start_us)
+                   feedstock_since_us=since_us)
 
 
 def latest_calibration(session: Session, feeder_id: int) -> CalibrationRow | None:
@@ -253,7 +289,8 @@ def locked_state(session: Session, feeder_id: int, wall_us: int, *,
                  learner: bool = False) -> RuleStateRow:
     """The feeder's rule-state row, locked (FOR UPDATE on PostgreSQL; SQLite serialises
     writers), created race-free: insert-if-absent, then lock. ``learner``: read the deferred
-    band learner in the same query (a batch needs it; the tick does not)."""
+    band learner in the same query (a batch needs it; the tick does not). A new row's
+    ``context_version`` is random, as the triggers' stamps are (migration 0010)."""
     query = (select(RuleStateRow).where(RuleStateRow.feeder_id == feeder_id).with_for_update()
              .execution_options(populate_existing=True))
     if learner:
@@ -263,9 +300,47 @@ def locked_state(session: Session, feeder_id: int, wall_us: int, *,
         return row
     dialect = postgresql if session.get_bind().dialect.name == "postgresql" else sqlite
     session.execute(dialect.insert(RuleStateRow).values(
-        feeder_id=feeder_id, state={}, updated_us=wall_us).on_conflict_do_nothing(
+        feeder_id=feeder_id, state={}, updated_us=wall_us,
+        context_version=secrets.randbits(62)).on_conflict_do_nothing(
         index_elements=["feeder_id"]))
     return session.scalars(query).one()
+
+
+def locked_state_values(session: Session, feeder_id: int, wall_us: int
+                        ) -> tuple[dict[str, Any], dict[str, Any] | None, int]:
+    """:func:`locked_state` as plain values, (state, band learner, ``context_version``): one
+    statement in the driver's own SQL (every batch runs it for each of its feeders; no ORM
+    row to load and flush, nothing to compile)."""
+    conn = session.connection()
+    postgres = conn.dialect.name == "postgresql"
+    query = ("SELECT state, learner, context_version FROM rule_state WHERE feeder_id = %s FOR "
+             "UPDATE" if postgres else  # SQLite: the batch already holds the write lock
+             "SELECT state, learner, context_version FROM rule_state WHERE feeder_id = ?")
+    row = conn.exec_driver_sql(query, (feeder_id,)).first()
+    if row is None:
+        locked_state(session, feeder_id, wall_us)
+        row = conn.exec_driver_sql(query, (feeder_id,)).one()
+    state, learner, version = row
+    if not postgres:  # SQLite hands the JSON back as text (psycopg decodes it)
+        state, learner = json.loads(state), json.loads(learner) if learner else None
+    return state, learner, int(version)
+
+
+def save_state(session: Session, feeder_id: int, evaluator: Evaluator, wall_us: int) -> None:
+    """Write the evaluator's state (and its band learner when it changed): one UPDATE, in the
+    driver's own SQL as :func:`locked_state_values`. Its JSON is made here, where a value JSON
+    cannot hold (NaN, infinity) raises before anything is sent: PostgreSQL would refuse it and
+    abort the batch's transaction."""
+    conn = session.connection()
+    mark = "%s::json" if conn.dialect.name == "postgresql" else "?"
+    columns = {"state": json.dumps(evaluator.dump(), allow_nan=False)}
+    if evaluator.learner_changed:
+        columns["learner"] = json.dumps(evaluator.dump_learner(), allow_nan=False)
+    assignments = ", ".join(f"{name} = {mark}" for name in columns)
+    plain = mark.removesuffix("::json")
+    conn.exec_driver_sql(f"UPDATE rule_state SET {assignments}, updated_us = {plain} WHERE "
+                         f"feeder_id = {plain}", (*columns.values(), wall_us, feeder_id))
+    evaluator.learner_changed = False
 
 
 def load_evaluator(row: RuleStateRow) -> Evaluator:
@@ -316,6 +391,57 @@ def band_row(feeder_id: int, evaluator: Evaluator, band: Limits, at_us: int, wal
         q_high_ratio=stats.q_high / k if stats else None, note=note)
 
 
+# ------------------------------------------------------------- what is kept between batches
+
+
+@dataclass(slots=True)
+class Known:
+    """What a feeder's evaluation reads besides its rule state, as the database held it at one
+    ``rule_state.context_version`` (which every write of any of it changes: migration 0010)."""
+
+    version: int
+    """The stamp it was read at"""
+    assignments: list[tuple[AssignmentSeen, Feedstock | None]]
+    """Every feedstock assignment of the feeder, in (start, id) order"""
+    calibrations: list[Calibration]
+    """Every calibration of the feeder, in (effective time, id) order"""
+    not_evaluated: bool
+    """Whether ``dq_alarms_not_evaluated`` stands active"""
+    made: dict[int, FeederContext]
+    """Feedstock contexts made so far, by ``id`` of their assignment"""
+
+    def timeline(self, feeder: FeederRow, start_us: int, end_us: int,
+                 ruleset: RuleSet) -> list[tuple[int, FeederContext]]:
+        """:func:`contexts` from what is kept (the same list)."""
+        base = base_context(feeder, ruleset)
+
+        def context_of(row: AssignmentSeen, feedstock: Feedstock) -> FeederContext:
+            made = self.made.get(id(row))
+            if made is None:
+                made = self.made[id(row)] = feedstock_context(base, feeder, row.start_us,
+                                                              feedstock)
+            return made
+
+        return timeline(base, self.assignments, start_us, end_us, context_of)
+
+    def calibrations_after(self, current: Calibration | None) -> list[Calibration]:
+        """:func:`new_calibrations` from what is kept (the same list)."""
+        if current is None or current.source_id is None:
+            return list(self.calibrations)
+        return [c for c in self.calibrations if c.source_id is not None
+                and c.source_id > current.source_id]
+
+
+def read_known(session: Session, feeder: FeederRow, version: int,
+               alarms: FeederAlarms) -> Known:
+    """What :class:`Known` keeps, read from the database."""
+    rows = [(AssignmentSeen(row.start_us), model_feedstock(stock) if stock is not None else None)
+            for row, stock in assignments(session, feeder.id)]
+    calibrations = [calibration_of(row) for row in new_calibrations(session, feeder.id, None)]
+    standing = alarms.rows.get(NOT_EVALUATED)
+    return Known(version, rows, calibrations, standing is not None and standing.active, {})
+
+
 # ---------------------------------------------------------------------------- the engine
 
 
@@ -332,6 +458,8 @@ class AlarmEngine:
         self.vectorised = vectorised and vector.supported(ruleset)
         """Take a batch's quiet stretches over arrays (:mod:`service.alarms.vector`); False:
         every reading through :meth:`Evaluator.step` (the reference)"""
+        self._kept: WeakKeyDictionary[Engine, dict[int, Known]] = WeakKeyDictionary()
+        """What is kept of each feeder between batches, by database and feeder id"""
 
     def __call__(self, conn: Connection, readings: Sequence[Reading]) -> None:
         with batch_session(conn) as session:
@@ -343,8 +471,16 @@ class AlarmEngine:
 
     def _guarded(self, session: Session, feeder_id: int, batch: vector.FeederBatch) -> None:
         try:
-            with session.begin_nested():
-                self._feeder_batch(session, feeder_id, batch)
+            with ExitStack() as savepoint:
+                opened: list[bool] = []
+
+                def writing() -> None:
+                    """Open the savepoint before the batch's first alarm write."""
+                    if not opened:
+                        savepoint.enter_context(session.begin_nested())
+                        opened.append(True)
+
+                self._feeder_batch(session, feeder_id, batch, writing)
                 session.flush()
         except Exception as error:
             rule = error.rule if isinstance(error, RuleError) else None
@@ -372,24 +508,54 @@ class AlarmEngine:
         except Exception:
             log.exception("feeder %s: could not raise %s either", feeder_id, NOT_EVALUATED)
 
-    def _feeder_batch(self, session: Session, feeder_id: int,
-                      batch: vector.FeederBatch) -> None:
+    def _feeder_batch(self, session: Session, feeder_id: int, batch: vector.FeederBatch,
+                      writing: Callable[[], None]) -> None:
+        """Evaluate one feeder's readings. ``writing`` is called before any alarm row, journal
+        entry, message or calibration is written (it opens the savepoint that undoes them if
+        the evaluation then fails); a batch that changes none of them writes only the rule
+        state, in one statement whose JSON is checked first, so nothing can fail after a write
+        and no savepoint is needed (two round trips fewer on PostgreSQL)."""
         feeder = session.get(FeederRow, feeder_id)
         if feeder is None:
             return
         wall = self.clock()
-        state_row = locked_state(session, feeder_id, wall, learner=True)
-        evaluator = load_evaluator(state_row)
-        timeline = contexts(session, feeder, batch.ts[0], batch.ts[-1], self.ruleset)
-        calibrations = new_calibrations(session, feeder_id, evaluator.calibration)
-        alarms = FeederAlarms.load(session, feeder, self.clock, self.ruleset)
+        state, learner, version = locked_state_values(session, feeder_id, wall)
+        evaluator = Evaluator.load(state, learner)
+        loaded: list[FeederAlarms] = []
+
+        def feeder_alarms() -> FeederAlarms:  # read only when a batch changes an alarm
+            if not loaded:
+                loaded.append(FeederAlarms.load(session, feeder, self.clock, self.ruleset))
+            return loaded[0]
+
+        def on_outcome(outcome: Outcome) -> None:
+            writing()
+            apply_outcome(feeder_alarms(), outcome)
+
+        def on_learned(item: Learned) -> None:
+            writing()
+            store_learned(session, feeder, evaluator, item, wall)
+
+        known = self._known(session, feeder, version, feeder_alarms)
         vector.evaluate_batch(
-            evaluator, timeline, [calibration_of(row) for row in calibrations], batch, wall,
-            lambda outcome: apply_outcome(alarms, outcome),
-            lambda item: store_learned(session, feeder, evaluator, item, wall),
-            vectorised=self.vectorised)
-        self._evaluated(alarms, wall)
-        save_evaluator(state_row, evaluator, wall)
+            evaluator, known.timeline(feeder, batch.ts[0], batch.ts[-1], self.ruleset),
+            known.calibrations_after(evaluator.calibration), batch, wall, on_outcome,
+            on_learned, vectorised=self.vectorised)
+        if loaded or known.not_evaluated:
+            writing()
+            self._evaluated(feeder_alarms(), wall)
+        save_state(session, feeder_id, evaluator, wall)
+
+    def _known(self, session: Session, feeder: FeederRow, version: int,
+               feeder_alarms: Callable[[], FeederAlarms]) -> Known:
+        """What is kept of the feeder, read again when its stamp has moved (read under the
+        rule-state lock: no writer of any of it can commit before this batch does)."""
+        kept = self._kept.setdefault(session.get_bind().engine, {})
+        known = kept.get(feeder.id)
+        if known is None or known.version != version:
+            session.refresh(feeder)  # the feeder as of the stamp, not as the batch began
+            known = kept[feeder.id] = read_known(session, feeder, version, feeder_alarms())
+        return known
 
     def _evaluated(self, alarms: FeederAlarms, wall_us: int) -> None:
         """An evaluation succeeded: a standing ``dq_alarms_not_evaluated`` returns to normal."""

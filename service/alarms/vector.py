@@ -139,9 +139,10 @@ def by_feeder(readings: Sequence[Reading],
         return {}
     if arrays is None:
         arrays = BatchArrays.of(readings)
+    one = int(arrays.feeder_id[0])
+    if bool((arrays.feeder_id == one).all()):  # the usual batch: no sort to find that out
+        return {one: FeederBatch(list(readings), arrays)}
     feeders, first = np.unique(arrays.feeder_id, return_index=True)
-    if len(feeders) == 1:
-        return {int(feeders[0]): FeederBatch(list(readings), arrays)}
     out: dict[int, FeederBatch] = {}
     for feeder in feeders[np.argsort(first)].tolist():
         rows = np.flatnonzero(arrays.feeder_id == feeder)

@@ -18,7 +18,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from itertools import chain, repeat
-from operator import attrgetter, floordiv, itemgetter, methodcaller, sub
+from operator import attrgetter, itemgetter, methodcaller, sub
 from typing import Any, NamedTuple, Protocol, overload
 
 import numpy as np
@@ -501,22 +501,21 @@ def _all_valid_records(rows: list[Mapping[str, Any]], drives: dict[int, Drive],
         feeder_ids = list(map(_FEEDER_ID, rows))
         codes = list(map(_CODE.__getitem__, map(_CHANNEL, rows)))
         sources = list(map(SOURCE_CODE.__getitem__, map(_SOURCE, rows)))
-        times = _epoch_us(list(map(_TIME, rows)))
+        ts = _epoch_us(list(map(_TIME, rows)))
         values = list(map(float, map(_VALUE, rows)))
     except (KeyError, TypeError, ValueError, AttributeError):
         raise _Invalid from None
     if not rows:
         return [], BatchArrays.of([])
     if DRIVE_SOURCE in sources or not drives.keys() >= set(feeder_ids) \
-            or min(times) < EARLIEST_US or max(times) > latest:
+            or int(ts.min()) < EARLIEST_US or int(ts.max()) > latest:
         raise _Invalid
     code, value = np.array(codes, dtype=np.int64), np.array(values, dtype=np.float64)
     if not bool(((_LOW[code] <= value) & (value <= _HIGH[code])).all()):
         raise _Invalid
-    arrays = BatchArrays(np.array(feeder_ids, dtype=np.int64), code,
-                         np.array(times, dtype=np.int64), value)
+    arrays = BatchArrays(np.array(feeder_ids, dtype=np.int64), code, ts, value)
     return list(map(tuple.__new__, repeat(Reading),
-                    zip(feeder_ids, codes, times, values, sources, strict=True))), arrays
+                    zip(feeder_ids, codes, ts.tolist(), values, sources, strict=True))), arrays
 
 
 def _all_valid_columns(items: ReadingColumns, drives: dict[int, Drive],
@@ -541,23 +540,37 @@ def _all_valid_columns(items: ReadingColumns, drives: dict[int, Drive],
                     zip(feeder_ids, codes, times, values, repeat(source)))), arrays
 
 
-def _epoch_us(moments: list[datetime]) -> list[int]:
-    """Microseconds since the epoch of aware datetimes [µs].
+def _epoch_us(moments: list[datetime]) -> Any:
+    """Microseconds since the epoch of aware datetimes [µs], as an int64 array.
 
     A JSON batch's times share one fixed-offset tzinfo object (pydantic's ``TzInfo`` per
     offset): subtracting an epoch in that same tzinfo is naive arithmetic, which skips the two
     ``utcoffset`` calls each ``moment − EPOCH`` pays (a third of the cost); the offset is then
     taken off once. Anything else (mixed zones, naive, zoneinfo) takes the general path.
+
+    >>> from datetime import datetime, timedelta, timezone
+    >>> east = timezone(timedelta(hours=2))
+    >>> _epoch_us([datetime(1970, 1, 1, 2, 0, 0, 1, east), datetime(2026, 1, 1, 2, tzinfo=east)])
+    array([               1, 1767225600000000])
     """
     zones = set(map(_TZINFO, moments))
     if len(zones) == 1 and type(zone := zones.pop()) in _FIXED_OFFSETS:
         offset_us = zone.utcoffset(None) // _ONE_US
         local_epoch = EPOCH.replace(tzinfo=zone)
-        return list(map(sub, map(floordiv, map(sub, moments, repeat(local_epoch)),
-                                 repeat(_ONE_US)), repeat(offset_us)))
-    return list(map(floordiv, map(sub, moments, repeat(EPOCH)), repeat(_ONE_US)))
+        return _whole_us(list(map(sub, moments, repeat(local_epoch)))) - offset_us
+    return _whole_us(list(map(sub, moments, repeat(EPOCH))))
 
 
+def _whole_us(deltas: list[timedelta]) -> Any:
+    """Durations in µs, an int64 array: their days, seconds and microseconds (integers) combined
+    over arrays, exactly; dividing each by a µs, as ``delta // timedelta(microseconds=1)``,
+    costs three times as much."""
+    n = len(deltas)
+    days, seconds, micro = (np.fromiter(map(field, deltas), np.int64, n) for field in _DELTA)
+    return (days * 86_400 + seconds) * 1_000_000 + micro
+
+
+_DELTA = (attrgetter("days"), attrgetter("seconds"), attrgetter("microseconds"))
 _TZINFO = attrgetter("tzinfo")
 _FIXED_OFFSETS = (TzInfo, timezone)
 """tzinfo types whose offset is the same at every time"""

@@ -23,7 +23,7 @@ from service.db import make_engine
 from service.demo import demo_geometry_in, seed_demo
 from service.errors import InvalidInputError
 from service.feeders import create_feeder
-from service.ingest import IngestPipeline
+from service.ingest import IngestPipeline, _epoch_us
 from service.runtime import build_runtime
 from service.schemas import DriveIn, FeederCreate
 from service.settings import Settings
@@ -243,3 +243,20 @@ def test_columns_of_different_sources_are_not_joined_as_one() -> None:
     adapter = Handed([can, replayed])
     adapter.run()
     assert [r.source for batch in adapter.taken for r in batch] == ["can"] * 2 + ["replay"] * 2
+
+
+OFFSETS = st.integers(-23 * 60, 23 * 60).map(lambda m: timezone(timedelta(minutes=m)))
+
+
+@settings(max_examples=200)
+@given(st.lists(st.datetimes(datetime(1900, 1, 1), datetime(2200, 1, 1)), min_size=1,
+                max_size=40), OFFSETS, st.lists(OFFSETS, min_size=1, max_size=3))
+def test_times_in_us_are_exact_for_one_shared_offset_and_for_mixed_ones(
+        naive: list[datetime], shared: timezone, mixed: list[timezone]) -> None:
+    """``service.ingest._epoch_us`` (integer arithmetic over arrays: days, seconds and µs of
+    each difference) equals ``core.clock.to_us`` of every time, exactly, whether the batch's
+    times share one tzinfo object (the fast path) or not."""
+    one = [moment.replace(tzinfo=shared) for moment in naive]
+    assert _epoch_us(one).tolist() == [to_us(m) for m in one]
+    several = [moment.replace(tzinfo=mixed[i % len(mixed)]) for i, moment in enumerate(naive)]
+    assert _epoch_us(several).tolist() == [to_us(m) for m in several]

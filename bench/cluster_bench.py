@@ -27,17 +27,22 @@ import datetime as dt
 import json
 import os
 import platform
+import re
 import sys
 import tempfile
 import time
+from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:  # run as ``python bench/cluster_bench.py``
     sys.path.insert(0, str(REPO_ROOT))
 
+
+import psycopg  # noqa: E402
 
 from bench.alarm_bench import (  # noqa: E402
     Server,
@@ -55,6 +60,9 @@ from bench.ingest_bench import (  # noqa: E402
     postgres_database,
     reading_value,
 )
+from service.api.readings_body import readings_body  # noqa: E402
+from service.runtime import build_runtime  # noqa: E402
+from service.settings import Settings  # noqa: E402
 
 DEFAULT_OUT = REPO_ROOT / "docs" / "benchmarks"
 STEM = "cluster_bench"
@@ -157,6 +165,74 @@ def work(load: Load, feeder_ids: list[int]) -> list[list[list[bytes]]]:
     return rounds
 
 
+ROUND_TRIP_BATCHES = 20
+"""In-process plant batches whose statements :func:`round_trips` counts"""
+ROUND_TRIP_OFFSET = 200_000_000
+"""Their first reading index: after every reading of both loads"""
+
+
+def round_trips(url: str, data_dir: Path, feeder_id: int) -> tuple[Counter[str], int]:
+    """What one plant batch (one feeder-second, through the service's own pipeline in this
+    process, as a worker runs it) sends PostgreSQL, counted at the driver: each psycopg
+    ``execute``, ``COPY`` and commit, by its verb and first table or function; and the batches
+    counted. The first batch, which reads the feeder's kept context, is left out."""
+    seen: Counter[str] = Counter()
+    execute, copy, commit = psycopg.Cursor.execute, psycopg.Cursor.copy, psycopg.Connection.commit
+
+    def counted_execute(cursor: Any, query: Any, *args: Any, **kwargs: Any) -> Any:
+        seen[statement_label(query)] += 1
+        return execute(cursor, query, *args, **kwargs)
+
+    def counted_copy(cursor: Any, statement: Any, *args: Any, **kwargs: Any) -> Any:
+        seen[statement_label(statement)] += 1
+        return copy(cursor, statement, *args, **kwargs)
+
+    def counted_commit(connection: Any) -> None:
+        seen["COMMIT"] += 1
+        commit(connection)
+
+    runtime = build_runtime(Settings(database_url=url, data_dir=data_dir))
+    bodies = [body(feeder_id, ROUND_TRIP_OFFSET + b * PLANT_BATCH, PLANT_BATCH)
+              for b in range(ROUND_TRIP_BATCHES + 1)]
+    counters = [(psycopg.Cursor, "execute", counted_execute),
+                (psycopg.Cursor, "copy", counted_copy),
+                (psycopg.Connection, "commit", counted_commit)]
+    originals = [(owner, name, getattr(owner, name)) for owner, name, _ in counters]
+    try:
+        runtime.pipeline.ingest(readings_body(bodies[0], "application/json"))
+        for owner, name, function in counters:
+            setattr(owner, name, function)
+        for content in bodies[1:]:
+            runtime.pipeline.ingest(readings_body(content, "application/json"))
+    finally:
+        for owner, name, function in originals:
+            setattr(owner, name, function)
+        runtime.close()
+    return seen, ROUND_TRIP_BATCHES
+
+
+def statement_label(query: Any) -> str:
+    """A statement's verb and the first table or function it names: ``SELECT rule_state``.
+
+    >>> statement_label("SELECT state FROM rule_state WHERE feeder_id = %s FOR UPDATE")
+    'SELECT rule_state'
+    >>> statement_label("SELECT plugwatch_merge_rollups(%s::integer[])")
+    'SELECT plugwatch_merge_rollups'
+    >>> statement_label(";")
+    "; (the pool's ping of a connection it hands out)"
+    """
+    text = query.decode() if isinstance(query, bytes) else str(query)
+    if text.strip() == ";":
+        return "; (the pool's ping of a connection it hands out)"
+    words = text.split()
+    verb = words[0].upper() if words else "?"
+    named = re.search(r"\b(?:FROM|INTO|UPDATE|COPY|TABLE)\s+([a-z_][a-z0-9_]*)", text,
+                      re.IGNORECASE)
+    if named is None and verb == "SELECT":
+        named = re.match(r"SELECT\s+([a-z_][a-z0-9_]*)\(", text, re.IGNORECASE)
+    return f"{verb} {named.group(1)}" if named else verb
+
+
 def size_of(load: Load) -> int:
     return BULK_BATCH if load.name == "bulk" else PLANT_BATCH
 
@@ -206,7 +282,8 @@ def main(argv: list[str] | None = None) -> int:
                 chosen = {label: v[:FEEDERS] if load.name == "bulk" else v
                           for label, v in ids.items()}
                 results[load.name] = run_load(load, servers, chosen)
-    write(results, args.out, started, loads, (load_before, os.getloadavg()[0]))
+        trips = round_trips(one_url, root / "trips", ids["1 worker"][-1])
+    write(results, args.out, started, loads, (load_before, os.getloadavg()[0]), trips)
     for line in lines(results):
         print(line)
     return 0
@@ -237,7 +314,8 @@ def lines(results: dict[str, dict[str, Measured]]) -> list[str]:
 
 
 def write(results: dict[str, dict[str, Measured]], out: Path, started: dt.datetime,
-          loads: list[Load], load_average: tuple[float, float]) -> None:
+          loads: list[Load], load_average: tuple[float, float],
+          trips: tuple[Counter[str], int]) -> None:
     out.mkdir(parents=True, exist_ok=True)
     with (out / f"{STEM}.csv").open("w", newline="") as f:
         writer = csv.writer(f)
@@ -284,13 +362,13 @@ def write(results: dict[str, dict[str, Measured]], out: Path, started: dt.dateti
         "for catch-up after an outage, replays and queries), and one worker per core beside "
         "PostgreSQL's own. A feeder's evaluation is serialised on its rule-state row, so "
         "one feeder never goes faster than one worker; a cluster scales with feeders.", "",
-        "Where a small batch's time goes (cProfile of the in-process pipeline on PostgreSQL, "
-        "50-reading batches of the demo feeder): about 31 statements, i.e. round trips, per "
-        "batch (feeder and drive lookup, COPY and insert, the rule-state lock, the feedstock "
-        "timeline, calibrations, alarm rows, the rule-state update, the rollup levels, the "
-        "commit), and most of the wall time waiting on them; the readings themselves cost "
-        "little. Fewer statements per batch (the alarm engine's loads in one query) is what "
-        "would raise the plant figure; a plant's adapters can also batch 5 s per feeder "
+        "Where a small batch's time goes: its statements, each a round trip to PostgreSQL, "
+        "counted at the driver over "
+        f"{trips[1]} in-process batches of one feeder-second (the service's own pipeline, "
+        "alarms on, after the feeder's first batch): "
+        f"{sum(trips[0].values()) / trips[1]:.1f} per batch — "
+        + ", ".join(f"{label} {n / trips[1]:g}" for label, n in trips[0].most_common())
+        + ". The readings themselves cost little; a plant's adapters can batch 5 s per feeder "
         "instead of 1 s.", "",
     ]
     (out / f"{STEM}.md").write_text("\n".join(text))

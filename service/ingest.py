@@ -167,16 +167,27 @@ class IngestPipeline:
         if len(items) > self.max_batch:
             raise InvalidInputError([FieldProblem(field, f"at most {self.max_batch} readings "
                                                   f"per batch, got {len(items)}")])
+        try:
+            return self._ingest(items, field, copy_straight=self._postgres)
+        except _KeyStored:  # a re-send, or another worker's batch: again, through the stage
+            return self._ingest(items, field, copy_straight=False)
+
+    def _ingest(self, items: Sequence[RawReading], field: str, *,
+                copy_straight: bool) -> IngestResult:
+        """:meth:`ingest` in one transaction; ``copy_straight`` (PostgreSQL): the readings
+        copied straight into ``readings``, raising :class:`_KeyStored` (the transaction rolled
+        back) if a key is already stored."""
         with write_gate(self.engine), self.engine.begin() as conn, \
                 _shared_session(conn) as session:
             drives = self._drives(session, _feeder_ids(items))
             readings, arrays = self._validated(items, drives, field)
             motor, derived = _derive(readings, drives, arrays)
-            stored, held = self._store(conn, readings)
+            stored, held = self._store(conn, readings, copy_straight=copy_straight)
             if not self._postgres:
                 self._refuse_deleted_feeders(conn, items, drives, field)
             conflicts = _conflicts(readings, held)
-            stored_derived, held_derived = self._store(conn, derived) if derived else (0, {})
+            stored_derived, held_derived = (self._store(conn, derived, copy_straight=copy_straight)
+                                            if derived else (0, {}))
             not_derived = _not_derived(derived, motor, held_derived)
             accepted = _accepted(readings, conflicts, derived, motor, not_derived)
             conn.info[_ALL_NEW] = stored == len(readings) and stored_derived == len(derived)
@@ -279,13 +290,16 @@ class IngestPipeline:
             raise InvalidInputError(problems)
         return readings
 
-    def _store(self, conn: Connection, readings: Sequence[Reading]) -> tuple[int, Held]:
+    def _store(self, conn: Connection, readings: Sequence[Reading], *,
+               copy_straight: bool = False) -> tuple[int, Held]:
         """Bulk insert, ignoring keys already stored: how many rows were new and, only when
         some were not, what the database holds for the keys where it differs from the batch."""
         raw: Any = conn.connection.dbapi_connection
         rows = list(readings)
         if self._postgres:
-            return _store_postgres(raw, rows)
+            if copy_straight:
+                return _copy_straight(raw, rows)
+            return _store_staged(raw, rows)
         before = raw.total_changes
         _insert_sqlite(raw, rows)
         stored = int(raw.total_changes - before)
@@ -586,20 +600,24 @@ for _channel in BY_NAME.values():
     _LOW[_channel.code], _HIGH[_channel.code] = _channel.low, _channel.high
 
 
-def _store_postgres(raw: Any, rows: list[Reading]) -> tuple[int, Held]:
-    """COPY straight into ``readings`` under a savepoint: a batch of new readings (the normal
-    case) costs what the driver's bulk load does. A key already stored (a re-send, or another
-    worker's batch committing the same reading) makes it fail on the unique index; then the
-    savepoint is rolled back and the batch stored through :func:`_store_staged`."""
+def _copy_straight(raw: Any, rows: list[Reading]) -> tuple[int, Held]:
+    """COPY straight into ``readings``: a batch of new readings (the normal case) costs what
+    the driver's bulk load does, in one round trip. A key already stored (a re-send, a key
+    twice in the batch, or another worker's batch committing the same reading) makes it fail
+    on the unique index, which aborts the transaction: :class:`_KeyStored` is raised, and the
+    pipeline stores the batch again in a new one through :func:`_store_staged` (so a retry
+    still counts its duplicates and stores nothing twice). A savepoint around the COPY would
+    keep the transaction instead, for two round trips on every batch."""
     with raw.cursor() as cur:
-        cur.execute("SAVEPOINT readings_copy")
         try:
             _copy_rows(cur, "readings", rows)
         except psycopg.errors.UniqueViolation:
-            cur.execute("ROLLBACK TO SAVEPOINT readings_copy")
-            return _store_staged(raw, rows)
-        cur.execute("RELEASE SAVEPOINT readings_copy")
+            raise _KeyStored from None
         return len(rows), {}
+
+
+class _KeyStored(Exception):
+    """A key of the batch is already stored: its transaction is rolled back, to go again."""
 
 
 def _copy_rows(cur: Any, table: str, rows: list[Reading]) -> None:

@@ -7,10 +7,12 @@ acknowledgements, a band change and a feedstock's correction."""
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from datetime import timedelta
 from typing import Any
 
+import psycopg
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import Connection, Engine, select, text
@@ -187,3 +189,36 @@ def test_an_engine_that_keeps_what_it_read_journals_what_one_reading_afresh_does
 
 def check(response: Any) -> None:
     assert response.status_code < 300, response.text
+
+
+@pytest.mark.parametrize("migrated_url", ["postgresql"], indirect=True)
+def test_an_assignment_and_its_feedstocks_update_at_once_move_the_stamp_after_both(
+        client: TestClient, admin: dict[str, str], feeder: dict[str, Any],
+        engine: Engine) -> None:
+    """PostgreSQL only (SQLite has one writer): a feedstock assigned in one transaction and
+    corrected in another, both in flight at once. Without the assignment's trigger taking the
+    feedstock FOR SHARE, the update saw no feeder loading it and moved no stamp, so a batch
+    between the two commits kept the feedstock as it was before the correction. Now the update
+    waits for the assignment, and the stamp moves again once the correction commits."""
+    fid = int(feeder["id"])
+    other = client.post("/v1/feedstocks", headers=admin, json={
+        "name": "other", "wall_friction_angle_deg": 25.0, "internal_friction_angle_deg": 45.0})
+    assert other.status_code == 201, other.text
+    stock = int(other.json()["id"])
+    with Session(engine) as session, session.begin():
+        locked_state(session, fid, 0)
+    dsn = engine.url.set(drivername="postgresql").render_as_string(hide_password=False)
+    with psycopg.connect(dsn) as assigning, psycopg.connect(dsn) as correcting:
+        assigning.execute("INSERT INTO feedstock_assignments (feeder_id, feedstock_id, "
+                          "start_us, note) VALUES (%s, %s, 1, '')", (fid, stock))
+        correction = threading.Thread(target=lambda: correcting.execute(
+            "UPDATE feedstocks SET wall_friction_angle_deg = 30 WHERE id = %s", (stock,)))
+        correction.start()
+        correction.join(0.5)
+        assert correction.is_alive(), "the correction did not wait for the assignment"
+        assigning.commit()
+        after_assignment = stamps(engine)[fid]
+        correction.join(10)
+        assert not correction.is_alive()
+        correcting.commit()
+    assert stamps(engine)[fid] != after_assignment

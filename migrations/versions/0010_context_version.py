@@ -15,7 +15,11 @@ made again under the same URL starts from no value a process could still hold).
 
 On PostgreSQL a trigger that moves several feeders' stamps locks their rule-state rows in feeder
 order first, the order the ingest pipeline and the tick take them in, so it cannot deadlock with
-them.
+them. A feedstock's update finds the feeders to move through their assignments, so an
+assignment being written and an update of its feedstock must not miss each other (each seeing
+the database without the other, neither moving the stamp for both): the assignment's trigger
+takes its feedstock ``FOR SHARE``, which the update's row lock conflicts with, so whichever
+comes second waits for the first to commit and then sees it.
 
 Revision ID: 0010
 Revises: 0009
@@ -73,6 +77,19 @@ BEGIN
   END IF;
   RETURN NULL;
 END""",
+    "plugwatch_context_by_assignment": f"""
+BEGIN
+  IF TG_OP <> 'DELETE' THEN  -- a feedstock's update waits for this commit, or this for its
+    PERFORM 1 FROM feedstocks WHERE id = NEW.feedstock_id FOR SHARE;
+  END IF;
+  IF TG_OP IN ('UPDATE', 'DELETE') THEN
+    UPDATE rule_state SET context_version = {PG_STAMP} WHERE feeder_id = OLD.feeder_id;
+  END IF;
+  IF TG_OP = 'INSERT' OR (TG_OP = 'UPDATE' AND NEW.feeder_id <> OLD.feeder_id) THEN
+    UPDATE rule_state SET context_version = {PG_STAMP} WHERE feeder_id = NEW.feeder_id;
+  END IF;
+  RETURN NULL;
+END""",
     "plugwatch_context_by_feeder": f"""
 BEGIN
   UPDATE rule_state SET context_version = {PG_STAMP} WHERE feeder_id = NEW.id;
@@ -87,7 +104,8 @@ BEGIN
   RETURN NULL;
 END""",
 }
-PG_TRIGGERS = [(table, "INSERT OR UPDATE OR DELETE", "plugwatch_context_by_feeder_id")
+PG_TRIGGERS = [(table, "INSERT OR UPDATE OR DELETE", "plugwatch_context_by_assignment"
+                if table == "feedstock_assignments" else "plugwatch_context_by_feeder_id")
                for table in BY_FEEDER_ID] + [
     ("feeders", "UPDATE", "plugwatch_context_by_feeder"),
     ("feedstocks", "UPDATE", "plugwatch_context_by_feedstock")]

@@ -12,7 +12,9 @@ No alarm failure costs a reading: a feeder's first alarm write of a batch opens 
 the evaluation then raises, its alarm writes are rolled back, the readings stay stored and
 acknowledged, the failure is logged with the feeder and the rule, and the feeder gets
 ``dq_alarms_not_evaluated`` until an evaluation succeeds again. A batch that writes no alarm
-(the usual one) writes only its rule state, after everything that could fail.
+(the usual one) writes only its rule state, after everything that could fail. A database error
+in the engine's statements before its first write (the rule-state lock, reading again what it
+keeps) aborts the batch's transaction on PostgreSQL: the batch is refused whole and sent again.
 """
 
 from __future__ import annotations

@@ -15,12 +15,13 @@ from typing import Any
 import psycopg
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import Connection, Engine, select, text
+from sqlalchemy import Connection, Engine, event, select, text
 from sqlalchemy.orm import Session
 from test_alarm_replay import make_feeder, stream
 
 from adapters.simulator import WETTER_STOVER, Scenario, change_feedstock, ramp
 from alarm_fixtures import T0
+from core.reading import Reading as RawReading
 from service.alarms.engine import AlarmEngine, locked_state
 from service.db import make_engine
 from service.ingest import Reading
@@ -222,3 +223,34 @@ def test_an_assignment_and_its_feedstocks_update_at_once_move_the_stamp_after_bo
         assert not correction.is_alive()
         correcting.commit()
     assert stamps(engine)[fid] != after_assignment
+
+
+@pytest.mark.parametrize("migrated_url", ["postgresql"], indirect=True)
+def test_a_rule_state_lock_that_times_out_costs_no_reading(
+        client: TestClient, ingester: dict[str, str], feeder: dict[str, Any],
+        settings: Settings, engine: Engine) -> None:
+    """PostgreSQL aborts a transaction at its first failed statement: the engine's savepoint
+    opens before the rule-state lock, so a lock that times out (the state held elsewhere, the
+    pipeline's connections with a 300 ms lock_timeout) rolls back the alarm work only, and
+    the batch's readings are stored and acknowledged."""
+    fid = int(feeder["id"])
+    runtime = build_runtime(settings)
+    event.listen(runtime.engine, "connect", lambda dbapi, _record: (
+        dbapi.execute("SET lock_timeout = '300ms'"), dbapi.commit()))
+    runtime.engine.dispose()  # connections made before the listener go
+    holder_dsn = engine.url.set(drivername="postgresql").render_as_string(hide_password=False)
+    with Session(engine) as session, session.begin():
+        locked_state(session, fid, 0)
+    batch = [RawReading(fid, T0 + timedelta(seconds=i), "reactor_pressure_pa", 2e5 + i, "http")
+             for i in range(20)]
+    try:
+        with psycopg.connect(holder_dsn) as holder:
+            holder.execute("SELECT 1 FROM rule_state WHERE feeder_id = %s FOR UPDATE", (fid,))
+            result = runtime.pipeline.ingest(batch)
+            holder.rollback()
+    finally:
+        runtime.close()
+    assert result.stored == 20
+    with engine.connect() as conn:
+        assert conn.execute(text("SELECT count(*) FROM readings WHERE feeder_id = :f"),
+                            {"f": fid}).scalar_one() == 20

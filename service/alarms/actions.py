@@ -4,6 +4,7 @@ leaves the alarm's condition message as it was: the operator's words go to the j
 
 from __future__ import annotations
 
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from core.clock import now_us
@@ -14,6 +15,7 @@ from service.alarms.rules import RULESET
 from service.errors import ConflictError, FieldProblem, InvalidInputError, NotFoundError
 from service.feeders import get_feeder
 from service.schemas import JournalEntryPublic
+from service.tables import FeederRow
 
 ONE_SHOT_MAX_S = 7 * 86400.0
 """A one-shot shelve without a duration still ends after this long [s]"""
@@ -26,6 +28,10 @@ def _alarms(session: Session, feeder_id: int, rule: str) -> FeederAlarms:
     if rule not in RULESET.rules:
         raise NotFoundError("alarm rule", rule)
     feeder = get_feeder(session, feeder_id)
+    if session.get_bind().dialect.name == "postgresql":  # the feeder before its rule state, as
+        # a batch takes them: a delete of the feeder (which locks it first) waits, or this does
+        session.execute(select(FeederRow.id).where(FeederRow.id == feeder_id)
+                        .with_for_update(read=True, key_share=True))
     locked_state(session, feeder_id, now_us())
     return FeederAlarms.load(session, feeder)
 

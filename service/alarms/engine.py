@@ -12,9 +12,9 @@ No alarm failure costs a reading: a feeder's first alarm write of a batch opens 
 the evaluation then raises, its alarm writes are rolled back, the readings stay stored and
 acknowledged, the failure is logged with the feeder and the rule, and the feeder gets
 ``dq_alarms_not_evaluated`` until an evaluation succeeds again. A batch that writes no alarm
-(the usual one) writes only its rule state, after everything that could fail. A database error
-in the engine's statements before its first write (the rule-state lock, reading again what it
-keeps) aborts the batch's transaction on PostgreSQL: the batch is refused whole and sent again.
+(the usual one) writes only its rule state, after everything that could fail; on PostgreSQL,
+where any failed statement aborts the transaction, the savepoint opens before the rule-state
+lock whatever the batch.
 """
 
 from __future__ import annotations
@@ -100,8 +100,9 @@ class AssignmentSeen:
     """When it took effect [µs since the epoch]"""
 
 
-Assignment = tuple[FeedstockAssignmentRow | AssignmentSeen, FeedstockRow | Feedstock | None]
-"""A feedstock assignment (anything with its ``start_us``) and what it loads (None: nothing)"""
+Assignment = tuple[FeedstockAssignmentRow | AssignmentSeen, FeedstockRow | FeederContext | None]
+"""A feedstock assignment (anything with its ``start_us``) and what it loads, or the context it
+makes (None: nothing)"""
 
 
 def assignments(session: Session, feeder_id: int, until_us: int | None = None
@@ -396,35 +397,28 @@ def band_row(feeder_id: int, evaluator: Evaluator, band: Limits, at_us: int, wal
 # ------------------------------------------------------------- what is kept between batches
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class Known:
     """What a feeder's evaluation reads besides its rule state, as the database held it at one
-    ``rule_state.context_version`` (which every write of any of it changes: migration 0010)."""
+    ``rule_state.context_version`` (which every write of any of it changes: migration 0010),
+    with the feeder's contexts made from the feeder as it was then."""
 
     version: int
     """The stamp it was read at"""
-    assignments: list[tuple[AssignmentSeen, Feedstock | None]]
-    """Every feedstock assignment of the feeder, in (start, id) order"""
+    base: FeederContext
+    """The feeder's context without a feedstock"""
+    assignments: list[tuple[AssignmentSeen, FeederContext | None]]
+    """Every feedstock assignment of the feeder in (start, id) order, with the feeder's context
+    while it holds (None: it loads nothing)"""
     calibrations: list[Calibration]
     """Every calibration of the feeder, in (effective time, id) order"""
     not_evaluated: bool
     """Whether ``dq_alarms_not_evaluated`` stands active"""
-    made: dict[int, FeederContext]
-    """Feedstock contexts made so far, by ``id`` of their assignment"""
 
-    def timeline(self, feeder: FeederRow, start_us: int, end_us: int,
-                 ruleset: RuleSet) -> list[tuple[int, FeederContext]]:
+    def timeline(self, start_us: int, end_us: int) -> list[tuple[int, FeederContext]]:
         """:func:`contexts` from what is kept (the same list)."""
-        base = base_context(feeder, ruleset)
-
-        def context_of(row: AssignmentSeen, feedstock: Feedstock) -> FeederContext:
-            made = self.made.get(id(row))
-            if made is None:
-                made = self.made[id(row)] = feedstock_context(base, feeder, row.start_us,
-                                                              feedstock)
-            return made
-
-        return timeline(base, self.assignments, start_us, end_us, context_of)
+        return timeline(self.base, self.assignments, start_us, end_us,
+                        lambda _row, context: context)
 
     def calibrations_after(self, current: Calibration | None) -> list[Calibration]:
         """:func:`new_calibrations` from what is kept (the same list)."""
@@ -434,14 +428,17 @@ class Known:
                 and c.source_id > current.source_id]
 
 
-def read_known(session: Session, feeder: FeederRow, version: int,
-               alarms: FeederAlarms) -> Known:
-    """What :class:`Known` keeps, read from the database."""
-    rows = [(AssignmentSeen(row.start_us), model_feedstock(stock) if stock is not None else None)
-            for row, stock in assignments(session, feeder.id)]
+def read_known(session: Session, feeder: FeederRow, version: int, alarms: FeederAlarms,
+               ruleset: RuleSet = RULESET) -> Known:
+    """What :class:`Known` keeps, read from the database (``feeder`` as of ``version``)."""
+    base = base_context(feeder, ruleset)
+    rows = [(AssignmentSeen(row.start_us), None if stock is None else feedstock_context(
+        base, feeder, row.start_us, model_feedstock(stock)))
+        for row, stock in assignments(session, feeder.id)]
     calibrations = [calibration_of(row) for row in new_calibrations(session, feeder.id, None)]
     standing = alarms.rows.get(NOT_EVALUATED)
-    return Known(version, rows, calibrations, standing is not None and standing.active, {})
+    return Known(version, base, rows, calibrations,
+                 standing is not None and standing.active)
 
 
 # ---------------------------------------------------------------------------- the engine
@@ -482,6 +479,8 @@ class AlarmEngine:
                         savepoint.enter_context(session.begin_nested())
                         opened.append(True)
 
+                if session.get_bind().dialect.name == "postgresql":
+                    writing()  # a failed statement there aborts the transaction, readings too
                 self._feeder_batch(session, feeder_id, batch, writing)
                 session.flush()
         except Exception as error:
@@ -516,7 +515,7 @@ class AlarmEngine:
         entry, message or calibration is written (it opens the savepoint that undoes them if
         the evaluation then fails); a batch that changes none of them writes only the rule
         state, in one statement whose JSON is checked first, so nothing can fail after a write
-        and no savepoint is needed (two round trips fewer on PostgreSQL)."""
+        and SQLite needs no savepoint."""
         feeder = session.get(FeederRow, feeder_id)
         if feeder is None:
             return
@@ -540,7 +539,7 @@ class AlarmEngine:
 
         known = self._known(session, feeder, version, feeder_alarms)
         vector.evaluate_batch(
-            evaluator, known.timeline(feeder, batch.ts[0], batch.ts[-1], self.ruleset),
+            evaluator, known.timeline(batch.ts[0], batch.ts[-1]),
             known.calibrations_after(evaluator.calibration), batch, wall, on_outcome,
             on_learned, vectorised=self.vectorised)
         if loaded or known.not_evaluated:
@@ -556,7 +555,8 @@ class AlarmEngine:
         known = kept.get(feeder.id)
         if known is None or known.version != version:
             session.refresh(feeder)  # the feeder as of the stamp, not as the batch began
-            known = kept[feeder.id] = read_known(session, feeder, version, feeder_alarms())
+            known = kept[feeder.id] = read_known(session, feeder, version, feeder_alarms(),
+                                                 self.ruleset)
         return known
 
     def _evaluated(self, alarms: FeederAlarms, wall_us: int) -> None:

@@ -66,9 +66,7 @@ SQLITE_TRIGGERS = [f"{table}_context_{event}" for table in BY_FEEDER_ID
                    for event in ("insert", "update", "delete")] + [
     "feeders_context_update", "feedstocks_context_update"]
 
-PG_FUNCTIONS = {
-    "plugwatch_context_by_feeder_id": f"""
-BEGIN
+_PG_MOVE_OLD_AND_NEW = f"""
   IF TG_OP IN ('UPDATE', 'DELETE') THEN
     UPDATE rule_state SET context_version = {PG_STAMP} WHERE feeder_id = OLD.feeder_id;
   END IF;
@@ -76,20 +74,14 @@ BEGIN
     UPDATE rule_state SET context_version = {PG_STAMP} WHERE feeder_id = NEW.feeder_id;
   END IF;
   RETURN NULL;
-END""",
-    "plugwatch_context_by_assignment": f"""
+END"""
+PG_FUNCTIONS = {
+    "plugwatch_context_by_feeder_id": "\nBEGIN" + _PG_MOVE_OLD_AND_NEW,
+    "plugwatch_context_by_assignment": """
 BEGIN
   IF TG_OP <> 'DELETE' THEN  -- a feedstock's update waits for this commit, or this for its
     PERFORM 1 FROM feedstocks WHERE id = NEW.feedstock_id FOR SHARE;
-  END IF;
-  IF TG_OP IN ('UPDATE', 'DELETE') THEN
-    UPDATE rule_state SET context_version = {PG_STAMP} WHERE feeder_id = OLD.feeder_id;
-  END IF;
-  IF TG_OP = 'INSERT' OR (TG_OP = 'UPDATE' AND NEW.feeder_id <> OLD.feeder_id) THEN
-    UPDATE rule_state SET context_version = {PG_STAMP} WHERE feeder_id = NEW.feeder_id;
-  END IF;
-  RETURN NULL;
-END""",
+  END IF;""" + _PG_MOVE_OLD_AND_NEW,
     "plugwatch_context_by_feeder": f"""
 BEGIN
   UPDATE rule_state SET context_version = {PG_STAMP} WHERE feeder_id = NEW.id;

@@ -31,7 +31,7 @@ from weakref import WeakKeyDictionary
 
 from sqlalchemy import Connection, Engine, select, update
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.orm import Session, undefer
+from sqlalchemy.orm import Session
 
 from core.clock import iso_z, now_us
 from model import Feedstock
@@ -288,16 +288,12 @@ def apply_outcome(alarms: FeederAlarms, outcome: Outcome) -> None:
 # ------------------------------------------------------------------------- the rule state
 
 
-def locked_state(session: Session, feeder_id: int, wall_us: int, *,
-                 learner: bool = False) -> RuleStateRow:
+def locked_state(session: Session, feeder_id: int, wall_us: int) -> RuleStateRow:
     """The feeder's rule-state row, locked (FOR UPDATE on PostgreSQL; SQLite serialises
-    writers), created race-free: insert-if-absent, then lock. ``learner``: read the deferred
-    band learner in the same query (a batch needs it; the tick does not). A new row's
-    ``context_version`` is random, as the triggers' stamps are (migration 0010)."""
+    writers), created race-free: insert-if-absent, then lock. A new row's ``context_version``
+    is random, as the triggers' stamps are (migration 0010)."""
     query = (select(RuleStateRow).where(RuleStateRow.feeder_id == feeder_id).with_for_update()
              .execution_options(populate_existing=True))
-    if learner:
-        query = query.options(undefer(RuleStateRow.learner))
     row = session.scalars(query).first()
     if row is not None:
         return row
